@@ -1,0 +1,5 @@
+import sys
+
+from swiftdiff.cli import main
+
+sys.exit(main())

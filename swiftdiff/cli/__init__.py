@@ -1,0 +1,45 @@
+"""`swiftdiff-study`: one registry of commands, each a module with `register(subparsers)` that sets
+an action returning an exit code. `main()` turns the project's errors into one line and exit 2."""
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from swiftdiff import __version__
+from swiftdiff.cli import data
+from swiftdiff.errors import SwiftDiffError
+
+COMMANDS = (data,)
+PROG = "swiftdiff-study"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Bayesian-optimised one-step diffusion for human motion prediction: data, teachers, studies.",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    subparsers = parser.add_subparsers(title="commands", metavar="COMMAND")
+    for command in COMMANDS:
+        command.register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not hasattr(args, "action"):
+        parser.print_help()
+        return 0
+    try:
+        return args.action(args)
+    except SwiftDiffError as error:
+        print(f"{PROG}: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

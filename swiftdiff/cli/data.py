@@ -1,0 +1,67 @@
+"""`swiftdiff-study data ...`: generate the synthetic dataset, summarise any dataset."""
+
+import argparse
+import json
+from pathlib import Path
+
+from swiftdiff.data import DATASETS, MotionData, load_dataset
+from swiftdiff.data.synthetic import FORMATS, write_synthetic
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("data", help="motion datasets: generate the synthetic one, inspect any")
+    commands = parser.add_subparsers(title="data commands", metavar="COMMAND", required=True)
+
+    synth = commands.add_parser("synth", help="write the built-in synthetic dataset in a benchmark layout")
+    synth.add_argument("--out", type=Path, required=True, help="folder to write the dataset file(s) into")
+    synth.add_argument("--seed", type=int, default=0, help="random seed; the same seed gives the same files")
+    synth.add_argument("--format", choices=FORMATS, default="h36m", help="file layout (default: h36m)")
+    synth.add_argument("--seconds", type=float, default=36.0, help="length of each sequence (default: 36)")
+    synth.add_argument("--sequences", type=int, default=3, help="sequences per subject (default: 3)")
+    synth.set_defaults(action=run_synth)
+
+    info = commands.add_parser("info", help="load a dataset and summarise its splits and windows")
+    info.add_argument("path", type=Path, help="the dataset folder (or, for H36M, the .npz file)")
+    info.add_argument("--dataset", choices=sorted(DATASETS), default="h36m", help="layout (default: h36m)")
+    info.add_argument("--json", action="store_true", help="print the summary as JSON")
+    info.set_defaults(action=run_info)
+
+
+def describe(data: MotionData) -> dict[str, object]:
+    """The dataset's summary with the multimodal ground truth of its test windows."""
+    summary = data.summary()
+    sizes = data.multimodal_gt("test").sizes()
+    summary["multimodal_gt_test"] = {
+        "mean_members": round(float(sizes.mean()), 2),
+        "windows_with_more_than_one": round(float((sizes > 1).mean()), 3),
+    }
+    return summary
+
+
+def _print_summary(summary: dict[str, object]) -> None:
+    print(f"dataset      {summary['dataset']}  (fingerprint {summary['fingerprint']})")
+    for source in summary["sources"]:
+        print(f"file         {source}")
+    for split in ("train", "val", "test"):
+        sequences, frames = summary["sequences"][split], summary["frames"][split]
+        print(f"{split:<12} {sequences:>5} sequences {frames:>8} frames {summary['windows'][split]:>6} windows")
+    mm = summary["multimodal_gt_test"]
+    share = 100 * mm["windows_with_more_than_one"]
+    print(f"multimodal   {mm['mean_members']} futures per test window on average; {share:.1f}% have more than one")
+
+
+def run_synth(args: argparse.Namespace) -> int:
+    written = write_synthetic(args.out, args.format, args.seed, args.seconds, args.sequences)
+    for path in written:
+        print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
+    _print_summary(describe(load_dataset(args.format, args.out)))
+    return 0
+
+
+def run_info(args: argparse.Namespace) -> int:
+    summary = describe(load_dataset(args.dataset, args.path))
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        _print_summary(summary)
+    return 0

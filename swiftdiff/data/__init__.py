@@ -1,0 +1,37 @@
+"""Motion data: the H36M and AMASS loaders, windows and multimodal ground truth, and the synthetic
+default dataset."""
+
+from pathlib import Path
+
+from swiftdiff.data.amass import AMASS_TEST_FILE, AMASS_TRAIN_FILE, load_amass
+from swiftdiff.data.config import AMASS_CONFIG, DATASETS, H36M_CONFIG, DatasetConfig, dataset_config
+from swiftdiff.data.h36m import H36M_FILE, load_h36m
+from swiftdiff.data.motion import MotionData, MotionSequence, MultimodalGT, multimodal_ground_truth
+from swiftdiff.errors import DataError
+
+__all__ = [
+    "AMASS_CONFIG",
+    "DATASETS",
+    "H36M_CONFIG",
+    "DatasetConfig",
+    "MotionData",
+    "MotionSequence",
+    "MultimodalGT",
+    "dataset_config",
+    "load_dataset",
+    "multimodal_ground_truth",
+]
+
+
+def load_dataset(name: str, path: str | Path, val_fraction: float = 0.1) -> MotionData:
+    """Load dataset `name` ('h36m' or 'amass') from a folder holding its standard file names, or,
+    for H36M, from the `.npz` file itself."""
+    dataset_config(name)
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"data path not found: {path}")
+    if name == "h36m":
+        return load_h36m(path / H36M_FILE if path.is_dir() else path, val_fraction)
+    if not path.is_dir():
+        raise DataError(f"{path}: AMASS needs the folder holding {AMASS_TRAIN_FILE} and {AMASS_TEST_FILE}")
+    return load_amass(path, val_fraction)

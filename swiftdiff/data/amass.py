@@ -1,0 +1,47 @@
+"""AMASS in the BeLFusion layout: `data_3d_amass.npz` (train) and `data_3d_amass_test.npz` (test),
+key `arr_0`, (windows, 150, 22, 3) float arrays in metres with the root trajectory in joint 0 and
+the other joints relative to it."""
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+
+from swiftdiff.data.config import AMASS_CONFIG
+from swiftdiff.data.motion import MotionData, MotionSequence, check_frames, file_digest, hold_out_validation
+from swiftdiff.data.npz import read_npz
+from swiftdiff.errors import DataError
+
+AMASS_TRAIN_FILE = "data_3d_amass.npz"
+AMASS_TEST_FILE = "data_3d_amass_test.npz"
+AMASS_KEY = "arr_0"
+AMASS_FILE_JOINTS = 22
+
+
+def read_amass_file(path: Path) -> np.ndarray:
+    """The (windows, 150, 22, 3) array, checked."""
+    windows = read_npz(path, AMASS_KEY)
+    shape = (AMASS_CONFIG.t_total, AMASS_FILE_JOINTS, 3)
+    if not isinstance(windows, np.ndarray) or windows.ndim != 4 or windows.shape[1:] != shape:
+        found = tuple(windows.shape) if isinstance(windows, np.ndarray) else type(windows).__name__
+        raise DataError(f"{path}: '{AMASS_KEY}' has shape {found}; expected (windows, {', '.join(map(str, shape))})")
+    if len(windows) == 0:
+        raise DataError(f"{path}: '{AMASS_KEY}' holds no windows")
+    for index, window in enumerate(windows):
+        check_frames(path, f"window {index}", window, AMASS_FILE_JOINTS, AMASS_CONFIG.t_total)
+    return windows
+
+
+def load_amass(directory: Path, val_fraction: float = 0.1) -> MotionData:
+    """Train windows from the train file (minus the held-out validation windows), test windows from
+    the test file."""
+    splits: dict[str, list[MotionSequence]] = {}
+    digests = []
+    for split, name in (("train", AMASS_TRAIN_FILE), ("test", AMASS_TEST_FILE)):
+        path = directory / name
+        windows = read_amass_file(path)[:, :, 1:].astype(np.float32)  # root dropped
+        splits[split] = [MotionSequence(f"window {i}", "all", window) for i, window in enumerate(windows)]
+        digests.append(file_digest(path))
+    splits["train"], splits["val"] = hold_out_validation(splits["train"], AMASS_CONFIG, val_fraction)
+    fingerprint = hashlib.sha256(f"amass|{'|'.join(digests)}|val={val_fraction}".encode()).hexdigest()
+    return MotionData(AMASS_CONFIG, splits, [directory / AMASS_TRAIN_FILE, directory / AMASS_TEST_FILE], fingerprint)

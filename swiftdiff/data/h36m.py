@@ -1,0 +1,54 @@
+"""Human3.6M in the DLow layout: `data_3d_h36m.npz`, key `positions_3d`,
+dict subject -> dict action -> (frames, 32, 3) float array in metres."""
+
+import hashlib
+from pathlib import Path
+
+import numpy as np
+
+from swiftdiff.data.config import H36M_CONFIG
+from swiftdiff.data.motion import MotionData, MotionSequence, check_frames, file_digest, hold_out_validation
+from swiftdiff.data.npz import read_npz
+from swiftdiff.data.skeleton import H36M_FILE_JOINTS, H36M_KEPT_JOINTS
+from swiftdiff.errors import DataError
+
+H36M_FILE = "data_3d_h36m.npz"
+H36M_KEY = "positions_3d"
+TRAIN_SUBJECTS = ("S1", "S5", "S6", "S7", "S8")
+TEST_SUBJECTS = ("S9", "S11")
+
+
+def read_h36m_file(path: Path) -> dict[str, dict[str, np.ndarray]]:
+    """The raw subject -> action -> (F, 32, 3) arrays, checked."""
+    content = read_npz(path, H36M_KEY)
+    if not isinstance(content, dict) or not all(isinstance(actions, dict) for actions in content.values()):
+        raise DataError(f"{path}: '{H36M_KEY}' must hold a dict subject -> dict action -> array")
+    for subject, actions in content.items():
+        for action, frames in actions.items():
+            check_frames(path, f"{subject}/{action}", frames, H36M_FILE_JOINTS, H36M_CONFIG.t_total)
+    return content
+
+
+def root_relative(frames: np.ndarray) -> np.ndarray:
+    """(F, 32, 3) -> (F, 16, 3): the 17 kept joints, made relative to the root, root dropped."""
+    kept = frames[:, H36M_KEPT_JOINTS].astype(np.float32)
+    return kept[:, 1:] - kept[:, :1]
+
+
+def load_h36m(path: Path, val_fraction: float = 0.1) -> MotionData:
+    """Train on S1 S5 S6 S7 S8 (minus the held-out validation tails), test on S9 S11."""
+    content = read_h36m_file(path)
+    splits: dict[str, list[MotionSequence]] = {}
+    for split, subjects in (("train", TRAIN_SUBJECTS), ("test", TEST_SUBJECTS)):
+        present = [subject for subject in content if subject in subjects]
+        if not present:
+            found = ", ".join(content) or "none"
+            raise DataError(f"{path}: no {split} subjects ({', '.join(subjects)}) in the file; subjects found: {found}")
+        splits[split] = [
+            MotionSequence(f"{subject}/{action}", subject, root_relative(frames))
+            for subject in present
+            for action, frames in content[subject].items()
+        ]
+    splits["train"], splits["val"] = hold_out_validation(splits["train"], H36M_CONFIG, val_fraction)
+    fingerprint = hashlib.sha256(f"h36m|{file_digest(path)}|val={val_fraction}".encode()).hexdigest()
+    return MotionData(H36M_CONFIG, splits, [path], fingerprint)

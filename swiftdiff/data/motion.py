@@ -1,0 +1,208 @@
+"""Motion windows for training, validation and test, and the multimodal ground truth.
+
+Notation:
+    F   frames of a sequence            T   frames of a window, t_his + t_pred
+    J   joints, root dropped            D   features per frame, 3J
+
+    sequence frames   (F, J, 3)  float32, metres, root-relative
+    windows           (N, T, D)
+"""
+
+import hashlib
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from swiftdiff.data.config import DatasetConfig
+from swiftdiff.errors import DataError
+
+SPLITS = ("train", "val", "test")
+
+
+@dataclass(frozen=True)
+class MotionSequence:
+    name: str  # "S1/Walking" for H36M, "window 17" for AMASS
+    group: str  # the subject; training draws a group uniformly, then one of its sequences
+    frames: np.ndarray  # (F, J, 3)
+
+
+def window_starts(num_frames: int, t_total: int, step: int) -> range:
+    """Start frames of the windows cut from one sequence.
+
+    The reference iterates `range(0, F - T, step)`, which leaves out the window ending on the last
+    frame; a sequence exactly one window long (AMASS) still gives its one window.
+    """
+    return range(0, max(num_frames - t_total, 1), step)
+
+
+def file_digest(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def augment(windows: np.ndarray, rng: np.random.Generator, vertical_axis: int) -> np.ndarray:
+    """The reference augmentation of (B, T, J, 3) windows, drawn per window, each with p = 0.5:
+    a rotation about the vertical axis by a uniform angle, mirroring of x, mirroring of y."""
+    out = windows.copy()
+    batch = out.shape[0]
+    plane = [axis for axis in range(3) if axis != vertical_axis]
+    rotate = rng.random(batch) < 0.5
+    angle = rng.uniform(0.0, 2.0 * np.pi, batch) * rotate
+    cos, sin = np.cos(angle)[:, None, None], np.sin(angle)[:, None, None]
+    a, b = out[..., plane[0]].copy(), out[..., plane[1]].copy()
+    out[..., plane[0]] = cos * a - sin * b
+    out[..., plane[1]] = sin * a + cos * b
+    for axis in (0, 1):
+        flip = rng.random(batch) < 0.5
+        out[flip, ..., axis] *= -1.0
+    return out
+
+
+@dataclass(frozen=True)
+class MultimodalGT:
+    """gt_multi of each window: the futures of every window whose last observed pose lies closer
+    than the threshold to its own (the window itself included)."""
+
+    futures: np.ndarray  # (N, t_pred, D)
+    neighbours: tuple[np.ndarray, ...]  # N index arrays
+
+    def __len__(self) -> int:
+        return len(self.neighbours)
+
+    def __getitem__(self, index: int) -> np.ndarray:
+        return self.futures[self.neighbours[index]]  # (M_i, t_pred, D)
+
+    def sizes(self) -> np.ndarray:
+        return np.array([len(members) for members in self.neighbours])
+
+
+def multimodal_ground_truth(windows: np.ndarray, t_his: int, threshold: float, chunk: int = 1024) -> MultimodalGT:
+    """The reference rule: L2 distance of the flattened pose at frame t_his - 1, strictly below the
+    threshold. Distances are taken in chunks so the full N x N matrix is never held."""
+    last_pose = windows[:, t_his - 1].astype(np.float64)  # (N, D)
+    squared = (last_pose**2).sum(axis=1)
+    neighbours = []
+    for begin in range(0, len(last_pose), chunk):
+        rows = last_pose[begin : begin + chunk]
+        d2 = squared[begin : begin + chunk, None] + squared[None, :] - 2.0 * rows @ last_pose.T
+        within = np.sqrt(np.maximum(d2, 0.0)) < threshold
+        for offset, row in enumerate(within):
+            row[begin + offset] = True
+            neighbours.append(np.flatnonzero(row))
+    return MultimodalGT(futures=windows[:, t_his:], neighbours=tuple(neighbours))
+
+
+class MotionData:
+    """The train / val / test sequences of one dataset file (or pair of files), with their windows."""
+
+    def __init__(
+        self,
+        config: DatasetConfig,
+        splits: dict[str, list[MotionSequence]],
+        sources: Sequence[Path],
+        fingerprint: str,
+    ) -> None:
+        self.config = config
+        self.splits = splits
+        self.sources = tuple(sources)
+        self.fingerprint = fingerprint
+        groups: dict[str, list[MotionSequence]] = {}
+        for sequence in splits["train"]:
+            groups.setdefault(sequence.group, []).append(sequence)
+        self._train_groups = list(groups.values())
+
+    def sequences(self, split: str) -> list[MotionSequence]:
+        if split not in SPLITS:
+            raise ValueError(f"unknown split '{split}' (choose from: {', '.join(SPLITS)})")
+        return self.splits[split]
+
+    def windows(self, split: str, step: int | None = None) -> np.ndarray:
+        """Every window of a split, deterministic, in file order: (N, T, D)."""
+        t_total, step = self.config.t_total, step or self.config.test_step
+        cut = [
+            sequence.frames[start : start + t_total]
+            for sequence in self.sequences(split)
+            for start in window_starts(len(sequence.frames), t_total, step)
+        ]
+        if not cut:
+            return np.zeros((0, t_total, self.config.input_feats), dtype=np.float32)
+        return np.stack(cut).reshape(len(cut), t_total, -1)
+
+    def sample_train_windows(self, count: int, rng: np.random.Generator, *, augment_data: bool = True) -> np.ndarray:
+        """`count` random training windows drawn the reference way: a subject uniformly, one of its
+        sequences uniformly, a start frame uniformly; then the augmentation if asked. (count, T, D)."""
+        t_total = self.config.t_total
+        group_index = rng.integers(len(self._train_groups), size=count)
+        picked = []
+        for g in group_index:
+            group = self._train_groups[g]
+            sequence = group[rng.integers(len(group))]
+            start = rng.integers(max(len(sequence.frames) - t_total, 1))
+            picked.append(sequence.frames[start : start + t_total])
+        batch = np.stack(picked)  # (count, T, J, 3)
+        if augment_data:
+            batch = augment(batch, rng, self.config.vertical_axis)
+        return batch.reshape(count, t_total, -1)
+
+    def multimodal_gt(self, split: str) -> MultimodalGT:
+        return multimodal_ground_truth(self.windows(split), self.config.t_his, self.config.multimodal_threshold)
+
+    def summary(self) -> dict[str, object]:
+        counts = {split: len(self.windows(split)) for split in SPLITS}
+        return {
+            "dataset": self.config.name,
+            "sources": [str(path) for path in self.sources],
+            "fingerprint": self.fingerprint[:16],
+            "sequences": {split: len(self.splits[split]) for split in SPLITS},
+            "frames": {split: sum(len(s.frames) for s in self.splits[split]) for split in SPLITS},
+            "windows": counts,
+        }
+
+
+def hold_out_validation(
+    sequences: list[MotionSequence], config: DatasetConfig, fraction: float
+) -> tuple[list[MotionSequence], list[MotionSequence]]:
+    """Split training sequences into (train, val) without overlap.
+
+    Long sequences give their last `fraction` of frames to validation when both parts still hold a
+    window. Sequences exactly one window long (AMASS) are split as whole windows: the last
+    `fraction` of them go to validation. Test windows come from other subjects or another file, so
+    validation never touches them.
+    """
+    if not 0.0 <= fraction < 1.0:
+        raise DataError(f"validation fraction must lie in [0, 1), got {fraction}")
+    t_total = config.t_total
+    whole = [s for s in sequences if len(s.frames) == t_total]
+    long = [s for s in sequences if len(s.frames) > t_total]
+    train, val = [], []
+    for sequence in long:
+        held = round(len(sequence.frames) * fraction)
+        if held >= t_total and len(sequence.frames) - held > t_total:
+            cut = len(sequence.frames) - held
+            train.append(MotionSequence(sequence.name, sequence.group, sequence.frames[:cut]))
+            val.append(MotionSequence(sequence.name, sequence.group, sequence.frames[cut:]))
+        else:
+            train.append(sequence)
+    held_whole = round(len(whole) * fraction)
+    train.extend(whole[: len(whole) - held_whole])
+    val.extend(whole[len(whole) - held_whole :])
+    return train, val
+
+
+def check_frames(path: Path, name: str, frames: np.ndarray, joints: int, min_frames: int) -> None:
+    """The checks every loader makes on one (F, joints, 3) array, each a `DataError` naming it."""
+    if not isinstance(frames, np.ndarray) or frames.ndim != 3 or frames.shape[1:] != (joints, 3):
+        shape = tuple(frames.shape) if isinstance(frames, np.ndarray) else type(frames).__name__
+        raise DataError(f"{path}: {name} has shape {shape}; expected (frames, {joints}, 3)")
+    if not np.issubdtype(frames.dtype, np.floating):
+        raise DataError(f"{path}: {name} holds {frames.dtype} values; expected floats (metres)")
+    if len(frames) < min_frames:
+        raise DataError(f"{path}: {name} has {len(frames)} frames; a window needs {min_frames}")
+    bad = ~np.isfinite(frames).all(axis=(1, 2))
+    if bad.any():
+        raise DataError(f"{path}: {name} contains NaN or inf values (first at frame {int(np.argmax(bad))})")

@@ -1,0 +1,46 @@
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+
+def write_h36m(path: Path, lengths: dict[str, dict[str, int]], seed: int = 0) -> Path:
+    """A small DLow-format file: subject -> action -> frame count, random smooth-ish positions."""
+    rng = np.random.default_rng(seed)
+    content = {
+        subject: {action: rng.normal(size=(frames, 32, 3)).astype(np.float32) for action, frames in actions.items()}
+        for subject, actions in lengths.items()
+    }
+    np.savez_compressed(path, positions_3d=content)
+    return path
+
+
+def write_amass(folder: Path, train: int, test: int, seed: int = 0) -> Path:
+    rng = np.random.default_rng(seed)
+    folder.mkdir(parents=True, exist_ok=True)
+    np.savez(folder / "data_3d_amass.npz", arr_0=rng.normal(size=(train, 150, 22, 3)).astype(np.float32))
+    np.savez(folder / "data_3d_amass_test.npz", arr_0=rng.normal(size=(test, 150, 22, 3)).astype(np.float32))
+    return folder
+
+
+@pytest.fixture
+def small_h36m(tmp_path) -> Path:
+    return write_h36m(
+        tmp_path / "data_3d_h36m.npz",
+        {
+            "S1": {"Walking": 300, "Sitting": 200},
+            "S5": {"Walking": 126},
+            "S9": {"Walking": 200},
+            "S11": {"Eating": 151},
+        },
+    )
+
+
+@pytest.fixture(scope="session")
+def synthetic_h36m(tmp_path_factory) -> Path:
+    """The default synthetic dataset, generated once for the session."""
+    from swiftdiff.data.synthetic import write_synthetic
+
+    folder = tmp_path_factory.mktemp("synthetic")
+    write_synthetic(folder, "h36m", seed=0)
+    return folder

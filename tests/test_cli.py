@@ -1,0 +1,49 @@
+"""The CLI end to end, through subprocess, as a user runs it."""
+
+import subprocess
+import sys
+
+import numpy as np
+
+
+def run(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "swiftdiff", *args], capture_output=True, text=True, timeout=120)
+
+
+def assert_user_error(result: subprocess.CompletedProcess, *fragments: str) -> None:
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in result.stderr, result.stderr
+    for fragment in fragments:
+        assert fragment in lines[0]
+
+
+def test_help_lists_the_commands():
+    result = run("--help")
+    assert result.returncode == 0 and "data" in result.stdout
+
+
+def test_synth_writes_a_dataset_and_summarises_it(tmp_path):
+    result = run("data", "synth", "--out", str(tmp_path), "--seed", "1", "--seconds", "8", "--sequences", "1")
+    assert result.returncode == 0, result.stderr
+    assert (tmp_path / "data_3d_h36m.npz").is_file()
+    assert "test" in result.stdout and "windows" in result.stdout and "multimodal" in result.stdout
+    info = run("data", "info", str(tmp_path), "--json")
+    assert info.returncode == 0 and '"dataset": "h36m"' in info.stdout
+
+
+def test_synth_amass(tmp_path):
+    result = run("data", "synth", "--out", str(tmp_path), "--format", "amass", "--seconds", "6", "--sequences", "1")
+    assert result.returncode == 0, result.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["data_3d_amass.npz", "data_3d_amass_test.npz"]
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path):
+    assert_user_error(run("data", "info", str(tmp_path / "missing")), "not found", "missing")
+    wrong = tmp_path / "wrong.npz"
+    np.savez(wrong, positions_3d={"S1": {"Walking": np.zeros((300, 17, 3))}})
+    assert_user_error(run("data", "info", str(wrong)), str(wrong), "expected (frames, 32, 3)")
+    assert_user_error(run("data", "synth", "--out", str(tmp_path / "o"), "--seconds", "0.5"), "126 frames")
+    assert not (tmp_path / "o").exists()
+    usage = run("data", "synth")  # argparse: --out is required
+    assert usage.returncode == 2 and "--out" in usage.stderr
