@@ -44,3 +44,36 @@ def synthetic_h36m(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("synthetic")
     write_synthetic(folder, "h36m", seed=0)
     return folder
+
+
+@pytest.fixture(scope="session")
+def micro_data(tmp_path_factory):
+    """A small synthetic H36M set whose sequences are long enough to hold out validation windows."""
+    from swiftdiff.data import load_dataset
+    from swiftdiff.data.synthetic import write_synthetic
+
+    folder = tmp_path_factory.mktemp("micro")
+    write_synthetic(folder, "h36m", seed=0, seconds=26, per_subject=1)
+    return load_dataset("h36m", folder)
+
+
+@pytest.fixture(scope="session")
+def micro_preset():
+    """The tiny preset shrunk to seconds: enough to exercise every stage, not to learn."""
+    from dataclasses import replace
+
+    from swiftdiff.presets import TINY, TrainSettings
+
+    quick = TrainSettings(epochs=1, lr=1e-3, batch_size=16, windows_per_epoch=32)
+    return replace(
+        TINY,
+        teacher=dict(latent_dim=16, num_layers=1, num_heads=2, ff_size=32, dropout=0.0),
+        teacher_steps=5,
+        teacher_training=replace(quick, augment=True),
+        stage1=quick,
+        stage2=quick,
+        student=dict(num_layers=1, latent_dim=16, dropout=0.0),
+        validation_pairs=16,
+        acc_samples=2,
+        eval_samples=4,
+    )

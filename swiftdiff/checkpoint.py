@@ -1,0 +1,135 @@
+"""Checkpoints: the model's configuration, its weights and a format version in one file.
+
+Files are written to a temporary name and renamed, so a crash never leaves half a checkpoint, and
+read with `torch.load(weights_only=True)`, so a file can carry tensors and plain values but never
+code. A plain state dict (the authors' released TransFusion files) is recognised and pointed to
+`teacher import`.
+"""
+
+import os
+import pickle
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from swiftdiff.errors import SwiftDiffError
+from swiftdiff.models import DENOISERS, build_denoiser
+
+FORMAT = "swiftdiff-checkpoint"
+VERSION = 1
+ROLES = ("teacher", "one-step", "student")
+
+
+class CheckpointError(SwiftDiffError):
+    """A checkpoint file that is missing, corrupted, foreign or inconsistent."""
+
+
+@dataclass
+class Checkpoint:
+    kind: str  # a key of swiftdiff.models.DENOISERS
+    role: str  # teacher (S-step sampling), one-step (stage 1) or student (stage 2)
+    model_config: dict  # the denoiser's constructor arguments
+    dataset: str  # 'h36m' or 'amass': fixes t_his, t_pred and the joints
+    teacher_steps: int  # S of the teacher this model is (or was distilled from)
+    state_dict: dict[str, torch.Tensor]
+    meta: dict = field(default_factory=dict)  # provenance: data fingerprint, settings, metrics
+
+    def build(self, device: torch.device | str = "cpu") -> nn.Module:
+        """The denoiser with these weights, in eval mode."""
+        model = build_denoiser(self.kind, **self.model_config)
+        load_weights(model, self.state_dict, f"{self.role} checkpoint")
+        return model.to(device).eval()
+
+    @property
+    def num_sampling_steps(self) -> int:
+        return self.teacher_steps if self.role == "teacher" else 1
+
+
+def load_weights(model: nn.Module, state_dict: dict[str, torch.Tensor], what: str) -> None:
+    """`load_state_dict(strict=True)` whose mismatch is one clear line."""
+    expected = model.state_dict()
+    missing = [key for key in expected if key not in state_dict]
+    unexpected = [key for key in state_dict if key not in expected]
+    wrong = [key for key in expected if key in state_dict and state_dict[key].shape != expected[key].shape]
+    if missing or unexpected or wrong:
+        parts = []
+        if missing:
+            parts.append(f"{len(missing)} missing (first: {missing[0]})")
+        if unexpected:
+            parts.append(f"{len(unexpected)} unexpected (first: {unexpected[0]})")
+        if wrong:
+            key = wrong[0]
+            got, want = tuple(state_dict[key].shape), tuple(expected[key].shape)
+            parts.append(f"{len(wrong)} of another shape (first: {key} is {got}, expected {want})")
+        raise CheckpointError(f"{what} does not fit the {type(model).__name__}: {'; '.join(parts)} weights")
+    model.load_state_dict(state_dict, strict=True)
+
+
+def save_checkpoint(path: Path, checkpoint: Checkpoint) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": FORMAT,
+        "version": VERSION,
+        "kind": checkpoint.kind,
+        "role": checkpoint.role,
+        "model_config": dict(checkpoint.model_config),
+        "dataset": checkpoint.dataset,
+        "teacher_steps": checkpoint.teacher_steps,
+        "state_dict": {key: value.detach().cpu() for key, value in checkpoint.state_dict.items()},
+        "meta": checkpoint.meta,
+    }
+    partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    torch.save(payload, partial)
+    partial.replace(path)
+    return path
+
+
+def read_torch_file(path: Path) -> object:
+    """`torch.load(weights_only=True)` with every failure a `CheckpointError` naming the file."""
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {path}")
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        reason = str(error).splitlines()[0]
+        raise CheckpointError(f"{path}: refused to load (it holds more than weights: {reason})") from None
+    except (RuntimeError, EOFError, zipfile.BadZipFile, ValueError, OSError) as error:
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise CheckpointError(f"{path}: not a readable checkpoint ({reason})") from None
+
+
+def load_checkpoint(path: Path) -> Checkpoint:
+    payload = read_torch_file(path)
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        if isinstance(payload, dict) and payload and all(isinstance(v, torch.Tensor) for v in payload.values()):
+            raise CheckpointError(
+                f"{path}: a plain state dict, not a swiftdiff checkpoint; "
+                "import a TransFusion file with `swiftdiff-study teacher import`"
+            )
+        raise CheckpointError(f"{path}: not a swiftdiff checkpoint")
+    if payload.get("version") != VERSION:
+        found = payload.get("version")
+        raise CheckpointError(f"{path}: checkpoint format version {found}; this swiftdiff reads version {VERSION}")
+    kind, role = payload.get("kind"), payload.get("role")
+    if kind not in DENOISERS or role not in ROLES:
+        raise CheckpointError(f"{path}: unknown model kind '{kind}' or role '{role}'")
+    state_dict = payload.get("state_dict")
+    if not isinstance(state_dict, dict) or not all(isinstance(v, torch.Tensor) for v in state_dict.values()):
+        raise CheckpointError(f"{path}: the checkpoint's weights are malformed")
+    checkpoint = Checkpoint(
+        kind=kind,
+        role=role,
+        model_config=dict(payload.get("model_config") or {}),
+        dataset=str(payload.get("dataset")),
+        teacher_steps=int(payload.get("teacher_steps") or 0),
+        state_dict=state_dict,
+        meta=dict(payload.get("meta") or {}),
+    )
+    try:
+        build_denoiser(kind, **checkpoint.model_config)
+    except (TypeError, ValueError) as error:
+        raise CheckpointError(f"{path}: the model configuration is invalid ({error})") from None
+    return checkpoint

@@ -1,0 +1,133 @@
+"""`swiftdiff-study teacher ...`: train, import, build (stages 0-1, cached) and show teachers."""
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+
+from swiftdiff.checkpoint import Checkpoint, CheckpointError, load_weights, read_torch_file, save_checkpoint
+from swiftdiff.cli.common import add_data, add_device, add_home, add_quiet, device_from, preset_data
+from swiftdiff.data import dataset_config
+from swiftdiff.models import TransFusionDenoiser
+from swiftdiff.presets import PRESETS, get_preset
+from swiftdiff.teacher_cache import build_teacher, list_teachers, open_teacher, teacher_folder
+from swiftdiff.training.stages import train_teacher
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("teacher", help="the TransFusion teacher and the cached one-step teacher")
+    commands = parser.add_subparsers(title="teacher commands", metavar="COMMAND", required=True)
+
+    build = commands.add_parser(
+        "build", help="stages 0-1 as needed, cached: a second call with the same inputs trains nothing"
+    )
+    build.add_argument("--preset", choices=sorted(PRESETS), default="tiny", help="sizes and schedules (default: tiny)")
+    build.add_argument("--teacher", type=Path, help="an S-step teacher checkpoint to start from (skips stage 0)")
+    build.add_argument("--teacher-epochs", type=int, help="override the preset's stage-0 epochs")
+    build.add_argument("--stage1-epochs", type=int, help="override the preset's stage-1 epochs")
+    build.add_argument("--seed", type=int, default=0)
+    for add in (add_data, add_home, add_device, add_quiet):
+        add(build)
+    build.set_defaults(action=run_build)
+
+    train = commands.add_parser("train", help="stage 0 only: train a TransFusion teacher from scratch")
+    train.add_argument("--preset", choices=sorted(PRESETS), default="tiny")
+    train.add_argument("--out", type=Path, required=True, help="checkpoint file to write")
+    train.add_argument("--epochs", type=int, help="override the preset's epochs")
+    train.add_argument("--seed", type=int, default=0)
+    for add in (add_data, add_device, add_quiet):
+        add(train)
+    train.set_defaults(action=run_train)
+
+    imp = commands.add_parser("import", help="wrap a released TransFusion state dict as a teacher checkpoint")
+    imp.add_argument("--checkpoint", type=Path, required=True, help="the plain state dict file")
+    imp.add_argument("--dataset", choices=("h36m", "amass"), required=True, help="which paper configuration it has")
+    imp.add_argument("--steps", type=int, help="DDIM steps the teacher samples with (default: 20 H36M, 50 AMASS)")
+    imp.add_argument("--out", type=Path, required=True, help="teacher checkpoint file to write")
+    imp.set_defaults(action=run_import)
+
+    show = commands.add_parser("show", help="list the cached one-step teachers, or show one")
+    show.add_argument("key", nargs="?", help="a cached teacher's key (or its first characters)")
+    show.add_argument("--json", action="store_true")
+    add_home(show)
+    show.set_defaults(action=run_show)
+
+
+def run_build(args: argparse.Namespace) -> int:
+    preset = get_preset(args.preset)
+    data = preset_data(preset, args.data)
+    teacher, hit = build_teacher(
+        preset, data, args.home, device=device_from(args), teacher_checkpoint=args.teacher, seed=args.seed,
+        teacher_settings=preset.teacher_training.with_overrides(epochs=args.teacher_epochs),
+        stage1_settings=preset.stage1.with_overrides(epochs=args.stage1_epochs), progress=not args.quiet,
+    )  # fmt: skip
+    print(f"{'cache hit' if hit else 'built'}: teacher {teacher.key} at {teacher.folder}")
+    validation = teacher.validation
+    print(f"Acc_t = {teacher.acc_teacher:.4f} m: best-of-{validation.acc_samples} ADE of the one-step teacher "
+          f"on {len(validation.windows)} validation windows")  # fmt: skip
+    return 0
+
+
+def run_train(args: argparse.Namespace) -> int:
+    preset = get_preset(args.preset)
+    data = preset_data(preset, args.data)
+    settings = preset.teacher_training.with_overrides(epochs=args.epochs)
+    checkpoint = train_teacher(
+        data, preset, device=device_from(args), seed=args.seed, settings=settings, progress=not args.quiet
+    )
+    save_checkpoint(args.out, checkpoint)
+    print(f"wrote {args.out} (final loss {checkpoint.meta['final_loss']:.4g} after {checkpoint.meta['epochs']} epochs)")
+    return 0
+
+
+def _state_dict_of(path: Path) -> dict[str, torch.Tensor]:
+    loaded = read_torch_file(path)
+    for candidate in (
+        loaded,
+        *(loaded.get(key) for key in ("state_dict", "model", "model_dict") if isinstance(loaded, dict)),
+    ):
+        if isinstance(candidate, dict) and candidate and all(isinstance(v, torch.Tensor) for v in candidate.values()):
+            return candidate
+    raise CheckpointError(f"{path}: no state dict of tensors found in the file")
+
+
+def run_import(args: argparse.Namespace) -> int:
+    preset = get_preset(args.dataset)
+    config = dataset_config(args.dataset)
+    model_config = {"input_feats": config.input_feats, "num_frames": 20, **preset.teacher}
+    state_dict = _state_dict_of(args.checkpoint)
+    load_weights(TransFusionDenoiser(**model_config), state_dict, f"{args.checkpoint}")
+    checkpoint = Checkpoint(
+        kind="transfusion", role="teacher", model_config=model_config, dataset=args.dataset,
+        teacher_steps=args.steps or preset.teacher_steps, state_dict=state_dict,
+        meta={"imported_from": str(args.checkpoint)},
+    )  # fmt: skip
+    save_checkpoint(args.out, checkpoint)
+    print(f"wrote {args.out}: TransFusion {args.dataset} teacher, {checkpoint.teacher_steps} DDIM steps")
+    return 0
+
+
+def run_show(args: argparse.Namespace) -> int:
+    if args.key:
+        teacher = open_teacher(args.home, args.key)
+        details = {**teacher.manifest, "timings": teacher.timings()}
+        if args.json:
+            print(json.dumps(details, indent=2))
+        else:
+            for name, value in details.items():
+                print(f"{name:<18} {json.dumps(value) if isinstance(value, dict | list) else value}")
+        return 0
+    teachers = list_teachers(args.home)
+    if args.json:
+        print(json.dumps([teacher.manifest for teacher in teachers], indent=2))
+        return 0
+    if not teachers:
+        print(f"no cached teachers in {teacher_folder(args.home)}; build one with `swiftdiff-study teacher build`")
+        return 0
+    print(f"{'key':<18} {'dataset':<8} {'preset':<8} {'Acc_t (m)':<10} created")
+    for teacher in teachers:
+        manifest = teacher.manifest
+        print(f"{teacher.key:<18} {teacher.dataset:<8} {manifest['preset']:<8} {teacher.acc_teacher:<10.4f} "
+              f"{manifest['created']}")  # fmt: skip
+    return 0

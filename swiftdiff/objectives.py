@@ -1,0 +1,32 @@
+"""The quantities the search scores a student by (paper eq. 10-14).
+
+Shapes: F_t, F_s are (M, L, D), the teacher's and the student's outputs on the M cached
+validation pairs (x^O_m, eps_m); a norm is over all L x D elements of one pair.
+"""
+
+import torch
+
+
+def distillation_mse(f_teacher: torch.Tensor, f_student: torch.Tensor) -> float:
+    """Eq. 10: (1/M) sum_m ||F_t - F_s||^2."""
+    return (f_teacher - f_student).double().pow(2).flatten(1).sum(dim=1).mean().item()
+
+
+def error_ratio(f_teacher: torch.Tensor, f_student: torch.Tensor) -> float:
+    """Eq. 11: (1/M) sum_m ||F_t - F_s|| / ||F_t||."""
+    difference = torch.linalg.vector_norm((f_teacher - f_student).double().flatten(1), dim=1)
+    return (difference / torch.linalg.vector_norm(f_teacher.double().flatten(1), dim=1)).mean().item()
+
+
+def relative_change(student: float, teacher: float) -> float:
+    """Eq. 12 and 13: (student - teacher) / teacher, for Acc (best-of-K ADE) and Time."""
+    if teacher <= 0:
+        raise ValueError(f"the teacher's value must be positive, got {teacher}")
+    return (student - teacher) / teacher
+
+
+def balance(
+    ratio_err: float, ratio_acc: float, ratio_inf: float, a: float = 15.0, b: float = 15.0, c: float = 1.0
+) -> float:
+    """Eq. 14: a Ratio_err + b Ratio_acc + c Ratio_inf, with the paper's a = b = 15, c = 1."""
+    return a * ratio_err + b * ratio_acc + c * ratio_inf

@@ -1,0 +1,142 @@
+"""Observations in, sampled futures out: the path `evaluate`, the teacher cache and the search all
+predict through, and its timing.
+
+Shapes:
+    x_obs     (V, t_his, D)        V observations
+    futures   (V, K, t_pred, D)    K sampled futures of each
+"""
+
+import statistics
+import time
+from contextlib import AbstractContextManager, nullcontext
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from swiftdiff.checkpoint import Checkpoint
+from swiftdiff.data import DatasetConfig, MotionData, dataset_config
+from swiftdiff.dct import DCTBasis
+from swiftdiff.diffusion import DiffusionSampler, MotionDiffusion
+from swiftdiff.metrics import MetricAverager
+
+
+class Predictor:
+    """A denoiser (in eval mode) with its sampler: S DDIM steps for a teacher, one step otherwise."""
+
+    def __init__(self, model: nn.Module, sampler: DiffusionSampler, config: DatasetConfig) -> None:
+        self.model, self.sampler, self.config = model, sampler, config
+        self.basis = sampler.diffusion.basis
+        self.device = self.basis.dct.device
+
+    @classmethod
+    def for_model(
+        cls, model: nn.Module, config: DatasetConfig, *, num_steps: int, teacher_steps: int, device: torch.device
+    ) -> "Predictor":
+        diffusion = MotionDiffusion(DCTBasis(config.t_his, config.t_pred, device=device))
+        if num_steps == 1:
+            sampler = DiffusionSampler.one_step(diffusion, teacher_steps)
+        else:
+            sampler = DiffusionSampler.ddim(diffusion, num_steps)
+        return cls(model.to(device).eval(), sampler, config)
+
+    @classmethod
+    def from_checkpoint(cls, checkpoint: Checkpoint, device: torch.device) -> "Predictor":
+        return cls.for_model(
+            checkpoint.build(device), dataset_config(checkpoint.dataset),
+            num_steps=checkpoint.num_sampling_steps, teacher_steps=checkpoint.teacher_steps, device=device,
+        )  # fmt: skip
+
+    def coefficient_shape(self, batch: int) -> tuple[int, int, int]:
+        return (batch, self.basis.n_pre, self.config.input_feats)
+
+    @torch.inference_mode()
+    def predict(self, x_obs: torch.Tensor, samples: int, generator: torch.Generator) -> torch.Tensor:
+        """(V, t_his, D) -> (V, K, t_pred, D); the noise comes from `generator`, drawn on the CPU."""
+        views = x_obs.shape[0]
+        cond = self.basis.condition(x_obs.to(self.device)).repeat_interleave(samples, dim=0)  # (V*K, L, D)
+        eps = torch.randn(self.coefficient_shape(views * samples), generator=generator).to(self.device)
+        noise = self.sampler.draw_inpaint_noise(eps.shape, generator, self.device)
+        y = self.sampler.sample(self.model, cond, eps, noise)
+        motion = self.basis.inverse(y)  # (V*K, N, D)
+        return motion[:, self.config.t_his :].reshape(views, samples, self.config.t_pred, -1)
+
+
+def inference_time(
+    predictor: Predictor,
+    *,
+    samples: int,
+    runs: int = 10,
+    warmup: int = 3,
+    lock: AbstractContextManager | None = None,
+) -> float:
+    """Median seconds to predict `samples` futures of one observation, after warm-up. `lock`
+    serialises timing between the workers of one host so they do not slow each other's clock."""
+    x_obs = torch.zeros(1, predictor.config.t_his, predictor.config.input_feats)
+    generator = torch.Generator().manual_seed(0)
+    synchronize = torch.cuda.synchronize if predictor.device.type == "cuda" else (lambda: None)
+    timings = []
+    with lock or nullcontext():
+        for _ in range(warmup):
+            predictor.predict(x_obs, samples, generator)
+        synchronize()
+        for _ in range(runs):
+            start = time.perf_counter()
+            predictor.predict(x_obs, samples, generator)
+            synchronize()
+            timings.append(time.perf_counter() - start)
+    return statistics.median(timings)
+
+
+def best_of_k_ade(predictor: Predictor, windows: np.ndarray, *, samples: int, seed: int, chunk: int = 64) -> float:
+    """Acc of eq. 12: the mean over windows of the best-of-K ADE. Noise is drawn window by window
+    from one seeded generator, so teacher and student see the same noise."""
+    t_his = predictor.config.t_his
+    generator = torch.Generator().manual_seed(seed)
+    errors = []
+    for begin in range(0, len(windows), chunk):
+        part = torch.from_numpy(windows[begin : begin + chunk])
+        futures = predictor.predict(part[:, :t_his], samples, generator).cpu()  # (W, K, T, D)
+        distance = torch.linalg.vector_norm(futures - part[:, None, t_his:], dim=-1)  # (W, K, T)
+        errors.append(distance.mean(dim=-1).min(dim=1).values.double())
+    return torch.cat(errors).mean().item()
+
+
+def evaluate(
+    predictor: Predictor,
+    data: MotionData,
+    *,
+    samples: int = 50,
+    seed: int = 0,
+    split: str = "test",
+    progress: bool = True,
+) -> dict[str, float]:
+    """The paper's metrics averaged over every window of a split, K = `samples`."""
+    windows = data.windows(split)
+    gt_multi = data.multimodal_gt(split)
+    t_his = data.config.t_his
+    generator = torch.Generator().manual_seed(seed)
+    averager = MetricAverager()
+    chunk = max(1, 2048 // samples)
+    with tqdm(total=len(windows), desc="evaluate", unit="window", disable=not progress, leave=False) as bar:
+        for begin in range(0, len(windows), chunk):
+            part = torch.from_numpy(windows[begin : begin + chunk])
+            futures = predictor.predict(part[:, :t_his], samples, generator).cpu()
+            for offset, prediction in enumerate(futures):
+                index = begin + offset
+                averager.update(prediction, part[offset, t_his:], gt_multi[index])
+            bar.update(len(part))
+    return averager.mean()
+
+
+def last_pose_metrics(data: MotionData, split: str = "test") -> dict[str, float]:
+    """The trivial predictor: the last observed pose held over the whole future (K = 1)."""
+    windows = data.windows(split)
+    gt_multi = data.multimodal_gt(split)
+    t_his = data.config.t_his
+    averager = MetricAverager()
+    for index, window in enumerate(windows):
+        still = np.repeat(window[None, t_his - 1 : t_his], data.config.t_pred, axis=1)  # (1, T, D)
+        averager.update(still, window[t_his:], gt_multi[index])
+    return averager.mean()

@@ -1,0 +1,98 @@
+"""Model sizes and training settings: the paper's (METHOD.md) for H36M and AMASS, and a tiny one
+that runs the whole pipeline on a 2-core CPU in minutes on the synthetic dataset."""
+
+import math
+from dataclasses import dataclass, field, replace
+
+from swiftdiff.errors import SwiftDiffError
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    epochs: int
+    lr: float
+    batch_size: int = 256
+    windows_per_epoch: int = 50_000
+    weight_decay: float = 0.01  # AdamW's default
+    warmup_fraction: float = 0.1  # linear warm-up over the first 10 % of epochs, then cosine annealing
+    augment: bool = False
+
+    @property
+    def steps_per_epoch(self) -> int:
+        return math.ceil(self.windows_per_epoch / self.batch_size)
+
+    def with_overrides(self, **changes: object) -> "TrainSettings":
+        return replace(self, **{key: value for key, value in changes.items() if value is not None})
+
+
+@dataclass(frozen=True)
+class Preset:
+    name: str
+    dataset: str  # 'h36m' or 'amass'
+    teacher: dict  # TransFusionDenoiser arguments, input_feats aside
+    teacher_steps: int  # S of the DDIM teacher
+    teacher_training: TrainSettings
+    stage1: TrainSettings
+    student: dict  # SwiftDiffDenoiser arguments of a default student, input_feats aside
+    stage2: TrainSettings
+    validation_pairs: int  # M of eq. 10-11
+    acc_samples: int  # K of the best-of-K ADE in eq. 12
+    cond_drop: float = 0.2  # reference mod_train = 0.8
+    ema_decay: float = 0.995
+    eval_samples: int = 50  # K of the test tables
+    timing_runs: int = 10  # runs averaged into Time of eq. 13 (after warm-up; the median is taken)
+    synthetic_data: str | None = None  # folder of the synthetic dataset this preset generates if absent
+    notes: tuple[str, ...] = field(default=())
+
+
+# The paper does not give the teacher's own training schedule; these follow the TransFusion
+# reference's scale. The usual route to a paper-size teacher is `teacher import` of the authors' file.
+H36M = Preset(
+    name="h36m",
+    dataset="h36m",
+    teacher=dict(latent_dim=512, num_layers=9, num_heads=8, ff_size=1024, dropout=0.2),
+    teacher_steps=20,
+    teacher_training=TrainSettings(epochs=1000, lr=3e-4, augment=True),
+    stage1=TrainSettings(epochs=2000, lr=3e-4),
+    student=dict(num_layers=10, latent_dim=768, dropout=0.0),
+    stage2=TrainSettings(epochs=4000, lr=6.65e-4),
+    validation_pairs=1024,
+    acc_samples=50,
+    notes=("teacher training schedule: not in the paper",),
+)
+AMASS = Preset(
+    name="amass",
+    dataset="amass",
+    teacher=dict(latent_dim=512, num_layers=13, num_heads=8, ff_size=1024, dropout=0.2),
+    teacher_steps=50,
+    teacher_training=TrainSettings(epochs=1000, lr=3e-4, augment=True),
+    stage1=TrainSettings(epochs=4000, lr=1.5e-4),
+    student=dict(num_layers=10, latent_dim=896, dropout=0.0),
+    stage2=TrainSettings(epochs=4000, lr=8.34e-4),
+    validation_pairs=1024,
+    acc_samples=50,
+    notes=("teacher training schedule: not in the paper",),
+)
+TINY = Preset(
+    name="tiny",
+    dataset="h36m",
+    teacher=dict(latent_dim=64, num_layers=3, num_heads=4, ff_size=256, dropout=0.1),
+    teacher_steps=20,
+    teacher_training=TrainSettings(epochs=60, lr=1e-3, batch_size=64, windows_per_epoch=2048, augment=True),
+    stage1=TrainSettings(epochs=15, lr=3e-4, batch_size=64, windows_per_epoch=1024),
+    student=dict(num_layers=4, latent_dim=96, dropout=0.0),
+    stage2=TrainSettings(epochs=40, lr=1e-3, batch_size=64, windows_per_epoch=2048),
+    validation_pairs=128,
+    acc_samples=10,
+    eval_samples=50,
+    synthetic_data="storage/data/synthetic",
+)
+
+PRESETS = {preset.name: preset for preset in (TINY, H36M, AMASS)}
+
+
+def get_preset(name: str) -> Preset:
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise SwiftDiffError(f"unknown preset '{name}' (choose from: {', '.join(PRESETS)})") from None

@@ -1,0 +1,54 @@
+"""The paper's results table, printed and written as CSV and Markdown."""
+
+import csv
+from pathlib import Path
+
+from swiftdiff.metrics import METRIC_NAMES
+
+GROUPS = ("ADE", "FDE", "MMADE", "MMFDE")
+
+
+def table_rows(results: list[dict]) -> tuple[list[str], list[list[str]]]:
+    """One row a model: name, steps, parameters, inference time, APD, then each metric's B / M / W."""
+    header = ["Model", "Steps", "Parameters", "Inference time (s)", "APD (m)", *(f"{g}-B/M/W (m)" for g in GROUPS)]
+    rows = []
+    for result in results:
+        metrics = result["metrics"]
+        triples = [" / ".join(f"{metrics[f'{g}-{s}']:.3f}" for s in "BMW") for g in GROUPS]
+        time = result.get("inference_time")
+        rows.append([
+            result["name"], str(result["steps"]), f"{result['params'] / 1e6:.2f}M",
+            f"{time:.4g}" if time is not None else "-", f"{metrics['APD']:.3f}", *triples,
+        ])  # fmt: skip
+    return header, rows
+
+
+def format_text(results: list[dict]) -> str:
+    header, rows = table_rows(results)
+    widths = [max(len(cell) for cell in column) for column in zip(header, *rows, strict=True)]
+    lines = ["  ".join(cell.ljust(width) for cell, width in zip(row, widths, strict=True)) for row in [header, *rows]]
+    lines.insert(1, "  ".join("-" * width for width in widths))
+    return "\n".join(lines)
+
+
+def format_markdown(results: list[dict]) -> str:
+    header, rows = table_rows(results)
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def write_tables(results: list[dict], out_dir: Path, stem: str = "evaluation") -> tuple[Path, Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    csv_path, md_path = out_dir / f"{stem}.csv", out_dir / f"{stem}.md"
+    with csv_path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["model", "steps", "params", "inference_time_s", *METRIC_NAMES])
+        for result in results:
+            time = result.get("inference_time")
+            writer.writerow([
+                result["name"], result["steps"], result["params"], "" if time is None else f"{time:.6g}",
+                *(f"{result['metrics'][name]:.6f}" for name in METRIC_NAMES),
+            ])  # fmt: skip
+    md_path.write_text(format_markdown(results))
+    return csv_path, md_path

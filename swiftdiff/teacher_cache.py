@@ -1,0 +1,285 @@
+"""The cached one-step teacher: stage 1's result, built once and shared by every study worker.
+
+    storage/teachers/<key>/
+        manifest.json     what went in (data fingerprint, teacher weights digest, stage-1 settings)
+                          and Acc_t, the teacher's best-of-K ADE on the validation windows (eq. 12)
+        one_step.pt       the one-step TransFusion checkpoint
+        validation.pt     M fixed pairs (x^O_m, eps_m) with their inpainting noise and the
+                          teacher's outputs F_t on them (eq. 10-11), and the validation windows
+        timing.json       Time_t (eq. 13) per device kind, measured on first use there
+
+The key is a content hash of (data fingerprint, teacher weights, stage-1 and validation settings):
+the same inputs give the same folder, so a second build is a cache hit that trains nothing, and a
+change of any input builds anew. A folder appears only when complete (it is built under a
+temporary name and renamed). Loading it needs neither the S-step teacher nor stage 0.
+"""
+
+import hashlib
+import json
+import os
+import shutil
+import time
+from contextlib import AbstractContextManager
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+
+from swiftdiff import __version__
+from swiftdiff.checkpoint import Checkpoint, CheckpointError, load_checkpoint, read_torch_file, save_checkpoint
+from swiftdiff.data import MotionData
+from swiftdiff.device import device_kind
+from swiftdiff.errors import SwiftDiffError
+from swiftdiff.prediction import Predictor, best_of_k_ade, inference_time
+from swiftdiff.presets import Preset, TrainSettings
+from swiftdiff.training.stages import distill_one_step, train_teacher
+
+MANIFEST = "manifest.json"
+ONE_STEP = "one_step.pt"
+VALIDATION = "validation.pt"
+TIMING = "timing.json"
+
+
+class TeacherCacheError(SwiftDiffError):
+    """A cached teacher that is missing, incomplete, or does not match the data in hand."""
+
+
+def weights_digest(state_dict: dict[str, torch.Tensor]) -> str:
+    digest = hashlib.sha256()
+    for key in sorted(state_dict):
+        tensor = state_dict[key].detach().cpu().contiguous()
+        digest.update(f"{key}:{tuple(tensor.shape)}:{tensor.dtype}".encode())
+        digest.update(tensor.numpy().tobytes())
+    return digest.hexdigest()
+
+
+def content_key(*parts: object) -> str:
+    return hashlib.sha256(json.dumps(parts, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class ValidationSet:
+    x_obs: torch.Tensor  # (M, t_his, D)
+    eps: torch.Tensor  # (M, L, D)
+    inpaint_noise: torch.Tensor  # (1, M, L, D), the one-step models' single inpainting
+    teacher_outputs: torch.Tensor  # (M, L, D), F_t
+    windows: torch.Tensor  # (V, N, D), the validation windows Acc is measured on
+    acc_samples: int  # K of the best-of-K ADE
+    acc_seed: int
+
+
+class CachedTeacher:
+    """A complete teacher folder, read lazily."""
+
+    def __init__(self, folder: Path) -> None:
+        manifest_path = folder / MANIFEST
+        if not manifest_path.is_file():
+            raise TeacherCacheError(f"no cached teacher at {folder} (build one with `swiftdiff-study teacher build`)")
+        try:
+            self.manifest = json.loads(manifest_path.read_text())
+        except (OSError, json.JSONDecodeError) as error:
+            raise TeacherCacheError(f"{manifest_path}: unreadable manifest ({error})") from None
+        self.folder = folder
+        self.key = self.manifest["key"]
+        self._checkpoint: Checkpoint | None = None
+        self._validation: ValidationSet | None = None
+
+    @property
+    def dataset(self) -> str:
+        return self.manifest["dataset"]
+
+    @property
+    def acc_teacher(self) -> float:
+        """Acc_t of eq. 12."""
+        return float(self.manifest["acc_teacher"])
+
+    @property
+    def checkpoint(self) -> Checkpoint:
+        if self._checkpoint is None:
+            self._checkpoint = load_checkpoint(self.folder / ONE_STEP)
+        return self._checkpoint
+
+    @property
+    def validation(self) -> ValidationSet:
+        if self._validation is None:
+            saved = read_torch_file(self.folder / VALIDATION)
+            try:
+                self._validation = ValidationSet(**saved)
+            except TypeError as error:
+                raise TeacherCacheError(f"{self.folder / VALIDATION}: malformed validation set ({error})") from None
+        return self._validation
+
+    def predictor(self, device: torch.device) -> Predictor:
+        return Predictor.from_checkpoint(self.checkpoint, device)
+
+    def check_data(self, data: MotionData) -> None:
+        if data.fingerprint != self.manifest["data_fingerprint"]:
+            raise TeacherCacheError(
+                f"cached teacher {self.key} was built on other data (fingerprint "
+                f"{self.manifest['data_fingerprint'][:16]}, the data given has {data.fingerprint[:16]}); "
+                "rebuild it with `swiftdiff-study teacher build`"
+            )
+
+    def timings(self) -> dict[str, float]:
+        path = self.folder / TIMING
+        return json.loads(path.read_text()) if path.is_file() else {}
+
+    def teacher_time(
+        self, device: torch.device, *, samples: int, runs: int = 10, lock: AbstractContextManager | None = None
+    ) -> float:
+        """Time_t of eq. 13 on this kind of device, measured once and cached."""
+        kind = f"{device_kind(device)}|K={samples}"
+        cached = self.timings()
+        if kind not in cached:
+            cached[kind] = inference_time(self.predictor(device), samples=samples, runs=runs, lock=lock)
+            partial = self.folder / f".{TIMING}.{os.getpid()}.partial"
+            partial.write_text(json.dumps({**self.timings(), kind: cached[kind]}, indent=2))
+            partial.replace(self.folder / TIMING)
+        return cached[kind]
+
+
+def teacher_folder(storage: Path) -> Path:
+    return storage / "teachers"
+
+
+def list_teachers(storage: Path) -> list[CachedTeacher]:
+    root = teacher_folder(storage)
+    if not root.is_dir():
+        return []
+    return [CachedTeacher(folder) for folder in sorted(root.iterdir()) if (folder / MANIFEST).is_file()]
+
+
+def open_teacher(storage: Path, key: str) -> CachedTeacher:
+    matches = [teacher for teacher in list_teachers(storage) if teacher.key.startswith(key)]
+    if len(matches) != 1:
+        known = ", ".join(t.key for t in list_teachers(storage)) or "none"
+        what = "no" if not matches else "more than one"
+        raise TeacherCacheError(f"{what} cached teacher matches '{key}' in {teacher_folder(storage)} (cached: {known})")
+    return matches[0]
+
+
+def check_teacher_checkpoint(teacher: Checkpoint, data: MotionData, source: str) -> None:
+    if teacher.role != "teacher" or teacher.kind != "transfusion":
+        what = f"a {teacher.role} {teacher.kind} checkpoint"
+        raise CheckpointError(f"{source}: {what}, not an S-step TransFusion teacher")
+    if teacher.dataset != data.config.name or teacher.model_config.get("input_feats") != data.config.input_feats:
+        raise CheckpointError(f"{source}: a teacher for {teacher.dataset}, but the data is {data.config.name}")
+
+
+def stage0_teacher(
+    preset: Preset, data: MotionData, storage: Path, *, device: torch.device, seed: int,
+    settings: TrainSettings, progress: bool,
+) -> tuple[Checkpoint, str]:  # fmt: skip
+    """The S-step teacher trained from scratch, cached like the one-step one (and resumable)."""
+    key = content_key("stage0", data.fingerprint, preset.teacher, preset.teacher_steps, asdict(settings),
+                      preset.cond_drop, preset.ema_decay, seed)  # fmt: skip
+    folder = teacher_folder(storage) / "trained" / key
+    path = folder / "teacher.pt"
+    if not path.is_file():
+        teacher = train_teacher(
+            data, preset, device=device, seed=seed, settings=settings,
+            resume_path=folder / "teacher.resume.pt", signature=key, progress=progress,
+        )  # fmt: skip
+        save_checkpoint(path, teacher)
+        (folder / "teacher.resume.pt").unlink(missing_ok=True)
+    return load_checkpoint(path), f"trained:{key}"
+
+
+def _validation_set(
+    one_step: Predictor, data: MotionData, *, pairs: int, acc_samples: int, seed: int
+) -> tuple[ValidationSet, float]:
+    windows = torch.from_numpy(data.windows("val"))
+    if len(windows) == 0:
+        raise TeacherCacheError(
+            f"the data has no validation windows ({data.sources[0]}): its training sequences are too short "
+            "to hold out a window; use longer sequences or a larger validation fraction"
+        )
+    generator = torch.Generator().manual_seed(seed)
+    x_obs = windows[torch.arange(pairs) % len(windows), : data.config.t_his]
+    eps = torch.randn(one_step.coefficient_shape(pairs), generator=generator)
+    noise = one_step.sampler.draw_inpaint_noise(eps.shape, generator, torch.device("cpu"))
+    outputs = []
+    with torch.inference_mode():
+        for begin in range(0, pairs, 256):
+            part = slice(begin, begin + 256)
+            cond = one_step.basis.condition(x_obs[part].to(one_step.device))
+            outputs.append(
+                one_step.sampler.sample(
+                    one_step.model, cond, eps[part].to(one_step.device), noise[:, part].to(one_step.device)
+                ).cpu()
+            )
+    acc = best_of_k_ade(one_step, windows.numpy(), samples=acc_samples, seed=seed + 1)
+    validation = ValidationSet(
+        x_obs=x_obs, eps=eps, inpaint_noise=noise, teacher_outputs=torch.cat(outputs),
+        windows=windows, acc_samples=acc_samples, acc_seed=seed + 1,
+    )  # fmt: skip
+    return validation, acc
+
+
+def build_teacher(
+    preset: Preset,
+    data: MotionData,
+    storage: Path,
+    *,
+    device: torch.device,
+    teacher_checkpoint: Path | None = None,
+    seed: int = 0,
+    teacher_settings: TrainSettings | None = None,
+    stage1_settings: TrainSettings | None = None,
+    progress: bool = True,
+) -> tuple[CachedTeacher, bool]:
+    """Stages 0 (unless a teacher checkpoint is given) and 1, the validation set and Acc_t.
+    Returns the cached teacher and whether it was already there."""
+    if preset.dataset != data.config.name:
+        raise SwiftDiffError(f"preset '{preset.name}' is for {preset.dataset}, but the data is {data.config.name}")
+    stage1 = stage1_settings or preset.stage1
+    if teacher_checkpoint is not None:
+        teacher = load_checkpoint(teacher_checkpoint)
+        check_teacher_checkpoint(teacher, data, str(teacher_checkpoint))
+        source = f"checkpoint:{teacher_checkpoint}"
+    else:
+        teacher, source = stage0_teacher(
+            preset, data, storage, device=device, seed=seed,
+            settings=teacher_settings or preset.teacher_training, progress=progress,
+        )  # fmt: skip
+    digest = weights_digest(teacher.state_dict)
+    validation_config = {"pairs": preset.validation_pairs, "acc_samples": preset.acc_samples, "seed": seed}
+    key = content_key(data.fingerprint, digest, teacher.teacher_steps, asdict(stage1), validation_config)
+    folder = teacher_folder(storage) / key
+    if (folder / MANIFEST).is_file():
+        return CachedTeacher(folder), True
+
+    work = teacher_folder(storage) / f".building-{key}"
+    work.mkdir(parents=True, exist_ok=True)
+    started = time.time()
+    one_step = distill_one_step(
+        teacher, data, stage1, device=device, seed=seed,
+        resume_path=work / "stage1.resume.pt", signature=key, progress=progress,
+    )  # fmt: skip
+    save_checkpoint(work / ONE_STEP, one_step)
+    validation, acc = _validation_set(
+        Predictor.from_checkpoint(one_step, device), data,
+        pairs=preset.validation_pairs, acc_samples=preset.acc_samples, seed=seed,
+    )  # fmt: skip
+    torch.save(asdict(validation), work / VALIDATION)
+    (work / "stage1.resume.pt").unlink(missing_ok=True)
+    manifest = {
+        "key": key,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "swiftdiff": __version__,
+        "preset": preset.name,
+        "dataset": data.config.name,
+        "data_fingerprint": data.fingerprint,
+        "data_sources": [str(path) for path in data.sources],
+        "teacher": {"source": source, "digest": digest, "steps": teacher.teacher_steps, **teacher.model_config},
+        "stage1": {**asdict(stage1), "seed": seed, "final_loss": one_step.meta.get("final_loss")},
+        "validation": {**validation_config, "windows": len(validation.windows)},
+        "acc_teacher": acc,
+        "build_seconds": round(time.time() - started, 1),
+    }
+    (work / MANIFEST).write_text(json.dumps(manifest, indent=2))
+    try:
+        work.rename(folder)
+    except OSError:  # another build finished first: same key, same content
+        shutil.rmtree(work, ignore_errors=True)
+    return CachedTeacher(folder), False

@@ -1,0 +1,170 @@
+"""Stage 0 (train the TransFusion teacher) and stage 1 (distil it into a one-step TransFusion), and
+the distillation loss stage 2 shares.
+
+Shapes: B batch, N = t_his + t_pred frames, L = 20 coefficients, D = 3J features.
+"""
+
+import copy
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import torch
+from torch import nn
+from torch.nn import functional
+
+from swiftdiff.checkpoint import Checkpoint, load_weights, read_torch_file
+from swiftdiff.data import MotionData
+from swiftdiff.dct import DCTBasis
+from swiftdiff.diffusion import DiffusionSampler, MotionDiffusion
+from swiftdiff.models import TransFusionDenoiser
+from swiftdiff.presets import Preset, TrainSettings
+from swiftdiff.training.loop import Callback, ProgressBar, ResumeCheckpoint, TrainingRun
+
+LossFn = Callable[[TrainingRun], torch.Tensor]
+
+
+def _observations(data: MotionData, run: TrainingRun, settings: TrainSettings, device: torch.device) -> torch.Tensor:
+    windows = data.sample_train_windows(settings.batch_size, run.rng, augment_data=settings.augment)
+    return torch.from_numpy(windows).to(device)  # (B, N, D)
+
+
+def teacher_loss(
+    model: nn.Module, diffusion: MotionDiffusion, data: MotionData, settings: TrainSettings, cond_drop: float
+) -> LossFn:
+    """Epsilon-prediction MSE at t ~ U{1..T-1}; the condition is dropped for a whole batch with
+    probability `cond_drop`, as the reference does."""
+    basis, device = diffusion.basis, diffusion.basis.dct.device
+
+    def compute(run: TrainingRun) -> torch.Tensor:
+        x = _observations(data, run, settings, device)
+        y0 = basis.forward(x)  # (B, L, D)
+        cond = basis.condition(x[:, : basis.t_his]) if run.rng.random() >= cond_drop else None
+        t = torch.randint(1, diffusion.num_train_steps, (x.shape[0],), generator=run.torch_rng)
+        noise = torch.randn(y0.shape, generator=run.torch_rng).to(device)
+        eps_hat = model(diffusion.add_noise(y0, t.to(device), noise), t.to(device), cond)
+        return functional.mse_loss(eps_hat, noise)
+
+    return compute
+
+
+def distillation_loss(
+    teacher: nn.Module,
+    teacher_sampler: DiffusionSampler,
+    student: nn.Module,
+    student_sampler: DiffusionSampler,
+    data: MotionData,
+    settings: TrainSettings,
+) -> LossFn:
+    """Eq. 3: MSE between F_teacher(x^O, eps) and F_student(x^O, eps), fresh eps every batch. The
+    student's single inpainting uses the noise of the teacher's last step, so both outputs carry
+    the same observed frames."""
+    basis = teacher_sampler.diffusion.basis
+    device = basis.dct.device
+    teacher.eval().requires_grad_(False)
+
+    def compute(run: TrainingRun) -> torch.Tensor:
+        x_obs = _observations(data, run, settings, device)[:, : basis.t_his]
+        cond = basis.condition(x_obs)
+        eps = torch.randn(cond.shape, generator=run.torch_rng).to(device)
+        noise = teacher_sampler.draw_inpaint_noise(cond.shape, run.torch_rng, device)  # (S, B, L, D)
+        with torch.no_grad():
+            target = teacher_sampler.sample(teacher, cond, eps, noise)
+        prediction = student_sampler.sample(student, cond, eps, noise[-1:])
+        return functional.mse_loss(prediction, target)
+
+    return compute
+
+
+def run_training(
+    model: nn.Module,
+    settings: TrainSettings,
+    loss: LossFn,
+    *,
+    seed: int,
+    description: str,
+    ema_decay: float | None = None,
+    resume_path: Path | None = None,
+    signature: str = "",
+    callbacks: Sequence[Callback] = (),
+    progress: bool = True,
+) -> TrainingRun:
+    """Fit with a progress bar; with `resume_path`, continue from the run saved there when it was
+    started with the same `signature`, and keep saving to it every epoch."""
+    hooks = [ProgressBar(description, disable=not progress), *callbacks]
+    if resume_path is not None:
+        hooks.append(ResumeCheckpoint(resume_path, signature=signature))
+    run = TrainingRun(model, settings, loss, seed=seed, ema_decay=ema_decay, callbacks=hooks)
+    if resume_path is not None and resume_path.is_file():
+        saved = read_torch_file(resume_path)
+        if isinstance(saved, dict) and saved.get("signature") == signature:
+            run.load_state_dict(saved)
+    run.fit()
+    return run
+
+
+def _provenance(data: MotionData, run: TrainingRun) -> dict:
+    return {
+        "data_fingerprint": data.fingerprint, "data_sources": [str(path) for path in data.sources],
+        "epochs": run.state.epoch, "final_loss": run.state.epoch_loss,
+    }  # fmt: skip
+
+
+def train_teacher(
+    data: MotionData,
+    preset: Preset,
+    *,
+    device: torch.device,
+    seed: int = 0,
+    settings: TrainSettings | None = None,
+    resume_path: Path | None = None,
+    signature: str = "",
+    progress: bool = True,
+) -> Checkpoint:
+    """Stage 0: TransFusion from scratch with eps-MSE, condition dropout, EMA and augmentation."""
+    settings = settings or preset.teacher_training
+    config = data.config
+    model_config = {"input_feats": config.input_feats, "num_frames": 20, **preset.teacher}
+    torch.manual_seed(seed)
+    model = TransFusionDenoiser(**model_config).to(device)
+    diffusion = MotionDiffusion(DCTBasis(config.t_his, config.t_pred, device=device))
+    run = run_training(
+        model, settings, teacher_loss(model, diffusion, data, settings, preset.cond_drop),
+        seed=seed, description="stage 0: teacher", ema_decay=preset.ema_decay,
+        resume_path=resume_path, signature=signature, progress=progress,
+    )  # fmt: skip
+    return Checkpoint(
+        kind="transfusion", role="teacher", model_config=model_config, dataset=config.name,
+        teacher_steps=preset.teacher_steps, state_dict=run.final_model.state_dict(),
+        meta=_provenance(data, run),
+    )  # fmt: skip
+
+
+def distill_one_step(
+    teacher: Checkpoint,
+    data: MotionData,
+    settings: TrainSettings,
+    *,
+    device: torch.device,
+    seed: int = 0,
+    resume_path: Path | None = None,
+    signature: str = "",
+    progress: bool = True,
+) -> Checkpoint:
+    """Stage 1: a one-step TransFusion, initialised from the teacher's weights, trained on eq. 3
+    against the S-step teacher."""
+    teacher_model = teacher.build(device)
+    student = copy.deepcopy(teacher_model).requires_grad_(True)
+    load_weights(student, teacher.state_dict, "teacher checkpoint")
+    diffusion = MotionDiffusion(DCTBasis(data.config.t_his, data.config.t_pred, device=device))
+    teacher_sampler = DiffusionSampler.ddim(diffusion, teacher.teacher_steps)
+    student_sampler = DiffusionSampler.one_step(diffusion, teacher.teacher_steps)
+    loss = distillation_loss(teacher_model, teacher_sampler, student, student_sampler, data, settings)
+    run = run_training(
+        student, settings, loss, seed=seed, description="stage 1: one-step TransFusion",
+        resume_path=resume_path, signature=signature, progress=progress,
+    )  # fmt: skip
+    return Checkpoint(
+        kind="transfusion", role="one-step", model_config=dict(teacher.model_config), dataset=teacher.dataset,
+        teacher_steps=teacher.teacher_steps, state_dict=run.final_model.state_dict(),
+        meta=_provenance(data, run),
+    )  # fmt: skip

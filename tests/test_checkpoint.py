@@ -1,0 +1,70 @@
+import os
+import pickle
+
+import pytest
+import torch
+
+from swiftdiff.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
+from swiftdiff.models import SwiftDiffDenoiser
+
+CONFIG = {"input_feats": 48, "num_frames": 20, "num_layers": 2, "latent_dim": 32, "dropout": 0.0}
+
+
+def student() -> Checkpoint:
+    model = SwiftDiffDenoiser(**CONFIG)
+    return Checkpoint("swiftdiff", "student", CONFIG, "h36m", 20, model.state_dict(), {"note": "test"})
+
+
+def test_round_trip(tmp_path):
+    path = save_checkpoint(tmp_path / "a.pt", student())
+    loaded = load_checkpoint(path)
+    assert loaded.model_config == CONFIG and loaded.meta == {"note": "test"} and loaded.num_sampling_steps == 1
+    original = student().state_dict
+    rebuilt = loaded.build().state_dict()
+    assert rebuilt.keys() == original.keys()
+    assert [p.name for p in tmp_path.iterdir()] == ["a.pt"]  # no partial file left behind
+
+
+def error_of(path) -> str:
+    with pytest.raises(CheckpointError) as caught:
+        load_checkpoint(path)
+    assert "\n" not in str(caught.value)
+    return str(caught.value)
+
+
+def test_missing_and_corrupted(tmp_path):
+    assert "not found" in error_of(tmp_path / "none.pt")
+    path = save_checkpoint(tmp_path / "a.pt", student())
+    path.write_bytes(path.read_bytes()[:200])
+    assert "not a readable checkpoint" in error_of(path)
+
+
+def test_code_in_a_file_is_refused(tmp_path):
+    class Payload:
+        def __reduce__(self):
+            return (os.system, ("echo unsafe",))
+
+    path = tmp_path / "evil.pt"
+    with path.open("wb") as handle:
+        pickle.dump({"format": "swiftdiff-checkpoint", "payload": Payload()}, handle)
+    assert "refused to load" in error_of(path) or "not a readable" in error_of(path)
+
+
+def test_foreign_files(tmp_path):
+    plain = tmp_path / "plain.pt"
+    torch.save(SwiftDiffDenoiser(**CONFIG).state_dict(), plain)
+    assert "plain state dict" in error_of(plain) and "teacher import" in error_of(plain)
+    other = tmp_path / "other.pt"
+    torch.save({"epoch": 3}, other)
+    assert "not a swiftdiff checkpoint" in error_of(other)
+    newer = tmp_path / "newer.pt"
+    torch.save({"format": "swiftdiff-checkpoint", "version": 99}, newer)
+    assert "version 99" in error_of(newer)
+
+
+def test_weights_that_do_not_fit(tmp_path):
+    checkpoint = student()
+    checkpoint.model_config = {**CONFIG, "latent_dim": 64}
+    path = save_checkpoint(tmp_path / "a.pt", checkpoint)
+    with pytest.raises(CheckpointError, match="of another shape"):
+        load_checkpoint(path).build()

@@ -1,0 +1,30 @@
+import math
+
+import pytest
+import torch
+
+from swiftdiff.objectives import balance, distillation_mse, error_ratio, relative_change
+
+# M = 2 pairs of 1 x 2 outputs.
+TEACHER = torch.tensor([[[3.0, 4.0]], [[0.0, 2.0]]])
+STUDENT = torch.tensor([[[3.0, 1.0]], [[1.0, 2.0]]])
+
+
+def test_eq10_mean_of_squared_norms():
+    assert distillation_mse(TEACHER, STUDENT) == pytest.approx((9 + 1) / 2)
+
+
+def test_eq11_mean_of_relative_norms():
+    assert error_ratio(TEACHER, STUDENT) == pytest.approx((3 / 5 + 1 / 2) / 2)
+
+
+def test_eq12_13_relative_change():
+    assert relative_change(0.36, 0.355) == pytest.approx(0.005 / 0.355)
+    assert relative_change(0.00937, 0.0113) == pytest.approx((0.00937 - 0.0113) / 0.0113)
+    with pytest.raises(ValueError):
+        relative_change(1.0, 0.0)
+
+
+def test_eq14_weighted_sum_with_the_paper_weights():
+    assert balance(0.1, 0.02, -0.5) == pytest.approx(15 * 0.1 + 15 * 0.02 - 0.5)
+    assert math.isclose(balance(1.0, 1.0, 1.0, a=2, b=3, c=4), 9.0)

@@ -1,0 +1,79 @@
+import math
+
+import pytest
+import torch
+from torch import nn
+
+from swiftdiff.presets import TrainSettings
+from swiftdiff.training.loop import Callback, DivergedError, TrainingRun, warmup_cosine
+
+SETTINGS = TrainSettings(epochs=4, lr=0.1, batch_size=8, windows_per_epoch=32)
+
+
+def regression(run: TrainingRun) -> torch.Tensor:
+    x = torch.randn(8, 3, generator=run.torch_rng)
+    target = x @ torch.tensor([[1.0], [-2.0], [0.5]])
+    return nn.functional.mse_loss(run.model(x), target)
+
+
+def new_run(**kwargs) -> TrainingRun:
+    torch.manual_seed(0)
+    return TrainingRun(nn.Linear(3, 1), SETTINGS, regression, seed=1, **kwargs)
+
+
+class Recorder(Callback):
+    def __init__(self):
+        self.epoch_losses = []
+
+    def on_epoch_end(self, run):
+        self.epoch_losses.append(run.state.epoch_loss)
+
+
+def test_training_lowers_the_loss():
+    recorder = Recorder()
+    run = new_run(callbacks=[recorder])
+    state = run.fit()
+    assert state.epoch == 4 and state.step == 16
+    assert recorder.epoch_losses[-1] < 0.5 * recorder.epoch_losses[0]
+
+
+def test_warmup_then_cosine():
+    factor = warmup_cosine(total_steps=100, warmup_steps=10)
+    assert factor(0) == pytest.approx(0.1) and factor(9) == pytest.approx(1.0)
+    assert factor(10) == pytest.approx(1.0) and factor(55) == pytest.approx(0.5) and factor(100) == pytest.approx(0.0)
+
+
+def test_resuming_gives_the_same_weights_as_running_through():
+    straight = new_run()
+    straight.fit()
+
+    class StopAfterTwo(Callback):
+        def on_epoch_end(self, run):
+            if run.state.epoch == 2:
+                raise KeyboardInterrupt
+
+    interrupted = new_run(callbacks=[StopAfterTwo()])
+    with pytest.raises(KeyboardInterrupt):
+        interrupted.fit()
+    saved = interrupted.state_dict()
+    resumed = new_run()
+    resumed.load_state_dict(saved)
+    resumed.fit()
+    for a, b in zip(straight.model.parameters(), resumed.model.parameters(), strict=True):
+        assert torch.equal(a, b)
+
+
+def test_nan_loss_stops_with_a_clear_error():
+    def explode(run):
+        return run.model(torch.ones(1, 3)).sum() * math.nan
+
+    run = TrainingRun(nn.Linear(3, 1), SETTINGS, explode, seed=0)
+    with pytest.raises(DivergedError, match=r"loss became nan at epoch 1, step 1"):
+        run.fit()
+
+
+def test_ema_follows_the_weights():
+    run = new_run(ema_decay=0.5)
+    run.fit()
+    assert not torch.equal(run.final_model.weight, run.model.weight)
+    assert torch.allclose(run.final_model.weight, run.model.weight, atol=0.1)
