@@ -8,6 +8,7 @@ code. A plain state dict (the authors' released TransFusion files) is recognised
 
 import os
 import pickle
+import warnings
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -92,10 +93,13 @@ def read_torch_file(path: Path) -> object:
     if not path.is_file():
         raise CheckpointError(f"checkpoint not found: {path}")
     try:
-        return torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # torch warns about pickle protocols before refusing anyway
+            return torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as error:
-        reason = str(error).splitlines()[0]
-        raise CheckpointError(f"{path}: refused to load (it holds more than weights: {reason})") from None
+        after = str(error).split("WeightsUnpickler error:", 1)[-1]
+        reason = next((line.strip() for line in after.splitlines() if line.strip()), "not a weights-only file")
+        raise CheckpointError(f"{path}: refused to load: not a weights-only checkpoint ({reason})") from None
     except (RuntimeError, EOFError, zipfile.BadZipFile, ValueError, OSError) as error:
         reason = str(error).splitlines()[0] if str(error) else type(error).__name__
         raise CheckpointError(f"{path}: not a readable checkpoint ({reason})") from None

@@ -34,6 +34,7 @@ from swiftdiff.prediction import Predictor, best_of_k_ade, inference_time
 from swiftdiff.presets import Preset, TrainSettings
 from swiftdiff.training.stages import distill_one_step, train_teacher
 
+BUNDLED_TEACHERS = Path(__file__).parent / "assets" / "teachers"
 MANIFEST = "manifest.json"
 ONE_STEP = "one_step.pt"
 VALIDATION = "validation.pt"
@@ -170,16 +171,25 @@ def stage0_teacher(
     preset: Preset, data: MotionData, storage: Path, *, device: torch.device, seed: int,
     settings: TrainSettings, progress: bool,
 ) -> tuple[Checkpoint, str]:  # fmt: skip
-    """The S-step teacher trained from scratch, cached like the one-step one (and resumable)."""
+    """The S-step teacher trained from scratch, cached like the one-step one (and resumable).
+
+    The package ships the stage-0 result of the tiny preset on the default synthetic dataset
+    (`swiftdiff/assets/teachers/<key>.pt`, made by this very function): with exactly those inputs
+    it is a cache hit, since stage 0 takes far longer on a CPU than the rest of the pipeline.
+    """
     key = content_key("stage0", data.fingerprint, preset.teacher, preset.teacher_steps, asdict(settings),
                       preset.cond_drop, preset.ema_decay, seed)  # fmt: skip
     folder = teacher_folder(storage) / "trained" / key
     path = folder / "teacher.pt"
+    bundled = BUNDLED_TEACHERS / f"{key}.pt"
+    if not path.is_file() and bundled.is_file():
+        return load_checkpoint(bundled), f"bundled:{key}"
     if not path.is_file():
         teacher = train_teacher(
             data, preset, device=device, seed=seed, settings=settings,
             resume_path=folder / "teacher.resume.pt", signature=key, progress=progress,
         )  # fmt: skip
+        teacher.meta["stage0_key"] = key
         save_checkpoint(path, teacher)
         (folder / "teacher.resume.pt").unlink(missing_ok=True)
     return load_checkpoint(path), f"trained:{key}"

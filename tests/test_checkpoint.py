@@ -47,7 +47,7 @@ def test_code_in_a_file_is_refused(tmp_path):
     path = tmp_path / "evil.pt"
     with path.open("wb") as handle:
         pickle.dump({"format": "swiftdiff-checkpoint", "payload": Payload()}, handle)
-    assert "refused to load" in error_of(path) or "not a readable" in error_of(path)
+    assert "refused to load: not a weights-only checkpoint" in error_of(path)
 
 
 def test_foreign_files(tmp_path):

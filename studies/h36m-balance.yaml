@@ -1,0 +1,20 @@
+# The paper's balanced case (eq. 11-14) on Human3.6M: 40 trials, 5 in parallel.
+# Point data at the folder holding the real files (see the README); the teacher is built from
+# teacher.checkpoint (an imported TransFusion) or trained by stage 0.
+name: h36m-balance
+dataset: h36m
+preset: h36m
+data: data/h36m
+case: balance
+weights: {a: 15, b: 15, c: 1}
+search_space:
+  lr: {low: 1.0e-4, high: 1.0e-3, log: true}
+  num_layers: {low: 6, high: 12}
+  latent_dim: {low: 256, high: 768}
+training: {epochs: 4000, batch_size: 256, windows_per_epoch: 50000}
+validation: {pairs: 1024, acc_samples: 50}
+timing: {samples: 50, runs: 10}
+budget: {trials: 40, parallel: 5}
+sampler: {n_startup_trials: 10, seed: 0}
+teacher: {checkpoint: null, seed: 0}
+heartbeat: {interval: 60, grace_period: 180, max_retry: 2}

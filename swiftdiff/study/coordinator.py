@@ -1,0 +1,171 @@
+"""Creating and opening studies. A study records its spec, case, sampler settings and teacher key
+as a user attribute, so a worker needs nothing but the study's name and the storage URL."""
+
+import time
+import warnings
+from dataclasses import replace
+from pathlib import Path
+
+import optuna
+import torch
+
+from swiftdiff import __version__
+from swiftdiff.cli.common import preset_data
+from swiftdiff.data import MotionData
+from swiftdiff.errors import SwiftDiffError
+from swiftdiff.presets import Preset, get_preset
+from swiftdiff.study.spec import StudySpec, spec_from_dict
+from swiftdiff.study.storage import mask, open_storage
+from swiftdiff.teacher_cache import CachedTeacher, TeacherCacheError, build_teacher, list_teachers, open_teacher
+
+RECORD = "swiftdiff"  # the study user attribute holding everything a worker needs
+
+
+class StudyError(SwiftDiffError):
+    """A study that does not exist, already exists, or was not made by swiftdiff."""
+
+
+def make_sampler(spec: StudySpec) -> optuna.samplers.GPSampler:
+    """Optuna's GPSampler: ARD Matern 5/2, log-EI, and q-log-EI over the running trials."""
+    sampler = spec.sampler
+    return optuna.samplers.GPSampler(
+        seed=sampler["seed"], n_startup_trials=sampler["n_startup_trials"],
+        deterministic_objective=sampler["deterministic_objective"],
+    )  # fmt: skip
+
+
+def make_pruner(spec: StudySpec) -> optuna.pruners.BasePruner:
+    if spec.pruner is None:
+        return optuna.pruners.NopPruner()
+    settings = dict(spec.pruner)
+    name = settings.pop("type")
+    pruner_class = getattr(optuna.pruners, name, None)
+    if not isinstance(pruner_class, type) or not issubclass(pruner_class, optuna.pruners.BasePruner):
+        raise StudyError(f"pruner: '{name}' is not an optuna.pruners class")
+    try:
+        return pruner_class(**settings)
+    except TypeError as error:
+        raise StudyError(f"pruner: {name}: {error}") from None
+
+
+def teacher_preset(spec: StudySpec) -> Preset:
+    """The spec's preset with its validation settings, which are part of the teacher's key."""
+    preset = get_preset(spec.preset)
+    return replace(
+        preset,
+        validation_pairs=spec.validation.get("pairs", preset.validation_pairs),
+        acc_samples=spec.validation.get("acc_samples", preset.acc_samples),
+    )
+
+
+def spec_data(spec: StudySpec) -> MotionData:
+    return preset_data(get_preset(spec.preset), Path(spec.data) if spec.data else None)
+
+
+def build_command(spec: StudySpec) -> str:
+    parts = ["swiftdiff-study", "teacher", "build", "--preset", spec.preset]
+    if spec.data:
+        parts += ["--data", spec.data]
+    if spec.teacher.get("checkpoint"):
+        parts += ["--teacher", str(spec.teacher["checkpoint"])]
+    return " ".join(parts)
+
+
+def ensure_teacher(
+    spec: StudySpec, data: MotionData, home: Path, *, device: torch.device, build: bool, progress: bool
+) -> CachedTeacher:
+    """The spec's cached teacher: built (stages 0-1 as needed), or with build=False the newest one
+    cached for this data and preset, or an error giving the exact command that builds it."""
+    if not build:
+        cached = [
+            teacher for teacher in list_teachers(home)
+            if teacher.manifest["data_fingerprint"] == data.fingerprint and teacher.manifest["preset"] == spec.preset
+        ]  # fmt: skip
+        if not cached:
+            raise TeacherCacheError(f"no cached teacher for this data in {home}; build it with: {build_command(spec)}")
+        return max(cached, key=lambda teacher: teacher.manifest["created"])
+    checkpoint = spec.teacher.get("checkpoint")
+    teacher, _ = build_teacher(
+        teacher_preset(spec), data, home, device=device, seed=spec.teacher["seed"],
+        teacher_checkpoint=Path(checkpoint) if checkpoint else None, progress=progress,
+    )  # fmt: skip
+    return teacher
+
+
+def create_study(
+    spec: StudySpec,
+    *,
+    case: str,
+    storage_url: str,
+    name: str,
+    resume: bool,
+    home: Path,
+    device: torch.device,
+    build: bool = True,
+    progress: bool = True,
+) -> tuple[optuna.Study, bool]:
+    """Create the study (or reopen it with resume=True). Everything that can fail is checked before
+    the storage is written to. Returns the study and whether it already existed."""
+    spec = replace(spec, case=case)
+    storage = open_storage(storage_url)
+    existing = {summary.study_name for summary in optuna.get_all_study_summaries(storage, include_best_trial=False)}
+    if name in existing:
+        if not resume:
+            raise StudyError(f"study '{name}' already exists in {mask(storage_url)}; add --resume to reopen it")
+        return open_study(name, storage_url)[0], True
+    data = spec_data(spec)
+    teacher = ensure_teacher(spec, data, home, device=device, build=build, progress=progress)
+    study = optuna.create_study(
+        storage=storage, study_name=name, direction="minimize", sampler=make_sampler(spec), pruner=make_pruner(spec)
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        study.set_metric_names([case])
+    study.set_user_attr(RECORD, {
+        "version": __version__,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "case": case,
+        "spec": spec.to_dict(),
+        "sampler": {"name": "GPSampler", **spec.sampler},
+        "teacher_key": teacher.key,
+        "data_fingerprint": data.fingerprint,
+    })  # fmt: skip
+    return study, False
+
+
+def study_record(study: optuna.Study) -> dict:
+    record = study.user_attrs.get(RECORD)
+    if not isinstance(record, dict):
+        raise StudyError(f"study '{study.study_name}' was not created by swiftdiff-study create")
+    return record
+
+
+def open_study(name: str, storage_url: str, *, heartbeat: bool = False) -> tuple[optuna.Study, StudySpec, dict]:
+    """Load a study with the sampler and pruner its record describes; heartbeat=True turns on
+    Optuna's RDB heartbeat and the retry of trials whose worker died (workers need it)."""
+    plain = open_storage(storage_url)
+    names = [summary.study_name for summary in optuna.get_all_study_summaries(plain, include_best_trial=False)]
+    if name not in names:
+        known = ", ".join(names) or "none"
+        raise StudyError(f"no study named '{name}' in {mask(storage_url)} (studies there: {known})")
+    record = study_record(optuna.load_study(study_name=name, storage=plain))
+    spec = spec_from_dict(record["spec"])
+    storage = plain
+    if heartbeat:
+        beat = spec.heartbeat
+        storage = open_storage(
+            storage_url, heartbeat_interval=beat["interval"], grace_period=beat["grace_period"],
+            max_retry=beat["max_retry"],
+        )  # fmt: skip
+    study = optuna.load_study(study_name=name, storage=storage, sampler=make_sampler(spec), pruner=make_pruner(spec))
+    return study, spec, record
+
+
+def study_teacher(record: dict, home: Path) -> CachedTeacher:
+    try:
+        return open_teacher(home, record["teacher_key"])
+    except TeacherCacheError:
+        raise TeacherCacheError(
+            f"the study's teacher {record['teacher_key']} is not in {home / 'teachers'}; on another host, copy that "
+            "folder there or point --home at a shared one"
+        ) from None

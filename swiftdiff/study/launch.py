@@ -1,0 +1,92 @@
+"""Starting N workers on this host: devices assigned round-robin, CPU threads split so the workers
+do not oversubscribe the cores, the study's progress shown while they run, and Ctrl-C or SIGTERM
+stopping every worker cleanly (each fails its running trial rather than leaving it RUNNING)."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from swiftdiff.errors import SwiftDiffError
+from swiftdiff.study.coordinator import open_study, study_teacher
+from swiftdiff.study.worker import finished_trials
+
+STOP_GRACE_S = 60
+
+
+def worker_plan(n: int, devices: list[str], cores: int) -> list[tuple[str, int]]:
+    """(device, threads) of each worker: devices round-robin; the cores split evenly between
+    the workers that run on the CPU, at least one thread each."""
+    if n < 1:
+        raise SwiftDiffError(f"-n must be at least 1, got {n}")
+    assigned = [devices[i % len(devices)] for i in range(n)]
+    on_cpu = sum(device == "cpu" for device in assigned) or 1
+    cpu_threads = max(1, cores // on_cpu)
+    return [(device, cpu_threads if device == "cpu" else 1) for device in assigned]
+
+
+def launch(name: str, storage_url: str, *, n: int, devices: list[str], home: Path, progress: bool = True) -> int:
+    study, spec, record = open_study(name, storage_url)
+    study_teacher(record, home)  # fail here, not in every worker, when the teacher is missing
+    plan = worker_plan(n, devices, os.cpu_count() or 1)
+    logs = home / "logs" / name
+    logs.mkdir(parents=True, exist_ok=True)
+    workers = []
+    for index, (device, threads) in enumerate(plan):
+        env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+        command = [
+            sys.executable, "-m", "swiftdiff", "worker", "--study", name, "--storage", storage_url,
+            "--device", device, "--threads", str(threads), "--home", str(home),
+        ]  # fmt: skip
+        log = (logs / f"worker-{index}.log").open("a")
+        workers.append((subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT), log))
+
+    def stop(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    bar = tqdm(total=spec.trials, initial=finished_trials(study), desc=name, unit="trial", disable=not progress)
+    try:
+        while any(process.poll() is None for process, _ in workers):
+            time.sleep(1.0)
+            _update(bar, study)
+        _update(bar, study)
+    except KeyboardInterrupt:
+        _stop(workers)
+        bar.close()
+        print(f"stopped {len(workers)} workers; `swiftdiff-study launch --study {name}` resumes", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        for _, log in workers:
+            log.close()
+    bar.close()
+    failed = [index for index, (process, _) in enumerate(workers) if process.returncode != 0]
+    if failed:
+        raise SwiftDiffError(f"worker(s) {', '.join(map(str, failed))} failed; see {logs}")
+    return 0
+
+
+def _update(bar: tqdm, study) -> None:
+    trials = study.get_trials(deepcopy=False)
+    done = sum(t.state.is_finished() and t.state.name in ("COMPLETE", "PRUNED") for t in trials)
+    bar.update(done - bar.n)
+    values = [t.value for t in trials if t.state.name == "COMPLETE" and t.value is not None]
+    running = sum(t.state.name == "RUNNING" for t in trials)
+    bar.set_postfix(best=f"{min(values):.4g}" if values else "-", running=running)
+
+
+def _stop(workers: list) -> None:
+    for process, _ in workers:
+        if process.poll() is None:
+            process.send_signal(signal.SIGTERM)
+    deadline = time.time() + STOP_GRACE_S
+    for process, _ in workers:
+        try:
+            process.wait(timeout=max(0.0, deadline - time.time()))
+        except subprocess.TimeoutExpired:
+            process.kill()

@@ -1,0 +1,168 @@
+"""A study worker: loads the teacher and the data once, then runs trials until the study's budget
+of finished trials is reached across all workers.
+
+Each trial is one stage-2 distillation scored by its case (eq. 10, or eq. 11-14). The budget is
+exact: a trial that finds, once created, that earlier live or finished trials already fill the
+budget ends at once as failed ("surplus") instead of training, so concurrent workers never
+overshoot. The trial's student checkpoint is stored with optuna.artifacts and every term of its
+score is recorded as a user attribute.
+"""
+
+import fcntl
+import math
+import os
+import signal
+import socket
+import tempfile
+from pathlib import Path
+
+import optuna
+import torch
+from optuna.trial import TrialState
+
+from swiftdiff.checkpoint import save_checkpoint
+from swiftdiff.objectives import balance
+from swiftdiff.prediction import Predictor
+from swiftdiff.presets import get_preset
+from swiftdiff.study.coordinator import open_study, spec_data, study_teacher
+from swiftdiff.study.spec import StudySpec
+from swiftdiff.teacher_cache import CachedTeacher
+from swiftdiff.training.loop import Callback, DivergedError, TrainingRun
+from swiftdiff.training.student import train_student, validation_gap
+
+FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
+LIVE = (TrialState.RUNNING, TrialState.WAITING, *FINISHED)
+
+
+def artifact_store(home: Path) -> optuna.artifacts.FileSystemArtifactStore:
+    folder = home / "artifacts"
+    folder.mkdir(parents=True, exist_ok=True)
+    return optuna.artifacts.FileSystemArtifactStore(str(folder))
+
+
+class HostLock:
+    """An exclusive lock shared by the processes of one host, reusable: inference timing takes it
+    so that workers on one machine never time while another one runs."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._handle = None
+
+    def __enter__(self) -> "HostLock":
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._handle = self.path.open("a")
+        fcntl.flock(self._handle, fcntl.LOCK_EX)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        fcntl.flock(self._handle, fcntl.LOCK_UN)
+        self._handle.close()
+
+
+def finished_trials(study: optuna.Study) -> int:
+    return len(study.get_trials(deepcopy=False, states=FINISHED))
+
+
+class ReportValidation(Callback):
+    """Reports the validation gap every `every` epochs and lets the pruner stop the trial."""
+
+    def __init__(self, trial: optuna.Trial, teacher: CachedTeacher, every: int, case: str, weight: float) -> None:
+        self.trial, self.teacher, self.every, self.case, self.weight = trial, teacher, every, case, weight
+
+    def on_epoch_end(self, run: TrainingRun) -> None:
+        if run.state.epoch % self.every:
+            return
+        one_step = self.teacher.predictor(next(run.model.parameters()).device)
+        gap = validation_gap(self.teacher, Predictor(run.model.eval(), one_step.sampler, one_step.config))
+        run.model.train()
+        value = gap["mse"] if self.case == "mse" else self.weight * gap["ratio_err"]
+        self.trial.report(value, step=run.state.epoch)
+        if self.trial.should_prune():
+            raise optuna.TrialPruned(f"pruned at epoch {run.state.epoch} (intermediate value {value:.4g})")
+
+
+class Objective:
+    def __init__(self, study: optuna.Study, spec: StudySpec, teacher: CachedTeacher, home: Path, device: torch.device):
+        self.study, self.spec, self.teacher, self.device = study, spec, teacher, device
+        self.data = spec_data(spec)
+        teacher.check_data(self.data)
+        self.store = artifact_store(home)
+        self.timing_lock = HostLock(home / "locks" / "timing.lock")
+        self.worker = f"{socket.gethostname()}:{os.getpid()}"
+
+    def _surplus(self, trial: optuna.Trial) -> bool:
+        earlier = [t for t in self.study.get_trials(deepcopy=False, states=LIVE) if t.number < trial.number]
+        return len(earlier) >= self.spec.trials
+
+    def _suggest(self, trial: optuna.Trial) -> dict[str, float]:
+        space = self.spec.search_space
+        lr = space["lr"]
+        params = {"lr": trial.suggest_float("lr", lr.low, lr.high, log=lr.log)}
+        for name in ("num_layers", "latent_dim"):
+            p = space[name]
+            params[name] = trial.suggest_int(name, int(p.low), int(p.high), step=p.step or 1, log=p.log)
+        return params
+
+    def __call__(self, trial: optuna.Trial) -> float:
+        if self._surplus(trial):
+            trial.set_user_attr("surplus", "the budget was already filled by earlier trials")
+            return math.nan
+        params = self._suggest(trial)
+        trial.set_user_attr("proposed_by", "GPSampler" if trial.relative_params else "random (startup)")
+        trial.set_user_attr("device", str(self.device))
+        trial.set_user_attr("worker", self.worker)
+        preset = get_preset(self.spec.preset)
+        training = dict(self.spec.training)
+        dropout = training.pop("dropout", preset.student["dropout"])
+        settings = preset.stage2.with_overrides(lr=params["lr"], **training)
+        callbacks = []
+        if self.spec.pruner is not None:
+            every = max(1, settings.epochs // 10)
+            callbacks.append(ReportValidation(trial, self.teacher, every, self.spec.case, self.spec.weights["a"]))
+        try:
+            result = train_student(
+                self.teacher, self.data, settings, num_layers=params["num_layers"], latent_dim=params["latent_dim"],
+                dropout=dropout, device=self.device, seed=self.spec.sampler["seed"] + trial.number,
+                callbacks=callbacks, progress=False, timing_samples=self.spec.timing["samples"],
+                timing_runs=self.spec.timing["runs"], timing_lock=self.timing_lock,
+            )  # fmt: skip
+        except DivergedError as error:
+            trial.set_user_attr("failure", str(error))
+            return math.nan
+        terms = result.terms
+        weights = self.spec.weights
+        value = terms["mse"] if self.spec.case == "mse" else balance(
+            terms["ratio_err"], terms["ratio_acc"], terms["ratio_inf"], weights["a"], weights["b"], weights["c"]
+        )  # fmt: skip
+        for name, term in terms.items():
+            trial.set_user_attr(name, term)
+        with tempfile.TemporaryDirectory() as folder:
+            path = save_checkpoint(Path(folder) / f"trial-{trial.number}.pt", result.checkpoint)
+            artifact_id = optuna.artifacts.upload_artifact(
+                artifact_store=self.store, file_path=str(path), study_or_trial=trial
+            )
+        trial.set_user_attr("artifact_id", artifact_id)
+        return value
+
+
+def _terminate_on_sigterm() -> None:
+    def handler(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, handler)
+
+
+def run_worker(name: str, storage_url: str, *, home: Path, device: torch.device, threads: int | None = None) -> int:
+    """Run trials until the budget is reached; returns the number of trials this worker finished.
+    SIGTERM ends the running trial as failed (never left RUNNING) and stops the worker."""
+    if threads:
+        torch.set_num_threads(threads)
+    _terminate_on_sigterm()
+    study, spec, record = open_study(name, storage_url, heartbeat=True)
+    teacher = study_teacher(record, home)
+    objective = Objective(study, spec, teacher, home, device)
+    ran = 0
+    while finished_trials(study) < spec.trials:
+        study.optimize(objective, n_trials=1, gc_after_trial=True)
+        ran += 1
+    return ran

@@ -1,0 +1,162 @@
+"""The study service end to end through subprocess on a temporary SQLite file: create, launch 2
+workers, budget reached exactly, GP proposals, user attributes, artifacts, best, export, evaluate."""
+
+import json
+
+import optuna
+import pytest
+import torch
+from optuna.trial import TrialState
+
+from swiftdiff.study.storage import open_storage
+from swiftdiff.teacher_cache import build_teacher
+from tests.test_cli import assert_user_error, run
+
+BUDGET, STARTUP = 6, 2
+
+
+def write_spec(path, data, **changes) -> None:
+    spec = {
+        "name": "svc", "dataset": "h36m", "preset": "tiny", "data": str(data), "case": "balance",
+        "search_space": {
+            "lr": {"low": 1.0e-4, "high": 1.0e-2, "log": True},
+            "num_layers": {"low": 1, "high": 3},
+            "latent_dim": {"low": 16, "high": 48, "step": 16},
+        },
+        "training": {"epochs": 1, "batch_size": 16, "windows_per_epoch": 32},
+        "timing": {"samples": 4, "runs": 2},
+        "budget": {"trials": BUDGET, "parallel": 2},
+        "sampler": {"n_startup_trials": STARTUP, "seed": 0},
+        "heartbeat": {"interval": 2, "grace_period": 6, "max_retry": 2},
+    } | changes  # fmt: skip
+    path.write_text(json.dumps(spec))  # JSON is YAML
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory, micro_data, micro_preset):
+    root = tmp_path_factory.mktemp("service")
+    home = root / "home"
+    build_teacher(micro_preset, micro_data, home, device=torch.device("cpu"), progress=False)
+    spec = root / "spec.yaml"
+    write_spec(spec, micro_data.sources[0].parent)
+    url = f"sqlite:///{root / 'study.db'}"
+    common = ["--storage", url, "--home", str(home)]
+    created = run("create", "--spec", str(spec), "--no-build", *common)
+    assert created.returncode == 0, created.stderr
+    launched = run("launch", "--study", "svc", "-n", "2", "--quiet", *common)
+    assert launched.returncode == 0, launched.stderr
+    return root, home, spec, url, common
+
+
+def test_budget_is_reached_exactly_with_gp_proposals(finished):
+    _, home, _, url, _ = finished
+    study = optuna.load_study(study_name="svc", storage=open_storage(url))
+    complete = study.get_trials(states=(TrialState.COMPLETE,))
+    assert len(complete) == BUDGET
+    assert not study.get_trials(states=(TrialState.RUNNING, TrialState.WAITING))
+    numbers = [t.number for t in study.trials]
+    assert len(numbers) == len(set(numbers))
+    for trial in complete:
+        assert 1e-4 <= trial.params["lr"] <= 1e-2
+        assert trial.params["num_layers"] in (1, 2, 3) and trial.params["latent_dim"] in (16, 32, 48)
+        for name in (
+            "mse",
+            "ratio_err",
+            "ratio_acc",
+            "ratio_inf",
+            "ade_b",
+            "inference_time",
+            "params",
+            "epochs_run",
+            "device",
+        ):
+            assert name in trial.user_attrs, name
+        artifacts = optuna.artifacts.get_all_artifact_meta(trial, storage=study._storage)
+        assert len(artifacts) == 1 and (home / "artifacts" / artifacts[0].artifact_id).is_file()
+    record = study.user_attrs["swiftdiff"]
+    assert record["sampler"]["name"] == "GPSampler" and record["case"] == "balance"
+    assert study.metric_names == ["balance"]
+    by_gp = [t.number for t in complete if t.user_attrs["proposed_by"] == "GPSampler"]
+    assert len(by_gp) >= BUDGET - STARTUP - 2, by_gp  # at most the 2 in flight when the GP took over
+
+
+def test_best_export_and_evaluate(finished, tmp_path):
+    _root, home, _, url, common = finished
+    best = run("best", "--study", "svc", "--storage", url, "--format", "json")
+    assert best.returncode == 0, best.stderr
+    summary = json.loads(best.stdout)
+    assert summary["case"] == "balance" and {"lr", "num_layers", "latent_dim"} == set(summary["params"])
+    out = tmp_path / "best.pt"
+    exported = run("export", "--study", "svc", "--out", str(out), *common)
+    assert exported.returncode == 0, exported.stderr
+    table = run(
+        "evaluate",
+        "--checkpoint",
+        str(out),
+        "--samples",
+        "3",
+        "--quiet",
+        "--home",
+        str(home),
+        "--out-dir",
+        str(tmp_path),
+    )
+    assert table.returncode == 0, table.stderr
+    assert "SwiftDiff" in table.stdout
+    status = run("status", "--study", "svc", "--storage", url)
+    assert status.returncode == 0 and f"{BUDGET} of {BUDGET} finished" in status.stdout
+
+
+def test_creating_twice_is_a_clear_error(finished):
+    _, _, spec, _, common = finished
+    assert_user_error(run("create", "--spec", str(spec), "--no-build", *common), "already exists", "--resume")
+    resumed = run("create", "--spec", str(spec), "--no-build", "--resume", *common)
+    assert resumed.returncode == 0 and "reopened" in resumed.stdout
+
+
+def test_bad_specs_write_nothing(tmp_path, micro_data):
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    data = micro_data.sources[0].parent
+    cases = [
+        ({"epochs": 3}, "epochs: unknown field"),
+        ({"case": "fastest"}, "case: 'fastest' does not exist"),
+        ({"search_space": {"lr": {"low": 1e-2, "high": 1e-4}, "num_layers": {"low": 1, "high": 2},
+                           "latent_dim": {"low": 16, "high": 32}}}, "low (0.01) must be below high (0.0001)"),
+        ({"budget": {"trials": "many", "parallel": 2}}, "budget.trials: expected int"),
+    ]  # fmt: skip
+    for index, (change, message) in enumerate(cases):
+        spec = tmp_path / f"spec{index}.yaml"
+        write_spec(spec, data, **change)
+        assert_user_error(run("create", "--spec", str(spec), "--storage", url, "--home", str(tmp_path)), message)
+    malformed = tmp_path / "bad.yaml"
+    malformed.write_text("name: [unclosed\n")
+    assert_user_error(run("create", "--spec", str(malformed), "--storage", url), "not valid YAML")
+    assert not (tmp_path / "study.db").exists()
+
+
+def test_unknown_study_and_zero_workers(finished):
+    _, _, _, url, common = finished
+    assert_user_error(run("status", "--study", "nope", "--storage", url), "no study named 'nope'", "svc")
+    assert_user_error(run("launch", "--study", "svc", "-n", "0", *common), "-n must be at least 1")
+
+
+def test_spec_files_in_studies_load():
+    from pathlib import Path
+
+    from swiftdiff.study.spec import load_spec
+
+    specs = {path.stem: load_spec(path) for path in Path("studies").glob("*.yaml")}
+    assert set(specs) == {"demo", "h36m-mse", "h36m-balance", "amass-mse", "amass-balance"}
+    h36m = specs["h36m-balance"]
+    assert (h36m.search_space["lr"].low, h36m.search_space["lr"].high, h36m.search_space["lr"].log) == (
+        1e-4,
+        1e-3,
+        True,
+    )
+    assert (h36m.search_space["num_layers"].low, h36m.search_space["num_layers"].high) == (6, 12)
+    assert (specs["amass-mse"].search_space["latent_dim"].low, specs["amass-mse"].search_space["latent_dim"].high) == (
+        384,
+        896,
+    )
+    assert h36m.trials == 40 and h36m.budget["parallel"] == 5 and h36m.weights == {"a": 15.0, "b": 15.0, "c": 1.0}
+    assert specs["demo"].sampler["n_startup_trials"] < specs["demo"].trials / 2

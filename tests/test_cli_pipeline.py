@@ -1,0 +1,88 @@
+"""teacher build / show / import, distill and evaluate end to end through subprocess."""
+
+import re
+
+import pytest
+import torch
+
+from swiftdiff.models import TransFusionDenoiser
+from tests.test_cli import assert_user_error, run
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory):
+    root = tmp_path_factory.mktemp("cli")
+    data = root / "data"
+    assert run("data", "synth", "--out", str(data), "--seconds", "26", "--sequences", "1").returncode == 0
+    return root, data
+
+
+@pytest.fixture(scope="module")
+def built(workspace):
+    root, data = workspace
+    common = ["--data", str(data), "--home", str(root / "home"), "--quiet", "--device", "cpu"]
+    quick = ["--teacher-epochs", "1", "--stage1-epochs", "1"]
+    first = run("teacher", "build", "--preset", "tiny", *common, *quick)
+    assert first.returncode == 0, first.stderr
+    key = re.search(r"teacher ([0-9a-f]{16})", first.stdout).group(1)
+    return root, data, common, quick, first, key
+
+
+def test_build_then_hit(built):
+    root, _data, common, quick, first, key = built
+    assert first.stdout.startswith("built:")
+    second = run("teacher", "build", "--preset", "tiny", *common, *quick)
+    assert second.returncode == 0 and second.stdout.startswith("cache hit:") and key in second.stdout
+    listing = run("teacher", "show", "--home", str(root / "home"))
+    assert listing.returncode == 0 and key in listing.stdout
+    detail = run("teacher", "show", key[:8], "--home", str(root / "home"))
+    assert detail.returncode == 0 and "acc_teacher" in detail.stdout
+
+
+def test_distill_then_evaluate(built):
+    root, _data, common, _, _, key = built
+    student = root / "student.pt"
+    result = run(
+        "distill", "--teacher", key, "--layers", "2", "--dim", "32", "--epochs", "1", "--out", str(student), *common
+    )
+    assert result.returncode == 0, result.stderr
+    assert '"ratio_err"' in result.stdout and student.is_file()
+    one_step = root / "home" / "teachers" / key / "one_step.pt"
+    table = run(
+        "evaluate", "--checkpoint", str(one_step), "--checkpoint", str(student), "--samples", "5", "--baseline",
+        "--out-dir", str(root / "report"), "--home", str(root / "home"), "--quiet", "--device", "cpu",
+    )  # fmt: skip
+    assert table.returncode == 0, table.stderr
+    assert (
+        "One-step TransFusion" in table.stdout and "SwiftDiff" in table.stdout and "Last observed pose" in table.stdout
+    )
+    markdown = (root / "report" / "evaluation.md").read_text()
+    assert markdown.count("\n") == 5 and "ADE-B/M/W" in markdown
+    assert (root / "report" / "evaluation.csv").read_text().startswith("model,steps,params,inference_time_s,APD,ADE-B")
+
+
+def test_import_of_a_released_state_dict(tmp_path):
+    released = tmp_path / "h36m_transfusion.pt"
+    torch.save(TransFusionDenoiser(input_feats=48).state_dict(), released)  # the paper's H36M size
+    out = tmp_path / "teacher.pt"
+    result = run("teacher", "import", "--checkpoint", str(released), "--dataset", "h36m", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert "20 DDIM steps" in result.stdout and out.is_file()
+    assert_user_error(
+        run("teacher", "import", "--checkpoint", str(released), "--dataset", "amass", "--out", str(tmp_path / "x.pt")),
+        "does not fit the TransFusionDenoiser",
+    )
+    assert not (tmp_path / "x.pt").exists()
+
+
+def test_bad_input(built, tmp_path):
+    _root, data, common, _, _, _ = built
+    broken = tmp_path / "broken.pt"
+    broken.write_bytes(b"\x80\x04garbage")
+    assert_user_error(run("evaluate", "--checkpoint", str(broken), "--data", str(data)), "broken.pt")
+    assert_user_error(
+        run("distill", "--teacher", "ffff", "--out", str(tmp_path / "s.pt"), *common), "no cached teacher"
+    )
+    assert_user_error(run("teacher", "build", "--preset", "h36m", "--home", str(tmp_path)), "needs --data")
+    assert_user_error(run("teacher", "build", "--teacher", str(broken), *common), "broken.pt")
+    assert_user_error(run("evaluate", "--checkpoint", str(broken), "--device", "cuda:3"), "cuda:3")
