@@ -6,12 +6,12 @@ import json
 from pathlib import Path
 
 from swiftdiff.checkpoint import load_checkpoint, save_checkpoint
-from swiftdiff.cli.common import add_data, add_device, add_home, add_quiet, device_from, preset_data
+from swiftdiff.cli.common import add_data, add_device, add_home, add_quiet, device_from
 from swiftdiff.data import load_dataset
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.models import parameter_count
 from swiftdiff.prediction import Predictor, evaluate, inference_time, last_pose_metrics
-from swiftdiff.presets import PRESETS, get_preset
+from swiftdiff.presets import PRESETS, get_preset, preset_data
 from swiftdiff.report import format_text, write_tables
 from swiftdiff.teacher_cache import open_teacher
 from swiftdiff.training.student import train_student

@@ -7,10 +7,10 @@ from pathlib import Path
 import torch
 
 from swiftdiff.checkpoint import Checkpoint, CheckpointError, load_weights, read_torch_file, save_checkpoint
-from swiftdiff.cli.common import add_data, add_device, add_home, add_quiet, device_from, preset_data
+from swiftdiff.cli.common import add_data, add_device, add_home, add_quiet, device_from
 from swiftdiff.data import dataset_config
 from swiftdiff.models import TransFusionDenoiser
-from swiftdiff.presets import PRESETS, get_preset
+from swiftdiff.presets import PRESETS, get_preset, preset_data
 from swiftdiff.teacher_cache import build_teacher, list_teachers, open_teacher, teacher_folder
 from swiftdiff.training.stages import train_teacher
 

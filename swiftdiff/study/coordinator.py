@@ -10,10 +10,9 @@ import optuna
 import torch
 
 from swiftdiff import __version__
-from swiftdiff.cli.common import preset_data
 from swiftdiff.data import MotionData
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.presets import Preset, get_preset
+from swiftdiff.presets import Preset, get_preset, preset_data
 from swiftdiff.study.spec import StudySpec, spec_from_dict
 from swiftdiff.study.storage import mask, open_storage
 from swiftdiff.teacher_cache import CachedTeacher, TeacherCacheError, build_teacher, list_teachers, open_teacher

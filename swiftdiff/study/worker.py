@@ -14,6 +14,8 @@ import os
 import signal
 import socket
 import tempfile
+import time
+import warnings
 from pathlib import Path
 
 import optuna
@@ -152,8 +154,20 @@ def _terminate_on_sigterm() -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
+def next_step(study: optuna.Study, budget: int) -> str:
+    """'done' when the budget of finished trials is reached; 'wait' while trials running elsewhere
+    cover what is left (one of them may still fail and be retried); else 'run'."""
+    trials = study.get_trials(deepcopy=False)
+    finished = sum(t.state in FINISHED for t in trials)
+    if finished >= budget:
+        return "done"
+    running = sum(t.state == TrialState.RUNNING for t in trials)
+    waiting = sum(t.state == TrialState.WAITING for t in trials)
+    return "run" if waiting or finished + running < budget else "wait"
+
+
 def run_worker(name: str, storage_url: str, *, home: Path, device: torch.device, threads: int | None = None) -> int:
-    """Run trials until the budget is reached; returns the number of trials this worker finished.
+    """Run trials until the budget is reached; returns the number of trials this worker ran.
     SIGTERM ends the running trial as failed (never left RUNNING) and stops the worker."""
     if threads:
         torch.set_num_threads(threads)
@@ -161,8 +175,15 @@ def run_worker(name: str, storage_url: str, *, home: Path, device: torch.device,
     study, spec, record = open_study(name, storage_url, heartbeat=True)
     teacher = study_teacher(record, home)
     objective = Objective(study, spec, teacher, home, device)
+    poll = max(1, spec.heartbeat["interval"])
     ran = 0
-    while finished_trials(study) < spec.trials:
+    while (step := next_step(study, spec.trials)) != "done":
+        if step == "wait":
+            time.sleep(poll)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                optuna.storages.fail_stale_trials(study)  # a dead worker's trial is failed and retried
+            continue
         study.optimize(objective, n_trials=1, gc_after_trial=True)
         ran += 1
     return ran
