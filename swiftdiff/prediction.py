@@ -63,6 +63,20 @@ class Predictor:
         return motion[:, self.config.t_his :].reshape(views, samples, self.config.t_pred, -1)
 
 
+@torch.inference_mode()
+def outputs_on_pairs(
+    predictor: Predictor, x_obs: torch.Tensor, eps: torch.Tensor, inpaint_noise: torch.Tensor, chunk: int = 256
+) -> torch.Tensor:
+    """F(x^O_m, eps_m) for fixed pairs and their inpainting noise (S, M, L, D): (M, L, D) on the CPU."""
+    device, outputs = predictor.device, []
+    for begin in range(0, len(eps), chunk):
+        part = slice(begin, begin + chunk)
+        cond = predictor.basis.condition(x_obs[part].to(device))
+        noise = inpaint_noise[:, part].to(device)
+        outputs.append(predictor.sampler.sample(predictor.model, cond, eps[part].to(device), noise).cpu())
+    return torch.cat(outputs)
+
+
 def inference_time(
     predictor: Predictor,
     *,

@@ -30,7 +30,7 @@ from swiftdiff.checkpoint import Checkpoint, CheckpointError, load_checkpoint, r
 from swiftdiff.data import MotionData
 from swiftdiff.device import device_kind
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.prediction import Predictor, best_of_k_ade, inference_time
+from swiftdiff.prediction import Predictor, best_of_k_ade, inference_time, outputs_on_pairs
 from swiftdiff.presets import Preset, TrainSettings
 from swiftdiff.training.stages import distill_one_step, train_teacher
 
@@ -208,19 +208,9 @@ def _validation_set(
     x_obs = windows[torch.arange(pairs) % len(windows), : data.config.t_his]
     eps = torch.randn(one_step.coefficient_shape(pairs), generator=generator)
     noise = one_step.sampler.draw_inpaint_noise(eps.shape, generator, torch.device("cpu"))
-    outputs = []
-    with torch.inference_mode():
-        for begin in range(0, pairs, 256):
-            part = slice(begin, begin + 256)
-            cond = one_step.basis.condition(x_obs[part].to(one_step.device))
-            outputs.append(
-                one_step.sampler.sample(
-                    one_step.model, cond, eps[part].to(one_step.device), noise[:, part].to(one_step.device)
-                ).cpu()
-            )
     acc = best_of_k_ade(one_step, windows.numpy(), samples=acc_samples, seed=seed + 1)
     validation = ValidationSet(
-        x_obs=x_obs, eps=eps, inpaint_noise=noise, teacher_outputs=torch.cat(outputs),
+        x_obs=x_obs, eps=eps, inpaint_noise=noise, teacher_outputs=outputs_on_pairs(one_step, x_obs, eps, noise),
         windows=windows, acc_samples=acc_samples, acc_seed=seed + 1,
     )  # fmt: skip
     return validation, acc

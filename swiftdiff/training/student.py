@@ -12,7 +12,7 @@ from swiftdiff.checkpoint import Checkpoint
 from swiftdiff.data import MotionData
 from swiftdiff.models import SwiftDiffDenoiser, parameter_count
 from swiftdiff.objectives import distillation_mse, error_ratio, relative_change
-from swiftdiff.prediction import Predictor, best_of_k_ade, inference_time
+from swiftdiff.prediction import Predictor, best_of_k_ade, inference_time, outputs_on_pairs
 from swiftdiff.presets import TrainSettings
 from swiftdiff.teacher_cache import CachedTeacher
 from swiftdiff.training.loop import Callback
@@ -26,22 +26,11 @@ class StudentResult:
     terms: dict[str, float]  # every quantity of eq. 10-13, and how it was obtained
 
 
-@torch.inference_mode()
-def validation_outputs(teacher: CachedTeacher, predictor: Predictor, chunk: int = 256) -> torch.Tensor:
-    """F_s on the cached validation pairs, with the teacher's eps and inpainting noise: (M, L, D)."""
-    validation, device = teacher.validation, predictor.device
-    outputs = []
-    for begin in range(0, len(validation.eps), chunk):
-        part = slice(begin, begin + chunk)
-        cond = predictor.basis.condition(validation.x_obs[part].to(device))
-        noise = validation.inpaint_noise[:, part].to(device)
-        outputs.append(predictor.sampler.sample(predictor.model, cond, validation.eps[part].to(device), noise).cpu())
-    return torch.cat(outputs)
-
-
 def validation_gap(teacher: CachedTeacher, predictor: Predictor) -> dict[str, float]:
     """Eq. 10 and 11 of a model against the cached teacher outputs."""
-    f_student, f_teacher = validation_outputs(teacher, predictor), teacher.validation.teacher_outputs
+    validation = teacher.validation
+    f_student = outputs_on_pairs(predictor, validation.x_obs, validation.eps, validation.inpaint_noise)
+    f_teacher = validation.teacher_outputs
     return {"mse": distillation_mse(f_teacher, f_student), "ratio_err": error_ratio(f_teacher, f_student)}
 
 
