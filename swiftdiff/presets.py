@@ -83,7 +83,7 @@ TINY = Preset(
     teacher=dict(latent_dim=128, num_layers=3, num_heads=4, ff_size=256, dropout=0.0),
     teacher_steps=20,
     teacher_training=TrainSettings(epochs=80, lr=2e-3, batch_size=256, windows_per_epoch=25_600),
-    stage1=TrainSettings(epochs=15, lr=3e-4, batch_size=64, windows_per_epoch=1024),
+    stage1=TrainSettings(epochs=40, lr=1e-3, batch_size=64, windows_per_epoch=1024),
     student=dict(num_layers=4, latent_dim=96, dropout=0.0),
     stage2=TrainSettings(epochs=40, lr=1e-3, batch_size=64, windows_per_epoch=2048),
     validation_pairs=128,

@@ -12,6 +12,11 @@ The key is a content hash of (data fingerprint, teacher weights, stage-1 and val
 the same inputs give the same folder, so a second build is a cache hit that trains nothing, and a
 change of any input builds anew. A folder appears only when complete (it is built under a
 temporary name and renamed). Loading it needs neither the S-step teacher nor stage 0.
+
+The package ships the results of the tiny preset on the default synthetic dataset under
+`swiftdiff/assets/teachers/` (the stage-0 checkpoint as `<stage-0 key>.pt`, the cached one-step
+teacher as `<key>/`), made by `teacher build --preset tiny` itself: stages 0 and 1 take most of an
+hour on a 2-core CPU, the rest of the pipeline minutes. Only exactly those inputs hit them.
 """
 
 import hashlib
@@ -171,12 +176,8 @@ def stage0_teacher(
     preset: Preset, data: MotionData, storage: Path, *, device: torch.device, seed: int,
     settings: TrainSettings, progress: bool,
 ) -> tuple[Checkpoint, str]:  # fmt: skip
-    """The S-step teacher trained from scratch, cached like the one-step one (and resumable).
-
-    The package ships the stage-0 result of the tiny preset on the default synthetic dataset
-    (`swiftdiff/assets/teachers/<key>.pt`, made by this very function): with exactly those inputs
-    it is a cache hit, since stage 0 takes far longer on a CPU than the rest of the pipeline.
-    """
+    """The S-step teacher trained from scratch, cached like the one-step one (and resumable), or
+    the bundled one when the inputs are exactly those it was made from."""
     key = content_key("stage0", data.fingerprint, preset.teacher, preset.teacher_steps, asdict(settings),
                       preset.cond_drop, preset.ema_decay, seed)  # fmt: skip
     folder = teacher_folder(storage) / "trained" / key
@@ -247,6 +248,13 @@ def build_teacher(
     key = content_key(data.fingerprint, digest, teacher.teacher_steps, asdict(stage1), validation_config)
     folder = teacher_folder(storage) / key
     if (folder / MANIFEST).is_file():
+        return CachedTeacher(folder), True
+    bundled = BUNDLED_TEACHERS / key
+    if (bundled / MANIFEST).is_file():  # the shipped result of exactly these inputs
+        work = teacher_folder(storage) / f".building-{key}"
+        shutil.rmtree(work, ignore_errors=True)
+        shutil.copytree(bundled, work)
+        work.rename(folder)
         return CachedTeacher(folder), True
 
     work = teacher_folder(storage) / f".building-{key}"
