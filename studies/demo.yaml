@@ -10,7 +10,7 @@ search_space:
   lr: {low: 1.0e-4, high: 1.0e-2, log: true}
   num_layers: {low: 2, high: 6}
   latent_dim: {low: 32, high: 128, step: 16}
-training: {epochs: 12}            # stage-2 epochs per trial; the rest as the tiny preset
+training: {epochs: 30}            # stage-2 epochs per trial; the rest as the tiny preset
 validation: {pairs: 128, acc_samples: 10}
 timing: {samples: 50, runs: 10}
 budget: {trials: 8, parallel: 2}

@@ -104,10 +104,10 @@ def get_preset(name: str) -> Preset:
 
 def preset_data(preset: Preset, path: Path | None) -> MotionData:
     """The data a preset trains on: `path`, or the preset's synthetic dataset, generated if absent."""
-    if path is None:
-        if preset.synthetic_data is None:
-            raise SwiftDiffError(f"preset '{preset.name}' needs --data: the folder holding the {preset.dataset} files")
-        path = Path(preset.synthetic_data)
-        if not (path / H36M_FILE).is_file():
-            write_synthetic(path, preset.dataset)
+    if path is None and preset.synthetic_data is None:
+        raise SwiftDiffError(f"preset '{preset.name}' needs --data: the folder holding the {preset.dataset} files")
+    synthetic = Path(preset.synthetic_data) if preset.synthetic_data else None
+    path = path or synthetic
+    if path == synthetic and not (path / H36M_FILE).is_file():
+        write_synthetic(path, preset.dataset)
     return load_dataset(preset.dataset, path)
