@@ -160,3 +160,34 @@ def test_spec_files_in_studies_load():
     )
     assert h36m.trials == 40 and h36m.budget["parallel"] == 5 and h36m.weights == {"a": 15.0, "b": 15.0, "c": 1.0}
     assert specs["demo"].sampler["n_startup_trials"] < specs["demo"].trials / 2
+
+
+def test_report_compares_the_teacher_with_the_best_student(finished, tmp_path):
+    *_, common = finished
+    result = run("report", "--study", "svc", "--samples", "3", "--quiet", "--out-dir", str(tmp_path), *common)
+    assert result.returncode == 0, result.stderr
+    assert "One-step TransFusion" in result.stdout and "SwiftDiff, balance (svc)" in result.stdout
+    assert (tmp_path / "report.md").read_text().count("\n") == 4
+
+
+def test_a_pruner_gets_intermediate_values(tmp_path, micro_data, micro_preset):
+    home = tmp_path / "home"
+    build_teacher(micro_preset, micro_data, home, device=torch.device("cpu"), progress=False)
+    spec = tmp_path / "spec.yaml"
+    write_spec(
+        spec, micro_data.sources[0].parent, case="mse", budget={"trials": 2, "parallel": 1},
+        training={"epochs": 4, "batch_size": 16, "windows_per_epoch": 32},
+        pruner={"type": "MedianPruner", "n_startup_trials": 1, "n_warmup_steps": 0},
+    )  # fmt: skip
+    common = ["--storage", f"sqlite:///{tmp_path / 'study.db'}", "--home", str(home)]
+    assert run("create", "--spec", str(spec), "--no-build", *common).returncode == 0
+    worker = run("worker", "--study", "svc", "--device", "cpu", *common)
+    assert worker.returncode == 0, worker.stderr
+    study = optuna.load_study(study_name="svc", storage=open_storage(f"sqlite:///{tmp_path / 'study.db'}"))
+    finished_trials = study.get_trials(states=(TrialState.COMPLETE, TrialState.PRUNED))
+    assert len(finished_trials) == 2
+    assert all(trial.intermediate_values for trial in finished_trials)
+    assert study.metric_names == ["mse"]
+    bad = tmp_path / "bad.yaml"
+    write_spec(bad, micro_data.sources[0].parent, pruner={"type": "NoSuchPruner"})
+    assert_user_error(run("create", "--spec", str(bad), "--no-build", "--study", "other", *common), "NoSuchPruner")
