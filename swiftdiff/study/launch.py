@@ -9,11 +9,13 @@ import sys
 import time
 from pathlib import Path
 
+import optuna
+from optuna.trial import TrialState
 from tqdm import tqdm
 
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.study.coordinator import open_study, study_teacher
-from swiftdiff.study.worker import finished_trials
+from swiftdiff.study.worker import FINISHED, finished_trials
 
 STOP_GRACE_S = 60
 
@@ -71,12 +73,11 @@ def launch(name: str, storage_url: str, *, n: int, devices: list[str], home: Pat
     return 0
 
 
-def _update(bar: tqdm, study) -> None:
+def _update(bar: tqdm, study: optuna.Study) -> None:
     trials = study.get_trials(deepcopy=False)
-    done = sum(t.state.is_finished() and t.state.name in ("COMPLETE", "PRUNED") for t in trials)
-    bar.update(done - bar.n)
-    values = [t.value for t in trials if t.state.name == "COMPLETE" and t.value is not None]
-    running = sum(t.state.name == "RUNNING" for t in trials)
+    bar.update(sum(t.state in FINISHED for t in trials) - bar.n)
+    values = [t.value for t in trials if t.state == TrialState.COMPLETE]
+    running = sum(t.state == TrialState.RUNNING for t in trials)
     bar.set_postfix(best=f"{min(values):.4g}" if values else "-", running=running)
 
 
