@@ -42,23 +42,41 @@ def artifact_store(home: Path) -> optuna.artifacts.FileSystemArtifactStore:
     return optuna.artifacts.FileSystemArtifactStore(str(folder))
 
 
-class HostLock:
-    """An exclusive lock shared by the processes of one host, reusable: inference timing takes it
-    so that workers on one machine never time while another one runs."""
+class TimingGate:
+    """One host's gate between timing and training, a file lock next to the storage.
+
+    Timing holds it exclusively; every training step of every worker on the host passes through it
+    shared (taken and released at once), so while one worker times, the others pause between two
+    steps instead of competing for the cores. Shared holds last an instant, so timing is not
+    starved.
+    """
 
     def __init__(self, path: Path) -> None:
-        self.path = path
-        self._handle = None
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._handle = path.open("a")
 
-    def __enter__(self) -> "HostLock":
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._handle = self.path.open("a")
+    def __enter__(self) -> "TimingGate":
         fcntl.flock(self._handle, fcntl.LOCK_EX)
         return self
 
     def __exit__(self, *exc: object) -> None:
         fcntl.flock(self._handle, fcntl.LOCK_UN)
-        self._handle.close()
+
+    def pass_through(self) -> None:
+        fcntl.flock(self._handle, fcntl.LOCK_SH)
+        fcntl.flock(self._handle, fcntl.LOCK_UN)
+
+
+def timing_gate(home: Path) -> TimingGate:
+    return TimingGate(home / "locks" / "timing.lock")
+
+
+class PauseWhileTiming(Callback):
+    def __init__(self, gate: TimingGate) -> None:
+        self.gate = gate
+
+    def on_step(self, run: TrainingRun) -> None:
+        self.gate.pass_through()
 
 
 def finished_trials(study: optuna.Study) -> int:
@@ -89,7 +107,7 @@ class Objective:
         self.data = spec_data(spec)
         teacher.check_data(self.data)
         self.store = artifact_store(home)
-        self.timing_lock = HostLock(home / "locks" / "timing.lock")
+        self.timing_gate = timing_gate(home)
         self.worker = f"{socket.gethostname()}:{os.getpid()}"
 
     def _surplus(self, trial: optuna.Trial) -> bool:
@@ -117,7 +135,7 @@ class Objective:
         training = dict(self.spec.training)
         dropout = training.pop("dropout", preset.student["dropout"])
         settings = preset.stage2.with_overrides(lr=params["lr"], **training)
-        callbacks = []
+        callbacks = [PauseWhileTiming(self.timing_gate)]
         if self.spec.pruner is not None:
             every = max(1, settings.epochs // 10)
             callbacks.append(ReportValidation(trial, self.teacher, every, self.spec.case, self.spec.weights["a"]))
@@ -126,7 +144,7 @@ class Objective:
                 self.teacher, self.data, settings, num_layers=params["num_layers"], latent_dim=params["latent_dim"],
                 dropout=dropout, device=self.device, seed=self.spec.sampler["seed"] + trial.number,
                 callbacks=callbacks, progress=False, timing_samples=self.spec.timing["samples"],
-                timing_runs=self.spec.timing["runs"], timing_lock=self.timing_lock,
+                timing_runs=self.spec.timing["runs"], timing_lock=self.timing_gate,
             )  # fmt: skip
         except DivergedError as error:
             trial.set_user_attr("failure", str(error))
