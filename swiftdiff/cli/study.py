@@ -5,7 +5,6 @@ import json
 import tempfile
 from pathlib import Path
 
-import optuna
 import torch
 
 from swiftdiff.checkpoint import load_checkpoint
@@ -19,7 +18,7 @@ from swiftdiff.study.coordinator import StudyError, create_study, open_study, sp
 from swiftdiff.study.launch import launch
 from swiftdiff.study.reading import best_trial, chosen_trial, export_trial, status, trial_summary
 from swiftdiff.study.spec import CASES, load_spec, spec_from_dict
-from swiftdiff.study.storage import mask, open_storage, storage_url
+from swiftdiff.study.storage import mask, open_storage, storage_url, stored_study_names
 from swiftdiff.study.worker import artifact_store, run_worker
 
 DEFAULT_SPEC = Path("studies/demo.yaml")
@@ -188,9 +187,7 @@ def run_export(args: argparse.Namespace) -> int:
 def run_report(args: argparse.Namespace) -> int:
     url = storage_url(args.storage)
     results, teacher_rows = [], {}
-    names = args.study or [
-        summary.study_name for summary in optuna.get_all_study_summaries(open_storage(url), include_best_trial=False)
-    ]
+    names = args.study or stored_study_names(url)
     device = device_from(args)
     for name in names:
         try:
@@ -245,8 +242,6 @@ def run_demo(args: argparse.Namespace) -> int:
 
 def run_dashboard(args: argparse.Namespace) -> int:
     import optuna_dashboard
-
-    from swiftdiff.study.storage import open_storage
 
     storage = open_storage(storage_url(args.storage))
     print(f"optuna-dashboard on http://{args.host}:{args.port}/ (storage {mask(storage_url(args.storage))})")

@@ -14,7 +14,7 @@ from swiftdiff.data import MotionData
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.presets import Preset, get_preset, preset_data
 from swiftdiff.study.spec import StudySpec, spec_from_dict
-from swiftdiff.study.storage import mask, open_storage
+from swiftdiff.study.storage import mask, open_storage, stored_study_names
 from swiftdiff.teacher_cache import CachedTeacher, TeacherCacheError, build_teacher, list_teachers, open_teacher
 
 RECORD = "swiftdiff"  # the study user attribute holding everything a worker needs
@@ -106,14 +106,13 @@ def create_study(
     """Create the study (or reopen it with resume=True). Everything that can fail is checked before
     the storage is written to. Returns the study and whether it already existed."""
     spec = replace(spec, case=case)
-    storage = open_storage(storage_url)
-    existing = {summary.study_name for summary in optuna.get_all_study_summaries(storage, include_best_trial=False)}
-    if name in existing:
+    if name in stored_study_names(storage_url):
         if not resume:
             raise StudyError(f"study '{name}' already exists in {mask(storage_url)}; add --resume to reopen it")
         return open_study(name, storage_url)[0], True
     data = spec_data(spec)
     teacher = ensure_teacher(spec, data, home, device=device, build=build, progress=progress)
+    storage = open_storage(storage_url)  # the first write: everything that can fail has been checked
     study = optuna.create_study(
         storage=storage, study_name=name, direction="minimize", sampler=make_sampler(spec), pruner=make_pruner(spec)
     )
@@ -142,11 +141,11 @@ def study_record(study: optuna.Study) -> dict:
 def open_study(name: str, storage_url: str, *, heartbeat: bool = False) -> tuple[optuna.Study, StudySpec, dict]:
     """Load a study with the sampler and pruner its record describes; heartbeat=True turns on
     Optuna's RDB heartbeat and the retry of trials whose worker died (workers need it)."""
-    plain = open_storage(storage_url)
-    names = [summary.study_name for summary in optuna.get_all_study_summaries(plain, include_best_trial=False)]
+    names = stored_study_names(storage_url)
     if name not in names:
         known = ", ".join(names) or "none"
         raise StudyError(f"no study named '{name}' in {mask(storage_url)} (studies there: {known})")
+    plain = open_storage(storage_url)
     record = study_record(optuna.load_study(study_name=name, storage=plain))
     spec = spec_from_dict(record["spec"])
     storage = plain

@@ -18,6 +18,8 @@ from swiftdiff.device import resolve_device
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.study.coordinator import open_study, study_teacher
 from swiftdiff.study.spec import StudySpec
+from swiftdiff.study.stopping import StopSignal
+from swiftdiff.study.storage import STORAGE_ENV
 from swiftdiff.study.worker import FINISHED, finished_trials, timing_gate
 from swiftdiff.teacher_cache import CachedTeacher
 
@@ -35,6 +37,19 @@ def worker_plan(n: int, devices: list[str], cores: int) -> list[tuple[str, int]]
     return [(device, cpu_threads if device == "cpu" else 1) for device in assigned]
 
 
+def worker_command(
+    name: str, storage_url: str, *, device: str, threads: int, home: Path
+) -> tuple[list[str], dict[str, str]]:
+    """A worker's command line and environment. The storage URL travels in the environment, where
+    other users of the host cannot read it (a command line is visible to all in `ps`)."""
+    env = {**os.environ, STORAGE_ENV: storage_url, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    command = [
+        sys.executable, "-m", "swiftdiff", "worker", "--study", name,
+        "--device", device, "--threads", str(threads), "--home", str(home),
+    ]  # fmt: skip
+    return command, env
+
+
 def launch(name: str, storage_url: str, *, n: int, devices: list[str], home: Path, progress: bool = True) -> int:
     study, spec, record = open_study(name, storage_url)
     teacher = study_teacher(record, home)  # fail here, not in every worker, when the teacher is missing
@@ -44,31 +59,23 @@ def launch(name: str, storage_url: str, *, n: int, devices: list[str], home: Pat
     logs.mkdir(parents=True, exist_ok=True)
     workers = []
     for index, (device, threads) in enumerate(plan):
-        env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
-        command = [
-            sys.executable, "-m", "swiftdiff", "worker", "--study", name, "--storage", storage_url,
-            "--device", device, "--threads", str(threads), "--home", str(home),
-        ]  # fmt: skip
         log = (logs / f"worker-{index}.log").open("a")
+        command, env = worker_command(name, storage_url, device=device, threads=threads, home=home)
         workers.append((subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT), log))
 
-    def stop(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, stop)
     bar = tqdm(total=spec.trials, initial=finished_trials(study), desc=name, unit="trial", disable=not progress)
     try:
-        while any(process.poll() is None for process, _ in workers):
-            time.sleep(1.0)
+        with StopSignal() as stop:
+            while any(process.poll() is None for process, _ in workers):
+                stop.sleep(1.0)
+                _update(bar, study)
             _update(bar, study)
-        _update(bar, study)
     except KeyboardInterrupt:
         _stop(workers)
         bar.close()
         print(f"stopped {len(workers)} workers; `swiftdiff-study launch --study {name}` resumes", file=sys.stderr)
         return 130
     finally:
-        signal.signal(signal.SIGTERM, previous)
         for _, log in workers:
             log.close()
     bar.close()

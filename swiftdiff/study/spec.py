@@ -54,6 +54,12 @@ class StudySpec:
     def trials(self) -> int:
         return self.budget["trials"]
 
+    @property
+    def max_failed(self) -> int:
+        """Failed trials (training diverged or ran out of memory) after which the workers stop
+        rather than search on: by default as many as the budget."""
+        return self.budget.get("max_failed", self.trials)
+
 
 _DEFAULTS = {
     "weights": {"a": 15.0, "b": 15.0, "c": 1.0},
@@ -71,7 +77,7 @@ _SECTION_KEYS = {
     "training": {"epochs": int, "batch_size": int, "windows_per_epoch": int, "weight_decay": float, "dropout": float},
     "validation": {"pairs": int, "acc_samples": int},
     "timing": {"samples": int, "runs": int},
-    "budget": {"trials": int, "parallel": int},
+    "budget": {"trials": int, "parallel": int, "max_failed": int},
     "sampler": {"n_startup_trials": int, "seed": int, "deterministic_objective": bool},
     "teacher": {"checkpoint": str, "seed": int},
     "heartbeat": {"interval": int, "grace_period": int, "max_retry": int},

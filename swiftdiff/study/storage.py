@@ -8,6 +8,7 @@ from Optuna. Database errors become `StorageError` with the URL's password maske
 
 import os
 import sqlite3
+import warnings
 from pathlib import Path
 
 import optuna
@@ -17,6 +18,7 @@ from sqlalchemy.engine import make_url
 from swiftdiff.errors import SwiftDiffError
 
 DEFAULT_STORAGE = "sqlite:///storage/swiftdiff.db"
+STORAGE_ENV = "SWIFTDIFF_STORAGE"
 SQLITE_BUSY_TIMEOUT_S = 60
 
 
@@ -25,7 +27,7 @@ class StorageError(SwiftDiffError):
 
 
 def storage_url(given: str | None) -> str:
-    return given or os.environ.get("SWIFTDIFF_STORAGE") or DEFAULT_STORAGE
+    return given or os.environ.get(STORAGE_ENV) or DEFAULT_STORAGE
 
 
 def mask(url: str) -> str:
@@ -45,6 +47,37 @@ def _prepare_sqlite(url: sqlalchemy.engine.URL) -> None:
         connection.execute("PRAGMA journal_mode=WAL")  # persistent: stored in the database file
 
 
+def _parse(url: str) -> sqlalchemy.engine.URL:
+    try:
+        return make_url(url)
+    except sqlalchemy.exc.ArgumentError:
+        raise StorageError(f"not a database URL: {mask(url)} (e.g. sqlite:///storage/swiftdiff.db)") from None
+
+
+def _storage_error(url: str, error: Exception) -> StorageError:
+    reason = str(error).splitlines()[0][:200]
+    return StorageError(f"cannot open storage {mask(url)}: {reason}")
+
+
+def stored_study_names(url: str) -> list[str]:
+    """The names of the studies at `url`, read without creating anything there: no SQLite file,
+    no tables in a server database."""
+    parsed = _parse(url)
+    if parsed.get_backend_name() == "sqlite" and not (parsed.database and Path(parsed.database).is_file()):
+        return []
+    try:
+        engine = sqlalchemy.create_engine(parsed)
+        try:
+            if not sqlalchemy.inspect(engine).has_table("studies"):
+                return []
+        finally:
+            engine.dispose()
+    except (sqlalchemy.exc.SQLAlchemyError, ImportError) as error:
+        raise _storage_error(url, error) from None
+    summaries = optuna.get_all_study_summaries(open_storage(url), include_best_trial=False)
+    return [summary.study_name for summary in summaries]
+
+
 def open_storage(
     url: str,
     *,
@@ -53,21 +86,19 @@ def open_storage(
     max_retry: int | None = None,
 ) -> optuna.storages.RDBStorage:
     """Open (and create the tables of) the study database at `url`."""
-    try:
-        parsed = make_url(url)
-    except sqlalchemy.exc.ArgumentError:
-        raise StorageError(f"not a database URL: {mask(url)} (e.g. sqlite:///storage/swiftdiff.db)") from None
+    parsed = _parse(url)
     if parsed.get_backend_name() == "sqlite":
         _prepare_sqlite(parsed)
         engine_kwargs = {"connect_args": {"timeout": SQLITE_BUSY_TIMEOUT_S}}
     else:
         engine_kwargs = {"pool_pre_ping": True}
-    retry = optuna.storages.RetryFailedTrialCallback(max_retry=max_retry) if heartbeat_interval else None
     try:
-        return optuna.storages.RDBStorage(
-            url, engine_kwargs=engine_kwargs, heartbeat_interval=heartbeat_interval,
-            grace_period=grace_period, failed_trial_callback=retry,
-        )  # fmt: skip
-    except (sqlalchemy.exc.SQLAlchemyError, ImportError, ModuleNotFoundError, ValueError) as error:
-        reason = str(error).splitlines()[0][:200]
-        raise StorageError(f"cannot open storage {mask(url)}: {reason}") from None
+        with warnings.catch_warnings():  # heartbeats and their retry callback are marked experimental
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            retry = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry) if heartbeat_interval else None
+            return optuna.storages.RDBStorage(
+                url, engine_kwargs=engine_kwargs, heartbeat_interval=heartbeat_interval,
+                grace_period=grace_period, heartbeat_stale_trial_callback=retry,
+            )  # fmt: skip
+    except (sqlalchemy.exc.SQLAlchemyError, ImportError, ValueError) as error:
+        raise _storage_error(url, error) from None

@@ -11,10 +11,8 @@ score is recorded as a user attribute.
 import fcntl
 import math
 import os
-import signal
 import socket
 import tempfile
-import time
 import warnings
 from pathlib import Path
 
@@ -26,8 +24,9 @@ from swiftdiff.checkpoint import save_checkpoint
 from swiftdiff.objectives import balance
 from swiftdiff.prediction import Predictor
 from swiftdiff.presets import get_preset
-from swiftdiff.study.coordinator import open_study, spec_data, study_teacher
+from swiftdiff.study.coordinator import StudyError, open_study, spec_data, study_teacher
 from swiftdiff.study.spec import StudySpec
+from swiftdiff.study.stopping import StopSignal, StopWhenAsked
 from swiftdiff.teacher_cache import CachedTeacher
 from swiftdiff.training.loop import Callback, DivergedError, TrainingRun
 from swiftdiff.training.student import train_student, validation_gap
@@ -102,8 +101,11 @@ class ReportValidation(Callback):
 
 
 class Objective:
-    def __init__(self, study: optuna.Study, spec: StudySpec, teacher: CachedTeacher, home: Path, device: torch.device):
-        self.study, self.spec, self.teacher, self.device = study, spec, teacher, device
+    def __init__(
+        self, study: optuna.Study, spec: StudySpec, teacher: CachedTeacher, home: Path, device: torch.device,
+        stop: StopSignal,
+    ) -> None:  # fmt: skip
+        self.study, self.spec, self.teacher, self.device, self.stop = study, spec, teacher, device, stop
         self.data = spec_data(spec)
         teacher.check_data(self.data)
         self.store = artifact_store(home)
@@ -135,7 +137,7 @@ class Objective:
         training = dict(self.spec.training)
         dropout = training.pop("dropout", preset.student["dropout"])
         settings = preset.stage2.with_overrides(lr=params["lr"], **training)
-        callbacks = [PauseWhileTiming(self.timing_gate)]
+        callbacks = [PauseWhileTiming(self.timing_gate), StopWhenAsked(self.stop)]
         if self.spec.pruner is not None:
             every = max(1, settings.epochs // 10)
             callbacks.append(ReportValidation(trial, self.teacher, every, self.spec.case, self.spec.weights["a"]))
@@ -146,8 +148,8 @@ class Objective:
                 callbacks=callbacks, progress=False, timing_samples=self.spec.timing["samples"],
                 timing_runs=self.spec.timing["runs"], timing_lock=self.timing_gate,
             )  # fmt: skip
-        except DivergedError as error:
-            trial.set_user_attr("failure", str(error))
+        except (DivergedError, torch.cuda.OutOfMemoryError) as error:
+            trial.set_user_attr("failure", str(error).splitlines()[0])
             return math.nan
         terms = result.terms
         weights = self.spec.weights
@@ -165,13 +167,6 @@ class Objective:
         return value
 
 
-def _terminate_on_sigterm() -> None:
-    def handler(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, handler)
-
-
 def next_step(study: optuna.Study, budget: int) -> str:
     """'done' when the budget of finished trials is reached; 'wait' while trials running elsewhere
     cover what is left (one of them may still fail and be retried); else 'run'."""
@@ -184,24 +179,36 @@ def next_step(study: optuna.Study, budget: int) -> str:
     return "run" if waiting or finished + running < budget else "wait"
 
 
+def check_failures(study: optuna.Study, spec: StudySpec) -> None:
+    failed = [t for t in study.get_trials(deepcopy=False, states=(TrialState.FAIL,)) if "failure" in t.user_attrs]
+    if len(failed) >= spec.max_failed:
+        last = max(failed, key=lambda t: t.number)
+        raise StudyError(
+            f"{len(failed)} trials of '{study.study_name}' failed (budget.max_failed is {spec.max_failed}); "
+            f"the last, trial {last.number}: {last.user_attrs['failure']}"
+        )
+
+
 def run_worker(name: str, storage_url: str, *, home: Path, device: torch.device, threads: int | None = None) -> int:
     """Run trials until the budget is reached; returns the number of trials this worker ran.
-    SIGTERM ends the running trial as failed (never left RUNNING) and stops the worker."""
+    SIGTERM or Ctrl-C ends the running trial as failed (never left RUNNING) and stops the worker."""
     if threads:
         torch.set_num_threads(threads)
-    _terminate_on_sigterm()
     study, spec, record = open_study(name, storage_url, heartbeat=True)
     teacher = study_teacher(record, home)
-    objective = Objective(study, spec, teacher, home, device)
     poll = max(1, spec.heartbeat["interval"])
     ran = 0
-    while (step := next_step(study, spec.trials)) != "done":
-        if step == "wait":
-            time.sleep(poll)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-                optuna.storages.fail_stale_trials(study)  # a dead worker's trial is failed and retried
-            continue
-        study.optimize(objective, n_trials=1, gc_after_trial=True)
-        ran += 1
+    with StopSignal() as stop:
+        objective = Objective(study, spec, teacher, home, device, stop)
+        while (step := next_step(study, spec.trials)) != "done":
+            check_failures(study, spec)
+            stop.check()
+            if step == "wait":
+                stop.sleep(poll)
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                    optuna.storages.fail_stale_trials(study)  # a dead worker's trial is failed and retried
+                continue
+            study.optimize(objective, n_trials=1, gc_after_trial=True)
+            ran += 1
     return ran

@@ -5,38 +5,19 @@ import json
 
 import optuna
 import pytest
-import torch
 from optuna.trial import TrialState
 
 from swiftdiff.study.storage import open_storage
-from swiftdiff.teacher_cache import build_teacher
+from tests.study.conftest import write_spec
 from tests.test_cli import assert_user_error, run
 
-BUDGET, STARTUP = 6, 2
-
-
-def write_spec(path, data, **changes) -> None:
-    spec = {
-        "name": "svc", "dataset": "h36m", "preset": "tiny", "data": str(data), "case": "balance",
-        "search_space": {
-            "lr": {"low": 1.0e-4, "high": 1.0e-2, "log": True},
-            "num_layers": {"low": 1, "high": 3},
-            "latent_dim": {"low": 16, "high": 48, "step": 16},
-        },
-        "training": {"epochs": 1, "batch_size": 16, "windows_per_epoch": 32},
-        "timing": {"samples": 4, "runs": 2},
-        "budget": {"trials": BUDGET, "parallel": 2},
-        "sampler": {"n_startup_trials": STARTUP, "seed": 0},
-        "heartbeat": {"interval": 2, "grace_period": 6, "max_retry": 2},
-    } | changes  # fmt: skip
-    path.write_text(json.dumps(spec))  # JSON is YAML
+BUDGET, STARTUP = 6, 2  # as write_spec writes them
 
 
 @pytest.fixture(scope="module")
-def finished(tmp_path_factory, micro_data, micro_preset):
+def finished(tmp_path_factory, micro_data, micro_home):
     root = tmp_path_factory.mktemp("service")
-    home = root / "home"
-    build_teacher(micro_preset, micro_data, home, device=torch.device("cpu"), progress=False)
+    home = micro_home
     spec = root / "spec.yaml"
     write_spec(spec, micro_data.sources[0].parent)
     url = f"sqlite:///{root / 'study.db'}"
@@ -170,9 +151,8 @@ def test_report_compares_the_teacher_with_the_best_student(finished, tmp_path):
     assert (tmp_path / "report.md").read_text().count("\n") == 4
 
 
-def test_a_pruner_gets_intermediate_values(tmp_path, micro_data, micro_preset):
-    home = tmp_path / "home"
-    build_teacher(micro_preset, micro_data, home, device=torch.device("cpu"), progress=False)
+def test_a_pruner_gets_intermediate_values(tmp_path, micro_data, micro_home):
+    home = micro_home
     spec = tmp_path / "spec.yaml"
     write_spec(
         spec, micro_data.sources[0].parent, case="mse", budget={"trials": 2, "parallel": 1},

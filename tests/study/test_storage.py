@@ -1,44 +1,15 @@
 """The storage boundary against SQLite, PostgreSQL and MariaDB, each in a database of its own."""
 
-import os
-import uuid
-
 import optuna
 import pytest
 import sqlalchemy
 
 from swiftdiff.study.storage import StorageError, mask, open_storage
 
-SERVERS = {
-    "postgresql": ("postgresql://postgres@127.0.0.1:5432/test", "postgresql://postgres@127.0.0.1:5432/{name}"),
-    "mariadb": ("mysql+pymysql://root@127.0.0.1:3306/test", "mysql+pymysql://root@127.0.0.1:3306/{name}"),
-}
+BACKENDS = ["sqlite", "postgresql", "mariadb"]
 
 
-@pytest.fixture(params=["sqlite", *SERVERS])
-def storage_url(request, tmp_path):
-    if request.param == "sqlite":
-        yield f"sqlite:///{tmp_path / 'study.db'}"
-        return
-    admin_url, template = SERVERS[request.param]
-    name = f"swiftdiff_test_{uuid.uuid4().hex[:12]}"
-    try:
-        engine = sqlalchemy.create_engine(admin_url, isolation_level="AUTOCOMMIT")
-        with engine.connect() as connection:
-            connection.execute(sqlalchemy.text(f"CREATE DATABASE {name}"))
-    except (sqlalchemy.exc.OperationalError, ModuleNotFoundError) as error:
-        if os.environ.get("CI"):
-            raise  # CI has the servers: a missing one is a failure, not a skip
-        pytest.skip(f"{request.param} is not reachable here: {str(error).splitlines()[0]}")
-    try:
-        yield template.format(name=name)
-    finally:
-        with engine.connect() as connection:
-            force = " WITH (FORCE)" if request.param == "postgresql" else ""  # the study's own pool may linger
-            connection.execute(sqlalchemy.text(f"DROP DATABASE {name}{force}"))
-        engine.dispose()
-
-
+@pytest.mark.parametrize("storage_url", BACKENDS, indirect=True)
 def test_studies_and_trials_round_trip(storage_url):
     storage = open_storage(storage_url, heartbeat_interval=5, grace_period=10, max_retry=1)
     study = optuna.create_study(storage=storage, study_name="round-trip", sampler=optuna.samplers.RandomSampler(seed=0))
@@ -58,3 +29,17 @@ def test_passwords_are_masked_and_errors_are_ours():
         open_storage("no-scheme-here")
     with pytest.raises(StorageError, match="in-memory"):
         open_storage("sqlite://")
+
+
+@pytest.mark.parametrize("storage_url", BACKENDS, indirect=True)
+def test_reading_names_creates_nothing(storage_url):
+    from swiftdiff.study.storage import stored_study_names
+
+    assert stored_study_names(storage_url) == []
+    engine = sqlalchemy.create_engine(storage_url)
+    try:
+        assert sqlalchemy.inspect(engine).get_table_names() == []
+    finally:
+        engine.dispose()
+    optuna.create_study(storage=open_storage(storage_url), study_name="one")
+    assert stored_study_names(storage_url) == ["one"]

@@ -1,0 +1,138 @@
+"""Real worker processes against real databases: six at once on SQLite and on PostgreSQL, a worker
+killed with SIGKILL in the middle of a trial, SIGTERM to launch and launching again, and a worker
+started elsewhere continuing the same study."""
+
+import os
+import signal
+import time
+from collections import Counter
+
+import optuna
+import pytest
+from optuna.trial import TrialState
+
+from tests.study.conftest import SLOW_TRAINING, cli, load, swiftdiff_process, wait_for
+
+COMPLETE, RUNNING, WAITING, FAIL = TrialState.COMPLETE, TrialState.RUNNING, TrialState.WAITING, TrialState.FAIL
+
+
+def create(capsys, spec, common) -> None:
+    code, _, error = cli(capsys, "create", "--spec", str(spec), "--no-build", "--quiet", *common)
+    assert code == 0, error
+
+
+def pid_of(trial: optuna.trial.FrozenTrial) -> int | None:
+    worker = trial.user_attrs.get("worker")
+    return int(worker.rsplit(":", 1)[1]) if worker else None
+
+
+def assert_artifacts_kept(study: optuna.Study, home) -> None:
+    for trial in study.get_trials(states=(COMPLETE,)):
+        (artifact,) = optuna.artifacts.get_all_artifact_meta(trial, storage=study._storage)
+        assert (home / "artifacts" / artifact.artifact_id).is_file(), trial.number
+
+
+@pytest.mark.parametrize("storage_url", ["sqlite", "postgresql"], indirect=True)
+def test_six_workers_reach_sixty_trials(storage_url, micro_spec, home, capsys):
+    common = ["--storage", storage_url, "--home", str(home)]
+    spec = micro_spec(budget={"trials": 60, "parallel": 6}, sampler={"n_startup_trials": 10, "seed": 0})
+    create(capsys, spec, common)
+    code, _, error = cli(capsys, "launch", "--study", "svc", "-n", "6", "--quiet", *common)
+    assert code == 0, error
+    study = load(storage_url)
+    states = Counter(trial.state for trial in study.trials)
+    assert states[COMPLETE] == 60 and states[RUNNING] == states[WAITING] == 0, states
+    assert [trial.number for trial in study.trials] == list(range(len(study.trials)))
+    assert all("surplus" in trial.user_attrs for trial in study.get_trials(states=(FAIL,)))  # only the budget guard
+    assert len({pid_of(trial) for trial in study.get_trials(states=(COMPLETE,))}) > 1
+    logs = "".join(path.read_text() for path in (home / "logs" / "svc").glob("worker-*.log"))
+    for trouble in ("database is locked", "Deadlock", "deadlock", "Traceback"):
+        assert trouble not in logs
+    assert logs.count("worker done") == 6
+    assert_artifacts_kept(study, home)
+
+
+@pytest.mark.parametrize("storage_url", ["postgresql"], indirect=True)
+def test_a_worker_killed_mid_trial_is_retried(storage_url, micro_spec, home, capsys, tmp_path):
+    spec = micro_spec(
+        training=SLOW_TRAINING, budget={"trials": 6, "parallel": 3},
+        heartbeat={"interval": 1, "grace_period": 3, "max_retry": 2},
+    )  # fmt: skip
+    common = ["--storage", storage_url, "--home", str(home)]
+    create(capsys, spec, common)
+    workers = [
+        swiftdiff_process("worker", "--study", "svc", "--threads", "1", *common, log=tmp_path / f"worker-{index}.log")
+        for index in range(3)
+    ]
+    victim = workers[0]
+    study = load(storage_url)
+
+    def victims_trial():
+        running = study.get_trials(deepcopy=False, states=(RUNNING,))
+        return next((trial for trial in running if pid_of(trial) == victim.pid), None)
+
+    orphan = wait_for(victims_trial, 90, "a trial of the first worker")
+    time.sleep(0.3)  # into its training
+    victim.kill()
+    victim.wait()
+    for worker in workers[1:]:
+        assert worker.wait(timeout=120) == 0
+    study = load(storage_url)
+    assert study.trials[orphan.number].state == FAIL  # by the heartbeat: nobody else could fail it
+    (retry,) = [trial for trial in study.trials if trial.system_attrs.get("failed_trial") == orphan.number]
+    assert retry.state == COMPLETE and retry.params == study.trials[orphan.number].params
+    assert len(study.get_trials(states=(COMPLETE,))) == 6 and not study.get_trials(states=(RUNNING, WAITING))
+    assert_artifacts_kept(study, home)
+
+
+@pytest.mark.parametrize("storage_url", ["sqlite"], indirect=True)
+def test_sigterm_stops_launch_and_launch_resumes(storage_url, micro_spec, home, capsys, tmp_path):
+    common = ["--storage", storage_url, "--home", str(home)]
+    create(capsys, micro_spec(training=SLOW_TRAINING, budget={"trials": 6, "parallel": 2}), common)
+    launcher = swiftdiff_process("launch", "--study", "svc", "-n", "2", "--quiet", *common, log=tmp_path / "launch.log")
+    study = load(storage_url)
+
+    def under_way():
+        trials = study.get_trials(deepcopy=False)
+        return any(t.state == COMPLETE for t in trials) and any(t.state == RUNNING for t in trials)
+
+    wait_for(under_way, 90, "a finished and a running trial")
+    launcher.send_signal(signal.SIGTERM)
+    assert launcher.wait(timeout=90) == 130
+    study = load(storage_url)
+    assert not study.get_trials(states=(RUNNING, WAITING))
+    for pid in {pid_of(trial) for trial in study.trials} - {None}:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)  # every worker has exited
+    done = {trial.number: trial.value for trial in study.get_trials(states=(COMPLETE,))}
+    assert 0 < len(done) < 6
+
+    code, _, error = cli(capsys, "launch", "--study", "svc", "-n", "2", "--quiet", *common)
+    assert code == 0, error
+    study = load(storage_url)
+    assert len(study.get_trials(states=(COMPLETE,))) == 6
+    assert {number: study.trials[number].value for number in done} == done  # nothing completed was lost
+    assert_artifacts_kept(study, home)
+
+
+@pytest.mark.parametrize("storage_url", ["postgresql"], indirect=True)
+def test_a_worker_elsewhere_continues_the_study(storage_url, micro_spec, home, capsys, tmp_path):
+    common = ["--storage", storage_url, "--home", str(home)]
+    create(capsys, micro_spec(training=SLOW_TRAINING, budget={"trials": 4, "parallel": 1}), common)
+    first = swiftdiff_process(
+        "worker", "--study", "svc", "--device", "cpu", "--threads", "1", *common, log=tmp_path / "first.log"
+    )
+    study = load(storage_url)
+    wait_for(lambda: study.get_trials(deepcopy=False, states=(COMPLETE,)), 90, "a finished trial")
+    first.send_signal(signal.SIGTERM)
+    assert first.wait(timeout=60) == 130
+    assert not load(storage_url).get_trials(states=(RUNNING,))
+
+    second = swiftdiff_process(
+        "worker", "--study", "svc", "--device", "auto", "--threads", "1", *common, log=tmp_path / "second.log"
+    )
+    assert second.wait(timeout=120) == 0
+    study = load(storage_url)
+    complete = study.get_trials(states=(COMPLETE,))
+    assert len(complete) == 4 and {pid_of(trial) for trial in complete} == {first.pid, second.pid}
+    assert_artifacts_kept(study, home)
