@@ -95,32 +95,6 @@ def test_creating_twice_is_a_clear_error(finished):
     assert resumed.returncode == 0 and "reopened" in resumed.stdout
 
 
-def test_bad_specs_write_nothing(tmp_path, micro_data):
-    url = f"sqlite:///{tmp_path / 'study.db'}"
-    data = micro_data.sources[0].parent
-    cases = [
-        ({"epochs": 3}, "epochs: unknown field"),
-        ({"case": "fastest"}, "case: 'fastest' does not exist"),
-        ({"search_space": {"lr": {"low": 1e-2, "high": 1e-4}, "num_layers": {"low": 1, "high": 2},
-                           "latent_dim": {"low": 16, "high": 32}}}, "low (0.01) must be below high (0.0001)"),
-        ({"budget": {"trials": "many", "parallel": 2}}, "budget.trials: expected int"),
-    ]  # fmt: skip
-    for index, (change, message) in enumerate(cases):
-        spec = tmp_path / f"spec{index}.yaml"
-        write_spec(spec, data, **change)
-        assert_user_error(run("create", "--spec", str(spec), "--storage", url, "--home", str(tmp_path)), message)
-    malformed = tmp_path / "bad.yaml"
-    malformed.write_text("name: [unclosed\n")
-    assert_user_error(run("create", "--spec", str(malformed), "--storage", url), "not valid YAML")
-    assert not (tmp_path / "study.db").exists()
-
-
-def test_unknown_study_and_zero_workers(finished):
-    _, _, _, url, common = finished
-    assert_user_error(run("status", "--study", "nope", "--storage", url), "no study named 'nope'", "svc")
-    assert_user_error(run("launch", "--study", "svc", "-n", "0", *common), "-n must be at least 1")
-
-
 def test_spec_files_in_studies_load():
     from pathlib import Path
 

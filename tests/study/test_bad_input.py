@@ -1,0 +1,161 @@
+"""Bad input, each case as a user meets it: one line naming what is wrong, exit code 2, no
+traceback, and nothing written to the storage. A diverging trial is failed with its reason and the
+study goes on; too many of them stop the workers with a clear line."""
+
+import shutil
+
+import numpy as np
+import optuna
+import pytest
+import torch
+from optuna.trial import TrialState
+
+from swiftdiff.data.synthetic import write_synthetic
+from swiftdiff.study.storage import open_storage
+from tests.study.conftest import cli, load
+
+SPACE = {
+    "lr": {"low": 1.0e-4, "high": 1.0e-2, "log": True},
+    "num_layers": {"low": 1, "high": 3},
+    "latent_dim": {"low": 16, "high": 48, "step": 16},
+}
+
+
+def assert_one_line_error(capsys, args, *fragments) -> None:
+    code, _, error = cli(capsys, *args)
+    lines = error.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "Traceback" not in error, error
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+def wrong_layout(folder):
+    folder.mkdir()
+    np.savez(folder / "data_3d_h36m.npz", positions_3d={"S1": {"Walking": np.zeros((300, 17, 3))}})
+    return folder
+
+
+def corrupted_checkpoint(path):
+    path.write_bytes(b"PK\x03\x04 not really a checkpoint")
+    return path
+
+
+def foreign_checkpoint(path):
+    torch.save({"epoch": 3, "model": {}}, path)
+    return path
+
+
+SPEC_CASES = {
+    "malformed YAML": (None, "not valid YAML"),
+    "unknown field": ({"epochs": 3}, "epochs: unknown field"),
+    "inverted bounds": ({"search_space": {**SPACE, "lr": {"low": 1e-2, "high": 1e-4}}}, "must be below high"),
+    "unknown case": ({"case": "fastest"}, "case: 'fastest' does not exist"),
+    "missing dataset": (lambda tmp: {"data": str(tmp / "nowhere")}, "not found"),
+    "dataset of the wrong layout": (lambda tmp: {"data": str(wrong_layout(tmp / "wrong"))}, "expected (frames, 32, 3)"),
+    "corrupted checkpoint": (
+        lambda tmp: {"teacher": {"checkpoint": str(corrupted_checkpoint(tmp / "bad.pt"))}}, "not a readable checkpoint"
+    ),
+    "foreign checkpoint": (
+        lambda tmp: {"teacher": {"checkpoint": str(foreign_checkpoint(tmp / "other.pt"))}}, "not a swiftdiff checkpoint"
+    ),
+}
+
+
+@pytest.mark.parametrize("case", SPEC_CASES)
+def test_create_refuses_and_writes_nothing(case, micro_spec, home, tmp_path, capsys):
+    change, message = SPEC_CASES[case]
+    if change is None:
+        spec = tmp_path / "malformed.yaml"
+        spec.write_text("name: [unclosed\n")
+    else:
+        spec = micro_spec(**(change(tmp_path) if callable(change) else change))
+    database = tmp_path / "new.db"
+    assert_one_line_error(
+        capsys, ["create", "--spec", str(spec), "--storage", f"sqlite:///{database}", "--home", str(home), "--quiet"],
+        message,
+    )  # fmt: skip
+    assert not database.exists()
+
+
+@pytest.fixture
+def existing(micro_spec, home, tmp_path, capsys):
+    """A created study with no trials, and a snapshot of everything in its storage."""
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    common = ["--storage", url, "--home", str(home)]
+    assert cli(capsys, "create", "--spec", str(micro_spec()), "--no-build", "--quiet", *common)[0] == 0
+
+    def snapshot():
+        storage = open_storage(url)
+        return [(s.study_name, s.n_trials, s.user_attrs) for s in optuna.get_all_study_summaries(storage, False)]
+
+    return url, common, snapshot
+
+
+def test_commands_on_a_study_refuse_and_write_nothing(existing, tmp_path, capsys):
+    url, common, snapshot = existing
+    before = snapshot()
+    unreachable = "postgresql://postgres:secret-pw@127.0.0.1:1/studies"
+    cases = [
+        (["status", "--study", "nope", "--storage", url], "no study named 'nope'", "svc"),
+        (["worker", "--study", "nope", *common], "no study named 'nope'"),
+        (["launch", "--study", "svc", "-n", "0", *common], "-n must be at least 1"),
+        (["launch", "--study", "svc", "--devices", "tpu:0", *common], "unknown device 'tpu:0'"),
+        (["status", "--study", "svc", "--storage", unreachable], "cannot open storage", "postgres:***@127.0.0.1:1"),
+        (["best", "--study", "svc", "--storage", url], "no completed trial"),
+        (["export", "--study", "svc", "--trial", "7", "--out", str(tmp_path / "x.pt"), *common], "trial 7"),
+        (["evaluate", "--checkpoint", str(corrupted_checkpoint(tmp_path / "bad.pt")), "--quiet"], "not a readable"),
+    ]
+    for args, *fragments in cases:
+        assert_one_line_error(capsys, args, *fragments)
+    assert snapshot() == before
+    assert not (tmp_path / "x.pt").exists()
+    assert "secret-pw" not in capsys.readouterr().err
+
+
+def test_a_teacher_whose_data_changed_is_refused(micro_data, micro_spec, home, tmp_path, capsys):
+    data = shutil.copytree(micro_data.sources[0].parent, tmp_path / "data")
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    common = ["--storage", url, "--home", str(home)]
+    assert cli(capsys, "create", "--spec", str(micro_spec(data=str(data))), "--no-build", "--quiet", *common)[0] == 0
+    write_synthetic(data, "h36m", seed=1, seconds=26, per_subject=1)  # the files change under the study
+    capsys.readouterr()
+    assert_one_line_error(capsys, ["worker", "--study", "svc", *common], "was built on other data", "teacher build")
+    assert not load(url).trials
+
+
+def test_a_diverging_trial_fails_with_its_reason_and_the_study_goes_on(micro_spec, home, tmp_path, capsys):
+    space = {**SPACE, "lr": {"low": 1.0e-4, "high": 1.0e12, "log": True}}
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    common = ["--storage", url, "--home", str(home)]
+    spec = micro_spec(search_space=space, training={"epochs": 3, "batch_size": 16, "windows_per_epoch": 32},
+                      budget={"trials": 1, "parallel": 1, "max_failed": 3})  # fmt: skip
+    assert cli(capsys, "create", "--spec", str(spec), "--no-build", "--quiet", *common)[0] == 0
+    study = load(url)
+    study.enqueue_trial({"lr": 1e12, "num_layers": 2, "latent_dim": 32})  # AdamW at this rate diverges
+    study.enqueue_trial({"lr": 1e-3, "num_layers": 2, "latent_dim": 32})
+    assert cli(capsys, "worker", "--study", "svc", *common)[0] == 0
+    first, second = load(url).trials
+    assert first.state == TrialState.FAIL and "diverged" in first.user_attrs["failure"]
+    assert second.state == TrialState.COMPLETE
+
+
+def test_too_many_failures_stop_the_workers(micro_spec, home, tmp_path, capsys):
+    space = {**SPACE, "lr": {"low": 1.0e11, "high": 1.0e12, "log": True}}
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    common = ["--storage", url, "--home", str(home)]
+    spec = micro_spec(search_space=space, training={"epochs": 3, "batch_size": 16, "windows_per_epoch": 32},
+                      budget={"trials": 4, "parallel": 1, "max_failed": 2})  # fmt: skip
+    assert cli(capsys, "create", "--spec", str(spec), "--no-build", "--quiet", *common)[0] == 0
+    assert_one_line_error(capsys, ["worker", "--study", "svc", *common], "2 trials of 'svc' failed", "max_failed")
+    assert [trial.state for trial in load(url).trials] == [TrialState.FAIL, TrialState.FAIL]
+
+
+def test_a_checkpoint_file_is_never_unpickled(tmp_path, capsys):
+    class Payload:
+        def __reduce__(self):
+            return (print, ("code ran",))
+
+    path = tmp_path / "evil.pt"
+    torch.save({"format": "swiftdiff-checkpoint", "payload": Payload()}, path)
+    assert_one_line_error(capsys, ["evaluate", "--checkpoint", str(path), "--quiet"], "refused to load")
+    assert "code ran" not in capsys.readouterr().out

@@ -1,0 +1,49 @@
+"""What must never leak or run: a database password in output, logs, the study's attributes or a
+worker's command line; the dashboard listening beyond this machine unless told to."""
+
+import json
+
+import optuna
+import pytest
+
+from swiftdiff.cli import build_parser
+from swiftdiff.study.launch import worker_command
+from swiftdiff.study.storage import STORAGE_ENV
+from tests.study.conftest import PASSWORD, cli, load
+
+
+@pytest.mark.parametrize("storage_url", ["postgresql"], indirect=True)
+def test_the_password_never_shows(storage_url, micro_spec, home, tmp_path, capsys):
+    assert PASSWORD in storage_url
+    common = ["--storage", storage_url, "--home", str(home)]
+    spec = micro_spec(budget={"trials": 2, "parallel": 1})
+    shown = []
+    for args in (
+        ["create", "--spec", str(spec), "--no-build", "--quiet", *common],
+        ["launch", "--study", "svc", "-n", "1", "--quiet", *common],
+        ["status", "--study", "svc", "--storage", storage_url],
+        ["status", "--study", "svc", "--storage", storage_url, "--json"],
+        ["best", "--study", "svc", "--storage", storage_url, "--format", "json"],
+        ["export", "--study", "svc", "--out", str(tmp_path / "best.pt"), *common],
+        ["status", "--study", "nope", "--storage", storage_url],
+    ):
+        _, out, error = cli(capsys, *args)
+        shown.append(out + error)
+    assert "***" in "".join(shown)  # the URL is shown, masked
+    study = load(storage_url)
+    shown.append(json.dumps([study.user_attrs, study._storage.get_study_system_attrs(study._study_id)], default=str))
+    for trial in study.trials:
+        shown.append(json.dumps([trial.user_attrs, trial.system_attrs], default=str))
+    shown += [path.read_text() for path in (home / "logs").rglob("*.log")]
+    assert len(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,))) == 2
+    assert not [text for text in shown if PASSWORD in text]
+
+
+def test_a_workers_url_travels_in_its_environment(tmp_path):
+    url = f"postgresql://user:{PASSWORD}@db.example/studies"
+    command, env = worker_command("svc", url, device="cpu", threads=1, home=tmp_path)
+    assert PASSWORD not in " ".join(command) and env[STORAGE_ENV] == url
+
+
+def test_the_dashboard_binds_loopback_by_default():
+    assert build_parser().parse_args(["dashboard"]).host == "127.0.0.1"
