@@ -23,7 +23,7 @@ def resolve_device(name: str | None = None) -> torch.device:
     return device
 
 
-def _cpu_model() -> str:
+def cpu_model() -> str:
     try:
         with open("/proc/cpuinfo") as info:
             for line in info:
@@ -39,4 +39,4 @@ def device_kind(device: torch.device) -> str:
     same GPU model share it, a CPU run records its thread count."""
     if device.type == "cuda":
         return f"cuda:{torch.cuda.get_device_name(device)}"
-    return f"cpu:{_cpu_model()}:threads={torch.get_num_threads()}"
+    return f"cpu:{cpu_model()}:threads={torch.get_num_threads()}"

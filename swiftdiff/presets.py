@@ -83,7 +83,7 @@ TINY = Preset(
     teacher=dict(latent_dim=128, num_layers=3, num_heads=4, ff_size=256, dropout=0.0),
     teacher_steps=20,
     teacher_training=TrainSettings(epochs=80, lr=2e-3, batch_size=256, windows_per_epoch=25_600),
-    stage1=TrainSettings(epochs=40, lr=1e-3, batch_size=64, windows_per_epoch=1024),
+    stage1=TrainSettings(epochs=250, lr=1e-3, batch_size=64, windows_per_epoch=1024),
     student=dict(num_layers=4, latent_dim=96, dropout=0.0),
     stage2=TrainSettings(epochs=40, lr=1e-3, batch_size=64, windows_per_epoch=2048),
     validation_pairs=128,
@@ -92,7 +92,23 @@ TINY = Preset(
     synthetic_data="storage/data/synthetic",
 )
 
-PRESETS = {preset.name: preset for preset in (TINY, H36M, AMASS)}
+_SECONDS = TrainSettings(epochs=1, lr=1e-3, batch_size=16, windows_per_epoch=32)
+MICRO = replace(
+    TINY,
+    name="micro",
+    teacher=dict(latent_dim=16, num_layers=1, num_heads=2, ff_size=32, dropout=0.0),
+    teacher_steps=5,
+    teacher_training=replace(_SECONDS, augment=True),
+    stage1=_SECONDS,
+    stage2=_SECONDS,
+    student=dict(num_layers=1, latent_dim=16, dropout=0.0),
+    validation_pairs=16,
+    acc_samples=2,
+    eval_samples=4,
+    notes=("every stage in seconds, learning nothing: for smoke runs, tests and benchmarks of the service",),
+)
+
+PRESETS = {preset.name: preset for preset in (TINY, H36M, AMASS, MICRO)}
 
 
 def get_preset(name: str) -> Preset:

@@ -15,8 +15,8 @@ temporary name and renamed). Loading it needs neither the S-step teacher nor sta
 
 The package ships the results of the tiny preset on the default synthetic dataset under
 `swiftdiff/assets/teachers/` (the stage-0 checkpoint as `<stage-0 key>.pt`, the cached one-step
-teacher as `<key>/`), made by `teacher build --preset tiny` itself: stages 0 and 1 take most of an
-hour on a 2-core CPU, the rest of the pipeline minutes. Only exactly those inputs hit them.
+teacher as `<key>/`), made by `teacher build --preset tiny` itself: stages 0 and 1 take about 50
+and 30 minutes on a 2-core CPU, the rest of the pipeline minutes. Only exactly those inputs hit them.
 """
 
 import hashlib

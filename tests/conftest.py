@@ -60,20 +60,6 @@ def micro_data(tmp_path_factory):
 @pytest.fixture(scope="session")
 def micro_preset():
     """The tiny preset shrunk to seconds: enough to exercise every stage, not to learn."""
-    from dataclasses import replace
+    from swiftdiff.presets import MICRO
 
-    from swiftdiff.presets import TINY, TrainSettings
-
-    quick = TrainSettings(epochs=1, lr=1e-3, batch_size=16, windows_per_epoch=32)
-    return replace(
-        TINY,
-        teacher=dict(latent_dim=16, num_layers=1, num_heads=2, ff_size=32, dropout=0.0),
-        teacher_steps=5,
-        teacher_training=replace(quick, augment=True),
-        stage1=quick,
-        stage2=quick,
-        student=dict(num_layers=1, latent_dim=16, dropout=0.0),
-        validation_pairs=16,
-        acc_samples=2,
-        eval_samples=4,
-    )
+    return MICRO

@@ -22,7 +22,7 @@ def built(workspace):
     root, data = workspace
     common = ["--data", str(data), "--home", str(root / "home"), "--quiet", "--device", "cpu"]
     quick = ["--teacher-epochs", "1", "--stage1-epochs", "1"]
-    first = run("teacher", "build", "--preset", "tiny", *common, *quick)
+    first = run("teacher", "build", "--preset", "micro", *common, *quick)
     assert first.returncode == 0, first.stderr
     key = re.search(r"teacher ([0-9a-f]{16})", first.stdout).group(1)
     return root, data, common, quick, first, key
@@ -31,7 +31,7 @@ def built(workspace):
 def test_build_then_hit(built):
     root, _data, common, quick, first, key = built
     assert first.stdout.startswith("built:")
-    second = run("teacher", "build", "--preset", "tiny", *common, *quick)
+    second = run("teacher", "build", "--preset", "micro", *common, *quick)
     assert second.returncode == 0 and second.stdout.startswith("cache hit:") and key in second.stdout
     listing = run("teacher", "show", "--home", str(root / "home"))
     assert listing.returncode == 0 and key in listing.stdout

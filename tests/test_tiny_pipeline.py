@@ -1,6 +1,7 @@
-"""The tiny preset on the default synthetic dataset, end to end: the bundled teachers are cache hits,
-the one-step teacher predicts better than holding the last observed pose, and a stage-2 run gives
-a student with every term of eq. 10-13."""
+"""The tiny preset on the default synthetic dataset, end to end as the README's chain runs it: the
+bundled teachers are cache hits, and a stage-2 run with the preset's settings gives a SwiftDiff
+student whose ADE-B on the test windows is within 10 % of its one-step teacher's and far better
+than holding the last observed pose."""
 
 import math
 
@@ -21,14 +22,18 @@ def test_tiny_chain_on_the_default_dataset(tmp_path):
     data = load_dataset("h36m", tmp_path / "data")
     teacher, hit = build_teacher(TINY, data, tmp_path / "home", device=CPU, progress=False)
     assert hit and teacher.manifest["teacher"]["source"].startswith("bundled:")
-    teacher_ade = evaluate(teacher.predictor(CPU), data, samples=TINY.eval_samples, progress=False)["ADE-B"]
-    still_ade = last_pose_metrics(data)["ADE-B"]
-    assert teacher_ade < 0.95 * still_ade, (
-        f"ADE-B on the test windows: one-step {teacher_ade:.4f}, last pose {still_ade:.4f}"
-    )
-    short = TINY.stage2.with_overrides(epochs=4)
     student = train_student(
-        teacher, data, short, **TINY.student, device=CPU, progress=False, timing_samples=10, timing_runs=3
+        teacher, data, TINY.stage2, **TINY.student, device=CPU, progress=False, timing_samples=10, timing_runs=3
     )
     assert all(math.isfinite(value) for value in student.terms.values())
-    assert student.terms["epochs_run"] == 4 and student.terms["teacher_ade_b"] == teacher.acc_teacher
+    assert student.terms["epochs_run"] == TINY.stage2.epochs and student.terms["teacher_ade_b"] == teacher.acc_teacher
+
+    ade = {
+        "one-step teacher": evaluate(teacher.predictor(CPU), data, samples=TINY.eval_samples, progress=False)["ADE-B"],
+        "SwiftDiff": evaluate(student.predictor, data, samples=TINY.eval_samples, progress=False)["ADE-B"],
+        "last pose": last_pose_metrics(data)["ADE-B"],
+    }
+    measured = ", ".join(f"{name} {value:.4f}" for name, value in ade.items())
+    assert ade["SwiftDiff"] <= 1.10 * ade["one-step teacher"], f"ADE-B on the test windows: {measured}"
+    assert ade["SwiftDiff"] <= 0.90 * ade["last pose"], f"ADE-B on the test windows: {measured}"
+    assert ade["one-step teacher"] <= 0.85 * ade["last pose"], f"ADE-B on the test windows: {measured}"

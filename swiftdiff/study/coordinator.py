@@ -24,13 +24,18 @@ class StudyError(SwiftDiffError):
     """A study that does not exist, already exists, or was not made by swiftdiff."""
 
 
-def make_sampler(spec: StudySpec) -> optuna.samplers.GPSampler:
-    """Optuna's GPSampler: ARD Matern 5/2, log-EI, and q-log-EI over the running trials."""
+def make_sampler(spec: StudySpec) -> optuna.samplers.BaseSampler:
+    """Optuna's GPSampler (ARD Matern 5/2, log-EI, and q-log-EI over the running trials), or for
+    comparison TPE or random search with the same seed and number of startup trials."""
     sampler = spec.sampler
+    seed, startup = sampler["seed"], sampler["n_startup_trials"]
+    if sampler["type"] == "TPESampler":
+        return optuna.samplers.TPESampler(seed=seed, n_startup_trials=startup, constant_liar=True)
+    if sampler["type"] == "RandomSampler":
+        return optuna.samplers.RandomSampler(seed=seed)
     return optuna.samplers.GPSampler(
-        seed=sampler["seed"], n_startup_trials=sampler["n_startup_trials"],
-        deterministic_objective=sampler["deterministic_objective"],
-    )  # fmt: skip
+        seed=seed, n_startup_trials=startup, deterministic_objective=sampler["deterministic_objective"]
+    )
 
 
 def make_pruner(spec: StudySpec) -> optuna.pruners.BasePruner:
@@ -124,7 +129,7 @@ def create_study(
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "case": case,
         "spec": spec.to_dict(),
-        "sampler": {"name": "GPSampler", **spec.sampler},
+        "sampler": {"name": spec.sampler["type"], **spec.sampler},
         "teacher_key": teacher.key,
         "data_fingerprint": data.fingerprint,
     })  # fmt: skip

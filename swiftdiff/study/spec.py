@@ -11,6 +11,7 @@ from swiftdiff.errors import SwiftDiffError
 from swiftdiff.presets import PRESETS
 
 CASES = ("mse", "balance")
+SAMPLERS = ("GPSampler", "TPESampler", "RandomSampler")  # the product's GP, and the baselines it is measured against
 PARAMETERS = {"lr": float, "num_layers": int, "latent_dim": int}
 
 
@@ -66,7 +67,7 @@ _DEFAULTS = {
     "training": {},
     "validation": {},
     "timing": {"samples": 50, "runs": 10},
-    "sampler": {"n_startup_trials": 10, "seed": 0, "deterministic_objective": False},
+    "sampler": {"type": "GPSampler", "n_startup_trials": 10, "seed": 0, "deterministic_objective": False},
     "pruner": None,
     "teacher": {"checkpoint": None, "seed": 0},
     "heartbeat": {"interval": 30, "grace_period": 90, "max_retry": 2},
@@ -78,7 +79,7 @@ _SECTION_KEYS = {
     "validation": {"pairs": int, "acc_samples": int},
     "timing": {"samples": int, "runs": int},
     "budget": {"trials": int, "parallel": int, "max_failed": int},
-    "sampler": {"n_startup_trials": int, "seed": int, "deterministic_objective": bool},
+    "sampler": {"type": str, "n_startup_trials": int, "seed": int, "deterministic_objective": bool},
     "teacher": {"checkpoint": str, "seed": int},
     "heartbeat": {"interval": int, "grace_period": int, "max_retry": int},
 }
@@ -167,6 +168,9 @@ def parse_spec(raw: object, source: str = "spec") -> StudySpec:
     if not isinstance(space, dict) or set(space) != set(PARAMETERS):
         found = ", ".join(space) if isinstance(space, dict) else type(space).__name__
         raise SpecError(f"{source}: search_space: needs exactly {', '.join(PARAMETERS)} (found: {found})")
+    sampler = _section(source, "sampler", raw.get("sampler", {}))
+    if sampler["type"] not in SAMPLERS:
+        raise SpecError(f"{source}: sampler.type: '{sampler['type']}' is not one of {', '.join(SAMPLERS)}")
     pruner = raw.get("pruner")
     if pruner is not None and (not isinstance(pruner, dict) or not isinstance(pruner.get("type"), str)):
         raise SpecError(f"{source}: pruner: expected a mapping with a type (an optuna.pruners class name)")
@@ -185,7 +189,7 @@ def parse_spec(raw: object, source: str = "spec") -> StudySpec:
         validation=_section(source, "validation", raw.get("validation", {})),
         timing=_section(source, "timing", raw.get("timing", {})),
         budget=budget,
-        sampler=_section(source, "sampler", raw.get("sampler", {})),
+        sampler=sampler,
         pruner=pruner,
         teacher=_section(source, "teacher", raw.get("teacher", {})),
         heartbeat=_section(source, "heartbeat", raw.get("heartbeat", {})),

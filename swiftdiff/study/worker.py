@@ -130,7 +130,9 @@ class Objective:
             trial.set_user_attr("surplus", "the budget was already filled by earlier trials")
             return math.nan
         params = self._suggest(trial)
-        trial.set_user_attr("proposed_by", "GPSampler" if trial.relative_params else "random (startup)")
+        sampler = self.spec.sampler["type"]
+        startup = sampler == "GPSampler" and not trial.relative_params
+        trial.set_user_attr("proposed_by", "random (startup)" if startup else sampler)
         trial.set_user_attr("device", str(self.device))
         trial.set_user_attr("worker", self.worker)
         preset = get_preset(self.spec.preset)

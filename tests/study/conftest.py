@@ -58,7 +58,7 @@ def storage_url(request, tmp_path):
 def write_spec(path: Path, data_folder: Path, /, **changes) -> Path:
     """A balance study of 6 one-epoch trials of two steps each; `changes` replace whole fields."""
     spec = {
-        "name": "svc", "dataset": "h36m", "preset": "tiny", "data": str(data_folder), "case": "balance",
+        "name": "svc", "dataset": "h36m", "preset": "micro", "data": str(data_folder), "case": "balance",
         "search_space": {
             "lr": {"low": 1.0e-4, "high": 1.0e-2, "log": True},
             "num_layers": {"low": 1, "high": 3},

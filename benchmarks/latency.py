@@ -1,0 +1,173 @@
+"""Inference latency at the paper's sizes (random weights: time does not depend on them): the
+100-step TransFusion, the S-step teacher, the one-step TransFusion, SwiftDiff and
+SwiftDiff-balance, for one observation and K samples, through the same `Predictor.predict` that
+`evaluate` and the search time. Each time is shown beside its speed-up over the teacher and its
+floor: the model's floating-point operations over this machine's matrix-multiply rate, measured
+in the same run.
+
+    python -m benchmarks.latency [--smoke] [--device cpu|cuda] [--threads N] [--samples 1 10 50]
+"""
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from benchmarks.machine import RESULTS, append_results, describe, markdown_table
+from swiftdiff.data import AMASS_CONFIG, H36M_CONFIG, DatasetConfig
+from swiftdiff.device import resolve_device
+from swiftdiff.models import SwiftDiffDenoiser, TransFusionDenoiser
+from swiftdiff.prediction import Predictor, inference_time
+from swiftdiff.presets import AMASS, H36M
+
+TARGET_REALTIME_S = 0.020  # one frame at 50 Hz
+TARGET_FLOOR_FACTOR = 2.0
+TARGET_SPEEDUP = 25.0
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    kind: str  # 'transfusion' or 'swiftdiff'
+    config: dict
+    num_steps: int
+
+
+def cases(dataset: str, smoke: bool) -> tuple[DatasetConfig, int, list[Case]]:
+    """The models of the paper's Tables I-III for one dataset: (config, teacher steps, cases)."""
+    config, preset = (H36M_CONFIG, H36M) if dataset == "h36m" else (AMASS_CONFIG, AMASS)
+    teacher = {**preset.teacher, "dropout": 0.0}
+    winners = {"h36m": {"SwiftDiff": (12, 768), "SwiftDiff-balance": (10, 768)},
+               "amass": {"SwiftDiff": (16, 896), "SwiftDiff-balance": (10, 896)}}[dataset]  # fmt: skip
+    steps, long_run = preset.teacher_steps, 100
+    if smoke:
+        teacher = dict(latent_dim=32, num_layers=1, num_heads=2, ff_size=64, dropout=0.0)
+        winners = {name: (2, 32) for name in winners}
+        steps, long_run = 3, 5
+    return config, steps, [
+        Case(f"TransFusion ({long_run} steps)", "transfusion", teacher, long_run),
+        Case(f"Teacher ({steps} steps)", "transfusion", teacher, steps),
+        Case("One-step TransFusion", "transfusion", teacher, 1),
+        *(Case(f"{name} ({layers}x{dim})", "swiftdiff", {"num_layers": layers, "latent_dim": dim, "dropout": 0.0}, 1)
+          for name, (layers, dim) in winners.items()),
+    ]  # fmt: skip
+
+
+def build(case: Case, config: DatasetConfig, teacher_steps: int, device: torch.device) -> Predictor:
+    torch.manual_seed(0)
+    common = {"input_feats": config.input_feats, "num_frames": 20}
+    model = (TransFusionDenoiser if case.kind == "transfusion" else SwiftDiffDenoiser)(**common, **case.config)
+    return Predictor.for_model(model, config, num_steps=case.num_steps, teacher_steps=teacher_steps, device=device)
+
+
+def flops(predictor: Predictor, samples: int) -> int:
+    x_obs = torch.zeros(1, predictor.config.t_his, predictor.config.input_feats)
+    with FlopCounterMode(display=False) as counter:
+        predictor.predict(x_obs, samples, torch.Generator().manual_seed(0))
+    return counter.get_total_flops()
+
+
+@torch.inference_mode()
+def matmul_rate(device: torch.device, size: int = 1024, runs: int = 20) -> float:
+    """Floating-point operations per second of a square fp32 matrix product, the best of `runs`."""
+    a, b = torch.randn(size, size, device=device), torch.randn(size, size, device=device)
+    synchronize = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
+    for _ in range(3):
+        a @ b
+    best = float("inf")
+    for _ in range(runs):
+        synchronize()
+        start = time.perf_counter()
+        a @ b
+        synchronize()
+        best = min(best, time.perf_counter() - start)
+    return 2 * size**3 / best
+
+
+def timed(predictor: Predictor, samples: int, runs: int, budget_s: float) -> tuple[float, int]:
+    """Median seconds per prediction, with fewer runs for the slowest models so each takes about
+    `budget_s` (at least 3 runs after one warm-up call)."""
+    x_obs = torch.zeros(1, predictor.config.t_his, predictor.config.input_feats)
+    start = time.perf_counter()
+    predictor.predict(x_obs, samples, torch.Generator().manual_seed(0))
+    single = time.perf_counter() - start
+    runs = max(3, min(runs, int(budget_s / max(single, 1e-9))))
+    warmup = 1 if single > 0.5 else 3
+    return inference_time(predictor, samples=samples, runs=runs, warmup=warmup), runs
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--smoke", action="store_true", help="tiny models and few runs: checks the script works")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--threads", type=int, help="CPU threads (default: torch's, one per core)")
+    parser.add_argument("--samples", type=int, nargs="+", default=[1, 10, 50], help="K values (default: 1 10 50)")
+    parser.add_argument("--datasets", nargs="+", choices=("h36m", "amass"), default=["h36m", "amass"])
+    parser.add_argument("--runs", type=int, default=30, help="timed runs per model at most (default: 30)")
+    parser.add_argument("--budget", type=float, default=20.0, help="seconds of timing per model and K, about")
+    parser.add_argument("--results", type=Path, default=RESULTS, help=f"file to append to (default: {RESULTS})")
+    parser.add_argument("--no-record", action="store_true", help="print only")
+    args = parser.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    device = resolve_device(args.device)
+    runs = 2 if args.smoke else args.runs
+    budget = 0.5 if args.smoke else args.budget
+    rate = matmul_rate(device, size=256 if args.smoke else 1024)
+    print(f"{describe(device)}; device {device}; fp32 matmul {rate / 1e9:.1f} GFLOP/s", flush=True)
+
+    header = ["dataset", "model", "K", "time (ms)", "teacher / time", "floor (ms)", "time / floor"]
+    rows, measured = [], {}
+    for dataset in args.datasets:
+        config, teacher_steps, models = cases(dataset, args.smoke)
+        for samples in args.samples:
+            for case in models:
+                predictor = build(case, config, teacher_steps, device)
+                seconds, used = timed(predictor, samples, runs, budget)
+                floor = flops(predictor, samples) / rate
+                measured[dataset, case.name, samples] = (seconds, floor)
+                print(f"{dataset} {case.name} K={samples}: {seconds * 1e3:.2f} ms ({used} runs)", flush=True)
+            teacher = measured[dataset, models[1].name, samples][0]
+            for case in models:
+                seconds, floor = measured[dataset, case.name, samples]
+                rows.append([dataset, case.name, str(samples), f"{seconds * 1e3:.2f}", f"{teacher / seconds:.2f}x",
+                             f"{floor * 1e3:.3f}", f"{seconds / floor:.2f}"])  # fmt: skip
+    table = markdown_table(header, rows)
+    verdicts = targets(measured, args.samples, cases("h36m", args.smoke)[2]) if "h36m" in args.datasets else []
+    print("\n" + table + "\n" + "\n".join(verdicts))
+    if not args.no_record:
+        title = "Latency" + (" (smoke)" if args.smoke else "") + f", {device.type}"
+        notes = f"fp32 matrix-multiply rate: {rate / 1e9:.1f} GFLOP/s.\n" + "\n".join(f"- {v}" for v in verdicts)
+        append_results(title, table, notes, args.results)
+    return 0
+
+
+def targets(measured: dict, samples: list[int], models: list[Case]) -> list[str]:
+    """The issue's targets at H36M sizes, each with what was measured."""
+    teacher, balance = models[1].name, models[-1].name
+    out = []
+
+    def verdict(ok: bool) -> str:
+        return "met" if ok else "MISSED"
+
+    if 10 in samples:
+        seconds = measured["h36m", balance, 10][0]
+        out.append(f"{balance} at K=10: {seconds * 1e3:.1f} ms, target {TARGET_REALTIME_S * 1e3:.0f} ms: "
+                   f"{verdict(seconds <= TARGET_REALTIME_S)}")  # fmt: skip
+    if 1 in samples:
+        seconds, floor = measured["h36m", balance, 1]
+        out.append(f"{balance} at K=1: {seconds / floor:.2f}x its floor, target {TARGET_FLOOR_FACTOR:.0f}x: "
+                   f"{verdict(seconds <= TARGET_FLOOR_FACTOR * floor)}")  # fmt: skip
+    if 50 in samples:
+        speedup = measured["h36m", teacher, 50][0] / measured["h36m", balance, 50][0]
+        out.append(f"{balance} at K=50: {speedup:.1f}x faster than the {teacher.lower()}, target "
+                   f"{TARGET_SPEEDUP:.0f}x: {verdict(speedup >= TARGET_SPEEDUP)}")  # fmt: skip
+    return out
+
+
+if __name__ == "__main__":
+    sys.exit(main())

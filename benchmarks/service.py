@@ -1,0 +1,245 @@
+"""The service's own overhead: GPSampler's suggest time as a study grows, the storage round trip
+of one trial on SQLite and PostgreSQL, trial throughput with 1, 2 and 4 workers on trivially short
+trials, that overhead as a share of a demo-size trial, and the peak resident memory of one worker
+at the demo size and at the paper's H36M size on the CPU.
+
+    python -m benchmarks.service [--smoke] [--postgresql URL]
+"""
+
+import argparse
+import json
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+import uuid
+from pathlib import Path
+
+import optuna
+import sqlalchemy
+import yaml
+from optuna.distributions import FloatDistribution, IntDistribution
+from optuna.trial import TrialState
+
+from benchmarks.machine import RESULTS, append_results, describe, markdown_table
+from swiftdiff.study.storage import open_storage
+
+SPACE = {
+    "lr": FloatDistribution(1e-4, 1e-2, log=True),
+    "num_layers": IntDistribution(2, 6),
+    "latent_dim": IntDistribution(32, 128, step=16),
+}
+RUNNING = 5
+LOCAL_POSTGRESQL = "postgresql://postgres@127.0.0.1:5432/test"
+optuna.logging.set_verbosity(optuna.logging.WARNING)
+
+
+def objective_value(params: dict) -> float:
+    """A smooth stand-in objective over the search space, for filling studies."""
+    return (params["num_layers"] - 4) ** 2 / 4 + (params["latent_dim"] / 128 - 0.6) ** 2 + (1e3 * params["lr"] - 3) ** 2
+
+
+def suggest_time(finished: int, repeats: int) -> float:
+    """Median seconds of one GPSampler proposal with `finished` complete trials and 5 running."""
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    for _ in range(finished):
+        trial = study.ask(SPACE)
+        study.tell(trial, objective_value(trial.params))
+    for _ in range(RUNNING):
+        study.ask(SPACE)
+    study.sampler = optuna.samplers.GPSampler(seed=0, n_startup_trials=1)
+    timings = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        trial = study.ask(SPACE)
+        timings.append(time.perf_counter() - start)
+        study.tell(trial, state=TrialState.FAIL)  # FAIL trials do not enter the GP: the next proposal sees the same
+    return statistics.median(timings)
+
+
+def round_trip(url: str, trials: int) -> float:
+    """Median seconds of one trial's storage traffic: ask, three suggestions, the worker's ten user
+    attributes, tell; no work between."""
+    storage = open_storage(url, heartbeat_interval=30, grace_period=90, max_retry=2)
+    study = optuna.create_study(storage=storage, study_name=f"rt-{uuid.uuid4().hex[:8]}",
+                                sampler=optuna.samplers.RandomSampler(seed=0))  # fmt: skip
+    timings = []
+    for _ in range(trials):
+        start = time.perf_counter()
+        trial = study.ask()
+        params = {name: getattr(trial, f"suggest_{'float' if name == 'lr' else 'int'}")(name, d.low, d.high,
+                  **({"log": True} if name == "lr" else {"step": d.step})) for name, d in SPACE.items()}  # fmt: skip
+        for index in range(10):
+            trial.set_user_attr(f"term{index}", float(index))
+        study.tell(trial, objective_value(params))
+        timings.append(time.perf_counter() - start)
+    return statistics.median(timings)
+
+
+def postgresql_database(admin_url: str):
+    """A fresh database on the server; returns its URL and a function that drops it."""
+    name = f"swiftdiff_bench_{uuid.uuid4().hex[:8]}"
+    engine = sqlalchemy.create_engine(admin_url, isolation_level="AUTOCOMMIT")
+    with engine.connect() as connection:
+        connection.execute(sqlalchemy.text(f"CREATE DATABASE {name}"))
+
+    def drop() -> None:
+        with engine.connect() as connection:
+            connection.execute(sqlalchemy.text(f"DROP DATABASE {name} WITH (FORCE)"))
+        engine.dispose()
+
+    return admin_url.rsplit("/", 1)[0] + f"/{name}", drop
+
+
+def swiftdiff(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    result = subprocess.run([sys.executable, "-m", "swiftdiff", *args], capture_output=True, text=True, cwd=cwd)
+    if result.returncode != 0:
+        raise RuntimeError(f"swiftdiff {' '.join(args[:1])} failed: {result.stderr.strip().splitlines()[-1:]}")
+    return result
+
+
+def micro_study(root: Path, name: str, trials: int, parallel: int, epochs: int = 1) -> Path:
+    spec = {
+        "name": name, "dataset": "h36m", "preset": "micro", "data": str(root / "data"), "case": "balance",
+        "search_space": {"lr": {"low": 1e-4, "high": 1e-2, "log": True}, "num_layers": {"low": 1, "high": 3},
+                         "latent_dim": {"low": 16, "high": 48, "step": 16}},
+        "training": {"epochs": epochs, "batch_size": 16, "windows_per_epoch": 32},
+        "timing": {"samples": 4, "runs": 2}, "budget": {"trials": trials, "parallel": parallel},
+        "sampler": {"n_startup_trials": 4, "seed": 0},
+    }  # fmt: skip
+    path = root / f"{name}.yaml"
+    path.write_text(json.dumps(spec))
+    return path
+
+
+def throughput(root: Path, workers: int, trials: int) -> tuple[float, float]:
+    """(trials per second while trials run, wall seconds of `launch` including worker start-up)."""
+    url = f"sqlite:///{root / f'throughput-{workers}.db'}"
+    name = f"throughput-{workers}"
+    common = ["--storage", url, "--home", str(root / "home")]
+    swiftdiff("create", "--spec", str(micro_study(root, name, trials, workers)), "--quiet", *common)
+    start = time.perf_counter()
+    swiftdiff("launch", "--study", name, "-n", str(workers), "--quiet", *common)
+    wall = time.perf_counter() - start
+    study = optuna.load_study(study_name=name, storage=open_storage(url))
+    done = study.get_trials(states=(TrialState.COMPLETE,))
+    span = (max(t.datetime_complete for t in done) - min(t.datetime_start for t in done)).total_seconds()
+    return len(done) / span, wall
+
+
+def peak_memory(size: str) -> float:
+    """Peak resident MB of a process that loads a stage-2 worker's models and data at `size` and
+    runs training steps: 'demo' = the tiny preset (bundled teacher), 'paper' = H36M sizes."""
+    code = f"from benchmarks.service import worker_footprint; worker_footprint({size!r})"
+    result = subprocess.run(
+        [sys.executable, "-c", code], check=True, capture_output=True, text=True, cwd=Path(__file__).parent.parent
+    )
+    return float(result.stdout.split()[-1])
+
+
+def worker_footprint(size: str) -> None:
+    """Prints its own peak resident MB when done."""
+    import torch
+
+    from swiftdiff.dct import DCTBasis
+    from swiftdiff.diffusion import DiffusionSampler, MotionDiffusion
+    from swiftdiff.models import SwiftDiffDenoiser, TransFusionDenoiser
+    from swiftdiff.presets import H36M, TINY, preset_data
+    from swiftdiff.teacher_cache import build_teacher
+    from swiftdiff.training.stages import distillation_loss, run_training
+    from swiftdiff.training.student import train_student
+
+    cpu = torch.device("cpu")
+    data = preset_data(TINY, None)
+    if size == "demo":
+        with tempfile.TemporaryDirectory() as home:
+            teacher, _ = build_teacher(TINY, data, Path(home), device=cpu, progress=False)
+            settings = TINY.stage2.with_overrides(epochs=1, lr=5e-3)
+            train_student(teacher, data, settings, num_layers=6, latent_dim=128, device=cpu, progress=False,
+                          timing_samples=50, timing_runs=2)  # fmt: skip
+        print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+        return
+    feats = data.config.input_feats
+    teacher = TransFusionDenoiser(input_feats=feats, num_frames=20, **{**H36M.teacher, "dropout": 0.0})
+    student = SwiftDiffDenoiser(input_feats=feats, num_frames=20, num_layers=12, latent_dim=768)
+    diffusion = MotionDiffusion(DCTBasis(data.config.t_his, data.config.t_pred))
+    sampler = DiffusionSampler.one_step(diffusion, H36M.teacher_steps)
+    settings = H36M.stage2.with_overrides(epochs=1, windows_per_epoch=2 * H36M.stage2.batch_size)
+    run_training(student, settings, distillation_loss(teacher, sampler, student, sampler, data, settings),
+                 seed=0, description="paper-size steps", progress=False)  # fmt: skip
+    print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+
+
+def demo_trial_seconds(root: Path) -> float:
+    """Seconds of one demo-size trial (the demo spec's epochs, a mid-range student), run by a worker."""
+    url = f"sqlite:///{root / 'demo-trial.db'}"
+    spec = yaml.safe_load(Path("studies/demo.yaml").read_text())
+    spec |= {"name": "demo-trial", "budget": {"trials": 1, "parallel": 1}}
+    spec["search_space"] |= {"num_layers": {"low": 4, "high": 5}, "latent_dim": {"low": 96, "high": 112, "step": 16}}
+    path = root / "demo-trial.yaml"
+    path.write_text(json.dumps(spec))
+    common = ["--storage", url, "--home", str(root / "home")]
+    swiftdiff("create", "--spec", str(path), "--quiet", *common)
+    swiftdiff("worker", "--study", "demo-trial", "--threads", "2", *common)
+    (trial,) = optuna.load_study(study_name="demo-trial", storage=open_storage(url)).trials
+    return (trial.datetime_complete - trial.datetime_start).total_seconds()
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--smoke", action="store_true", help="few trials and no paper-size step: checks the script")
+    parser.add_argument("--postgresql", default=LOCAL_POSTGRESQL, help="server to make a scratch database on")
+    parser.add_argument("--results", type=Path, default=RESULTS)
+    parser.add_argument("--no-record", action="store_true")
+    args = parser.parse_args(argv)
+    print(describe(), flush=True)
+    rows = []
+
+    sizes = (10, 40) if args.smoke else (10, 40, 100, 200)
+    for finished in sizes:
+        seconds = suggest_time(finished, repeats=2 if args.smoke else 5)
+        rows.append(["GPSampler suggest", f"{finished} finished, {RUNNING} running", f"{seconds * 1e3:.0f} ms"])
+        print(rows[-1], flush=True)
+
+    with tempfile.TemporaryDirectory() as folder:
+        root = Path(folder)
+        trials = 10 if args.smoke else 50
+        sqlite = round_trip(f"sqlite:///{root / 'rt.db'}", trials)
+        rows.append(["storage round trip per trial", "SQLite (WAL)", f"{sqlite * 1e3:.1f} ms"])
+        url, drop = postgresql_database(args.postgresql)
+        try:
+            rows.append(["storage round trip per trial", "PostgreSQL", f"{round_trip(url, trials) * 1e3:.1f} ms"])
+        finally:
+            drop()
+        print(rows[-2:], flush=True)
+
+        swiftdiff("data", "synth", "--out", str(root / "data"), "--seconds", "26", "--sequences", "1")
+        swiftdiff("teacher", "build", "--preset", "micro", "--data", str(root / "data"),
+                  "--home", str(root / "home"), "--quiet")  # fmt: skip
+        for workers in (1, 2) if args.smoke else (1, 2, 4):
+            rate, wall = throughput(root, workers, trials=4 if args.smoke else 24)
+            rows.append(["trial throughput, trivial trials", f"{workers} worker(s)",
+                         f"{rate:.2f} trials/s ({wall:.0f} s wall with start-up)"])  # fmt: skip
+            print(rows[-1], flush=True)
+        if not args.smoke:
+            overhead = suggest_time(10, repeats=5) + round_trip(f"sqlite:///{root / 'rt2.db'}", 20)
+            trial = demo_trial_seconds(root)
+            rows.append(["service overhead per demo-size trial", f"{trial:.1f} s trial",
+                         f"{overhead * 1e3:.0f} ms ({100 * overhead / trial:.2f} %)"])  # fmt: skip
+            print(rows[-1], flush=True)
+    for size in ("demo",) if args.smoke else ("demo", "paper"):
+        what = "demo (tiny preset, 6x128 student)" if size == "demo" else "paper H36M (9x512 teacher, 12x768 student)"
+        rows.append(["peak resident memory of a worker", what, f"{peak_memory(size):.0f} MB"])
+        print(rows[-1], flush=True)
+
+    table = markdown_table(["measure", "setting", "value"], rows)
+    print("\n" + table)
+    if not args.no_record:
+        append_results("Service overhead" + (" (smoke)" if args.smoke else ""), table, path=args.results)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
