@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
@@ -35,6 +36,19 @@ class Case:
     kind: str  # 'transfusion' or 'swiftdiff'
     config: dict
     num_steps: int
+    bfloat16: bool = False  # weights and activations in bfloat16 (AMX / AVX-512 BF16 on recent CPUs)
+
+
+class BFloat16(nn.Module):
+    """A denoiser run in bfloat16 behind a float32 interface: what the K = 10 real-time target takes
+    on a CPU whose float32 floor is above it. Not the path `evaluate` uses: it changes the outputs."""
+
+    def __init__(self, model: nn.Module) -> None:
+        super().__init__()
+        self.model = model.to(torch.bfloat16)
+
+    def forward(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        return self.model(x.to(torch.bfloat16), t, cond.to(torch.bfloat16)).float()
 
 
 def cases(dataset: str, smoke: bool) -> tuple[DatasetConfig, int, list[Case]]:
@@ -48,26 +62,37 @@ def cases(dataset: str, smoke: bool) -> tuple[DatasetConfig, int, list[Case]]:
         teacher = dict(latent_dim=32, num_layers=1, num_heads=2, ff_size=64, dropout=0.0)
         winners = {name: (2, 32) for name in winners}
         steps, long_run = 3, 5
+    students = [
+        Case(f"{name} ({layers}x{dim})", "swiftdiff", {"num_layers": layers, "latent_dim": dim, "dropout": 0.0}, 1)
+        for name, (layers, dim) in winners.items()
+    ]
+    balance = students[-1]
     return config, steps, [
         Case(f"TransFusion ({long_run} steps)", "transfusion", teacher, long_run),
         Case(f"Teacher ({steps} steps)", "transfusion", teacher, steps),
         Case("One-step TransFusion", "transfusion", teacher, 1),
-        *(Case(f"{name} ({layers}x{dim})", "swiftdiff", {"num_layers": layers, "latent_dim": dim, "dropout": 0.0}, 1)
-          for name, (layers, dim) in winners.items()),
-    ]  # fmt: skip
+        *students,
+        Case(f"{balance.name}, bfloat16", "swiftdiff", balance.config, 1, bfloat16=True),
+    ]
 
 
 def build(case: Case, config: DatasetConfig, teacher_steps: int, device: torch.device) -> Predictor:
     torch.manual_seed(0)
     common = {"input_feats": config.input_feats, "num_frames": 20}
     model = (TransFusionDenoiser if case.kind == "transfusion" else SwiftDiffDenoiser)(**common, **case.config)
+    for parameter in model.parameters():  # the zero-initialised output layer would make every output 0
+        parameter.data.normal_(0.0, 0.02)
+    if case.bfloat16:
+        model = BFloat16(model)
     return Predictor.for_model(model, config, num_steps=case.num_steps, teacher_steps=teacher_steps, device=device)
 
 
 def flops(predictor: Predictor, samples: int) -> int:
-    x_obs = torch.zeros(1, predictor.config.t_his, predictor.config.input_feats)
+    """Counted on the module itself: the counter does not see inside a frozen trace."""
+    eager = Predictor(predictor.model, predictor.sampler, predictor.config)
+    x_obs = torch.zeros(1, eager.config.t_his, eager.config.input_feats)
     with FlopCounterMode(display=False) as counter:
-        predictor.predict(x_obs, samples, torch.Generator().manual_seed(0))
+        eager.predict(x_obs, samples, torch.Generator().manual_seed(0))
     return counter.get_total_flops()
 
 
@@ -148,16 +173,17 @@ def main(argv: list[str] | None = None) -> int:
 
 def targets(measured: dict, samples: list[int], models: list[Case]) -> list[str]:
     """The issue's targets at H36M sizes, each with what was measured."""
-    teacher, balance = models[1].name, models[-1].name
+    teacher, balance, bfloat16 = models[1].name, models[-2].name, models[-1].name
     out = []
 
     def verdict(ok: bool) -> str:
         return "met" if ok else "MISSED"
 
     if 10 in samples:
-        seconds = measured["h36m", balance, 10][0]
-        out.append(f"{balance} at K=10: {seconds * 1e3:.1f} ms, target {TARGET_REALTIME_S * 1e3:.0f} ms: "
-                   f"{verdict(seconds <= TARGET_REALTIME_S)}")  # fmt: skip
+        for name in (balance, bfloat16):
+            seconds = measured["h36m", name, 10][0]
+            out.append(f"{name} at K=10: {seconds * 1e3:.1f} ms, target {TARGET_REALTIME_S * 1e3:.0f} ms: "
+                       f"{verdict(seconds <= TARGET_REALTIME_S)}")  # fmt: skip
     if 1 in samples:
         seconds, floor = measured["h36m", balance, 1]
         out.append(f"{balance} at K=1: {seconds / floor:.2f}x its floor, target {TARGET_FLOOR_FACTOR:.0f}x: "

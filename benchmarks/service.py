@@ -62,8 +62,7 @@ def suggest_time(finished: int, repeats: int) -> float:
 def round_trip(url: str, trials: int) -> float:
     """Median seconds of one trial's storage traffic: ask, three suggestions, the worker's ten user
     attributes, tell; no work between."""
-    storage = open_storage(url, heartbeat_interval=30, grace_period=90, max_retry=2)
-    study = optuna.create_study(storage=storage, study_name=f"rt-{uuid.uuid4().hex[:8]}",
+    study = optuna.create_study(storage=open_storage(url), study_name=f"rt-{uuid.uuid4().hex[:8]}",
                                 sampler=optuna.samplers.RandomSampler(seed=0))  # fmt: skip
     timings = []
     for _ in range(trials):
@@ -114,6 +113,14 @@ def micro_study(root: Path, name: str, trials: int, parallel: int, epochs: int =
     return path
 
 
+def micro_setup(root: Path) -> Path:
+    """The micro preset's data and cached teacher under `root`; returns the home holding the teacher."""
+    swiftdiff("data", "synth", "--out", str(root / "data"), "--seconds", "26", "--sequences", "1")
+    swiftdiff("teacher", "build", "--preset", "micro", "--data", str(root / "data"), "--home", str(root / "home"),
+              "--quiet")  # fmt: skip
+    return root / "home"
+
+
 def throughput(root: Path, workers: int, trials: int) -> tuple[float, float]:
     """(trials per second while trials run, wall seconds of `launch` including worker start-up)."""
     url = f"sqlite:///{root / f'throughput-{workers}.db'}"
@@ -156,8 +163,8 @@ def worker_footprint(size: str) -> None:
     if size == "demo":
         with tempfile.TemporaryDirectory() as home:
             teacher, _ = build_teacher(TINY, data, Path(home), device=cpu, progress=False)
-            settings = TINY.stage2.with_overrides(epochs=1, lr=5e-3)
-            train_student(teacher, data, settings, num_layers=6, latent_dim=128, device=cpu, progress=False,
+            settings = TINY.stage2.with_overrides(epochs=1)
+            train_student(teacher, data, settings, num_layers=4, latent_dim=256, device=cpu, progress=False,
                           timing_samples=50, timing_runs=2)  # fmt: skip
         print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
         return
@@ -177,7 +184,7 @@ def demo_trial_seconds(root: Path) -> float:
     url = f"sqlite:///{root / 'demo-trial.db'}"
     spec = yaml.safe_load(Path("studies/demo.yaml").read_text())
     spec |= {"name": "demo-trial", "budget": {"trials": 1, "parallel": 1}}
-    spec["search_space"] |= {"num_layers": {"low": 4, "high": 5}, "latent_dim": {"low": 96, "high": 112, "step": 16}}
+    spec["search_space"] |= {"num_layers": {"low": 2, "high": 3}, "latent_dim": {"low": 128, "high": 160, "step": 32}}
     path = root / "demo-trial.yaml"
     path.write_text(json.dumps(spec))
     common = ["--storage", url, "--home", str(root / "home")]
@@ -197,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     print(describe(), flush=True)
     rows = []
 
-    sizes = (10, 40) if args.smoke else (10, 40, 100, 200)
+    sizes = (10,) if args.smoke else (10, 40, 100, 200)
     for finished in sizes:
         seconds = suggest_time(finished, repeats=2 if args.smoke else 5)
         rows.append(["GPSampler suggest", f"{finished} finished, {RUNNING} running", f"{seconds * 1e3:.0f} ms"])
@@ -215,10 +222,8 @@ def main(argv: list[str] | None = None) -> int:
             drop()
         print(rows[-2:], flush=True)
 
-        swiftdiff("data", "synth", "--out", str(root / "data"), "--seconds", "26", "--sequences", "1")
-        swiftdiff("teacher", "build", "--preset", "micro", "--data", str(root / "data"),
-                  "--home", str(root / "home"), "--quiet")  # fmt: skip
-        for workers in (1, 2) if args.smoke else (1, 2, 4):
+        micro_setup(root)
+        for workers in (2,) if args.smoke else (1, 2, 4):
             rate, wall = throughput(root, workers, trials=4 if args.smoke else 24)
             rows.append(["trial throughput, trivial trials", f"{workers} worker(s)",
                          f"{rate:.2f} trials/s ({wall:.0f} s wall with start-up)"])  # fmt: skip
@@ -229,8 +234,9 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(["service overhead per demo-size trial", f"{trial:.1f} s trial",
                          f"{overhead * 1e3:.0f} ms ({100 * overhead / trial:.2f} %)"])  # fmt: skip
             print(rows[-1], flush=True)
-    for size in ("demo",) if args.smoke else ("demo", "paper"):
-        what = "demo (tiny preset, 6x128 student)" if size == "demo" else "paper H36M (9x512 teacher, 12x768 student)"
+    sizes = {"demo": "demo (tiny preset, 4x256 student: the demo's largest)",
+             "paper": "paper H36M (9x512 teacher, 12x768 student, batch 256)"}  # fmt: skip
+    for size, what in list(sizes.items())[: 1 if args.smoke else 2]:
         rows.append(["peak resident memory of a worker", what, f"{peak_memory(size):.0f} MB"])
         print(rows[-1], flush=True)
 

@@ -7,10 +7,10 @@ data: storage/data/synthetic      # generated on first use
 case: balance
 weights: {a: 15, b: 15, c: 1}
 search_space:
-  lr: {low: 1.0e-4, high: 1.0e-2, log: true}
-  num_layers: {low: 2, high: 6}
-  latent_dim: {low: 32, high: 128, step: 16}
-training: {epochs: 30}            # stage-2 epochs per trial; the rest as the tiny preset
+  lr: {low: 1.0e-3, high: 1.0e-1, log: true}   # a small MLP wants far more than the paper's range
+  num_layers: {low: 1, high: 4}
+  latent_dim: {low: 64, high: 256, step: 32}
+training: {epochs: 20}            # stage-2 epochs per trial (the tiny preset runs 80); the rest as the preset
 validation: {pairs: 128, acc_samples: 10}
 timing: {samples: 50, runs: 10}
 budget: {trials: 8, parallel: 2}

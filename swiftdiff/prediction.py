@@ -8,6 +8,7 @@ Shapes:
 
 import statistics
 import time
+import warnings
 from contextlib import AbstractContextManager, nullcontext
 
 import numpy as np
@@ -23,12 +24,34 @@ from swiftdiff.metrics import MetricAverager
 
 
 class Predictor:
-    """A denoiser (in eval mode) with its sampler: S DDIM steps for a teacher, one step otherwise."""
+    """A denoiser (in eval mode) with its sampler: S DDIM steps for a teacher, one step otherwise.
 
-    def __init__(self, model: nn.Module, sampler: DiffusionSampler, config: DatasetConfig) -> None:
+    With final=True (the weights will not change: a loaded checkpoint, a trained student) `predict`
+    runs the network as a TorchScript trace frozen and optimised for inference on the CPU: weights
+    prepacked for oneDNN and small ops fused, 1.3-1.4x faster for the paper's MLP at K = 1 and
+    equal to the module's output within float rounding (benchmarks/RESULTS.md). A model still in
+    training must stay final=False: the trace holds its weights as constants.
+    """
+
+    def __init__(
+        self, model: nn.Module, sampler: DiffusionSampler, config: DatasetConfig, *, final: bool = False
+    ) -> None:
         self.model, self.sampler, self.config = model, sampler, config
         self.basis = sampler.diffusion.basis
         self.device = self.basis.dct.device
+        self.final = final
+        self._frozen: torch.jit.ScriptModule | None = None
+
+    def network(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        if not self.final or self.device.type != "cpu":
+            return self.model(x, t, cond)
+        if self._frozen is None:
+            with warnings.catch_warnings():  # torch 2.13 marks TorchScript deprecated; the project pins 2.13
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                warnings.simplefilter("ignore", DeprecationWarning)
+                traced = torch.jit.trace(self.model.eval(), (x, t, cond), check_trace=False)
+                self._frozen = torch.jit.optimize_for_inference(traced)
+        return self._frozen(x, t, cond)
 
     @classmethod
     def for_model(
@@ -39,7 +62,7 @@ class Predictor:
             sampler = DiffusionSampler.one_step(diffusion, teacher_steps)
         else:
             sampler = DiffusionSampler.ddim(diffusion, num_steps)
-        return cls(model.to(device).eval(), sampler, config)
+        return cls(model.to(device).eval(), sampler, config, final=True)
 
     @classmethod
     def from_checkpoint(cls, checkpoint: Checkpoint, device: torch.device) -> "Predictor":
@@ -58,7 +81,7 @@ class Predictor:
         cond = self.basis.condition(x_obs.to(self.device)).repeat_interleave(samples, dim=0)  # (V*K, L, D)
         eps = torch.randn(self.coefficient_shape(views * samples), generator=generator).to(self.device)
         noise = self.sampler.draw_inpaint_noise(eps.shape, generator, self.device)
-        y = self.sampler.sample(self.model, cond, eps, noise)
+        y = self.sampler.sample(self.network, cond, eps, noise)
         motion = self.basis.inverse(y)  # (V*K, N, D)
         return motion[:, self.config.t_his :].reshape(views, samples, self.config.t_pred, -1)
 

@@ -33,6 +33,7 @@ from swiftdiff.training.student import train_student, validation_gap
 
 FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
 LIVE = (TrialState.RUNNING, TrialState.WAITING, *FINISHED)
+WAIT_POLL_S = 1.0
 
 
 def artifact_store(home: Path) -> optuna.artifacts.FileSystemArtifactStore:
@@ -198,7 +199,7 @@ def run_worker(name: str, storage_url: str, *, home: Path, device: torch.device,
         torch.set_num_threads(threads)
     study, spec, record = open_study(name, storage_url, heartbeat=True)
     teacher = study_teacher(record, home)
-    poll = max(1, spec.heartbeat["interval"])
+    poll = min(WAIT_POLL_S, spec.heartbeat["interval"])  # the last trials finish elsewhere: notice soon
     ran = 0
     with StopSignal() as stop:
         objective = Objective(study, spec, teacher, home, device, stop)

@@ -90,7 +90,7 @@ def train_student(
         student, settings, loss, seed=seed, description=f"stage 2: SwiftDiff {num_layers}x{latent_dim}",
         callbacks=callbacks, progress=progress,
     )  # fmt: skip
-    predictor = Predictor(student.eval(), one_step.sampler, data.config)
+    predictor = Predictor(student.eval(), one_step.sampler, data.config, final=True)
     terms = student_terms(
         teacher, predictor, timing_samples=timing_samples, timing_runs=timing_runs, timing_lock=timing_lock
     )
