@@ -67,12 +67,10 @@ def round_trip(url: str, trials: int) -> float:
     timings = []
     for _ in range(trials):
         start = time.perf_counter()
-        trial = study.ask()
-        params = {name: getattr(trial, f"suggest_{'float' if name == 'lr' else 'int'}")(name, d.low, d.high,
-                  **({"log": True} if name == "lr" else {"step": d.step})) for name, d in SPACE.items()}  # fmt: skip
+        trial = study.ask(SPACE)  # suggests the three parameters
         for index in range(10):
             trial.set_user_attr(f"term{index}", float(index))
-        study.tell(trial, objective_value(params))
+        study.tell(trial, objective_value(trial.params))
         timings.append(time.perf_counter() - start)
     return statistics.median(timings)
 

@@ -89,6 +89,7 @@ class CachedTeacher:
         self.key = self.manifest["key"]
         self._checkpoint: Checkpoint | None = None
         self._validation: ValidationSet | None = None
+        self._predictors: dict[torch.device, Predictor] = {}
 
     @property
     def dataset(self) -> str:
@@ -116,7 +117,10 @@ class CachedTeacher:
         return self._validation
 
     def predictor(self, device: torch.device) -> Predictor:
-        return Predictor.from_checkpoint(self.checkpoint, device)
+        """The frozen one-step model on `device`, built once: trials, pruning reports and timing share it."""
+        if device not in self._predictors:
+            self._predictors[device] = Predictor.from_checkpoint(self.checkpoint, device)
+        return self._predictors[device]
 
     def check_data(self, data: MotionData) -> None:
         if data.fingerprint != self.manifest["data_fingerprint"]:

@@ -204,7 +204,6 @@ def run_worker(name: str, storage_url: str, *, home: Path, device: torch.device,
     with StopSignal() as stop:
         objective = Objective(study, spec, teacher, home, device, stop)
         while (step := next_step(study, spec.trials)) != "done":
-            check_failures(study, spec)
             stop.check()
             if step == "wait":
                 stop.sleep(poll)
@@ -212,6 +211,7 @@ def run_worker(name: str, storage_url: str, *, home: Path, device: torch.device,
                     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
                     optuna.storages.fail_stale_trials(study)  # a dead worker's trial is failed and retried
                 continue
+            check_failures(study, spec)
             study.optimize(objective, n_trials=1, gc_after_trial=True)
             ran += 1
     return ran
