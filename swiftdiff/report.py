@@ -1,6 +1,7 @@
 """The paper's results table, printed and written as CSV and Markdown."""
 
 import csv
+from collections.abc import Sequence
 from pathlib import Path
 
 from swiftdiff.metrics import METRIC_NAMES
@@ -23,12 +24,16 @@ def table_rows(results: list[dict]) -> tuple[list[str], list[list[str]]]:
     return header, rows
 
 
-def format_text(results: list[dict]) -> str:
-    header, rows = table_rows(results)
+def align(header: list[str], rows: list[list[str]]) -> str:
+    """Columns padded to their widest cell, a rule under the header."""
     widths = [max(len(cell) for cell in column) for column in zip(header, *rows, strict=True)]
     lines = ["  ".join(cell.ljust(width) for cell, width in zip(row, widths, strict=True)) for row in [header, *rows]]
     lines.insert(1, "  ".join("-" * width for width in widths))
     return "\n".join(lines)
+
+
+def format_text(results: list[dict]) -> str:
+    return align(*table_rows(results))
 
 
 def format_markdown(results: list[dict]) -> str:
@@ -38,7 +43,10 @@ def format_markdown(results: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_tables(results: list[dict], out_dir: Path, stem: str = "evaluation") -> tuple[Path, Path]:
+def write_tables(
+    results: list[dict], out_dir: Path, stem: str = "evaluation", figures: Sequence[Path] = ()
+) -> tuple[Path, Path]:
+    """CSV and Markdown; the Markdown embeds `figures` (files in `out_dir`) under the table."""
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path, md_path = out_dir / f"{stem}.csv", out_dir / f"{stem}.md"
     with csv_path.open("w", newline="") as handle:
@@ -50,5 +58,6 @@ def write_tables(results: list[dict], out_dir: Path, stem: str = "evaluation") -
                 result["name"], result["steps"], result["params"], "" if time is None else f"{time:.6g}",
                 *(f"{result['metrics'][name]:.6f}" for name in METRIC_NAMES),
             ])  # fmt: skip
-    md_path.write_text(format_markdown(results))
+    embedded = "".join(f"\n![{path.stem}]({path.relative_to(out_dir)})\n" for path in figures)
+    md_path.write_text(format_markdown(results) + embedded)
     return csv_path, md_path

@@ -122,6 +122,17 @@ class CachedTeacher:
             self._predictors[device] = Predictor.from_checkpoint(self.checkpoint, device)
         return self._predictors[device]
 
+    def multi_step_checkpoint(self) -> Checkpoint | None:
+        """The S-step teacher stage 1 started from, where it can still be found (the bundled or
+        trained stage-0 checkpoint, or the file it was built with), else None."""
+        kind, _, where = self.manifest["teacher"]["source"].partition(":")
+        path = {
+            "bundled": BUNDLED_TEACHERS / f"{where}.pt",
+            "trained": self.folder.parent / "trained" / where / "teacher.pt",
+            "checkpoint": Path(where),
+        }.get(kind)  # fmt: skip
+        return load_checkpoint(path) if path is not None and path.is_file() else None
+
     def check_data(self, data: MotionData) -> None:
         if data.fingerprint != self.manifest["data_fingerprint"]:
             raise TeacherCacheError(

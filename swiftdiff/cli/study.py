@@ -9,16 +9,27 @@ import torch
 
 from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.cli.common import add_device, add_home, add_quiet, device_from
+from swiftdiff.cli.plot import draw_predictions, draw_progress, has_completed, swiftdiff_studies
 from swiftdiff.device import resolve_device
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.models import parameter_count
 from swiftdiff.prediction import Predictor, evaluate, inference_time
-from swiftdiff.report import format_text, write_tables
-from swiftdiff.study.coordinator import StudyError, create_study, open_study, spec_data, study_teacher
+from swiftdiff.report import align, format_text, write_tables
+from swiftdiff.study.coordinator import create_study, open_study, spec_data, study_teacher
 from swiftdiff.study.launch import launch
-from swiftdiff.study.reading import best_trial, chosen_trial, export_trial, status, trial_summary
+from swiftdiff.study.reading import (
+    chosen_trial,
+    export_trial,
+    format_values,
+    is_multi_objective,
+    objective_values,
+    pareto_front,
+    reported_trials,
+    status,
+    trial_summary,
+)
 from swiftdiff.study.spec import CASES, load_spec, spec_from_dict
-from swiftdiff.study.storage import mask, open_storage, storage_url, stored_study_names
+from swiftdiff.study.storage import mask, open_storage, storage_url
 from swiftdiff.study.worker import artifact_store, run_worker
 
 DEFAULT_SPEC = Path("studies/demo.yaml")
@@ -38,8 +49,10 @@ def _study(parser: argparse.ArgumentParser) -> None:
 def register(subparsers: argparse._SubParsersAction) -> None:
     create = subparsers.add_parser("create", help="create a study (and the cached teacher it needs)")
     create.add_argument(
-        "--case", choices=CASES, help="objective: eq. 10 (mse) or eq. 11-14 (balance); default: the spec's"
-    )
+        "--case", choices=CASES,
+        help="objective: eq. 10 (mse), eq. 11-14 (balance), or both Ratio_err and inference time (pareto); "
+        "default: the spec's",
+    )  # fmt: skip
     create.add_argument("--spec", type=Path, default=DEFAULT_SPEC, help=f"study spec (default: {DEFAULT_SPEC})")
     create.add_argument("--study", help="study name (default: the spec's name, suffixed by the case if it differs)")
     create.add_argument("--resume", action="store_true", help="reopen the study if it exists")
@@ -71,7 +84,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     stat.add_argument("--json", action="store_true")
     stat.set_defaults(action=run_status)
 
-    best = subparsers.add_parser("best", help="the best trial's parameters and terms")
+    best = subparsers.add_parser("best", help="the best trial's parameters and terms (pareto: the whole front)")
     _study(best)
     best.add_argument("--format", choices=("table", "json"), default="table")
     best.set_defaults(action=run_best)
@@ -156,9 +169,13 @@ def run_status(args: argparse.Namespace) -> int:
         return 0
     counts = ", ".join(f"{state.lower()} {count}" for state, count in report["counts"].items() if count)
     print(f"study {report['study']}: {report['finished']} of {report['budget']} finished ({counts or 'no trials'})")
-    if report["best"]:
+    if report.get("best"):
         best = report["best"]
         print(f"best so far: trial {best['number']}, value {best['value']:.6g}, {best['params']}")
+    if report.get("front"):
+        print(f"Pareto front so far: {len(report['front'])} trial(s)")
+        for trial in report["front"]:
+            print(f"  trial {trial['number']}: {format_values(trial['values'])}, {trial['params']}")
     for trial in report["running"]:
         print(f"running: trial {trial['number']} on {trial['worker']} ({trial['device']}) for {trial['age_s']} s")
     return 0
@@ -166,7 +183,9 @@ def run_status(args: argparse.Namespace) -> int:
 
 def run_best(args: argparse.Namespace) -> int:
     study, _, record = open_study(args.study, storage_url(args.storage))
-    summary = trial_summary(best_trial(study)) | {"case": record["case"]}
+    if is_multi_objective(study):
+        return _print_front(study, record["case"], args.format)
+    summary = trial_summary(study, reported_trials(study)[0]) | {"case": record["case"]}
     if args.format == "json":
         print(json.dumps(summary, indent=2))
         return 0
@@ -176,41 +195,62 @@ def run_best(args: argparse.Namespace) -> int:
     return 0
 
 
+FRONT_COLUMNS = ("lr", "num_layers", "latent_dim", "ade_b", "params")
+
+
+def _print_front(study, case: str, output: str) -> int:
+    front = [trial_summary(study, trial) for trial in pareto_front(study)]
+    if output == "json":
+        print(json.dumps({"case": case, "front": front}, indent=2))
+        return 0
+    print(f"Pareto front of '{study.study_name}' ({case}): {len(front)} trial(s), none better on both objectives")
+    header = ["trial", *front[0]["values"], *FRONT_COLUMNS]
+    rows = []
+    for trial in front:
+        details = {**trial["params"], **trial["terms"]}
+        cells = [*trial["values"].values(), *(details.get(column, "-") for column in FRONT_COLUMNS)]
+        rows.append([str(trial["number"]), *(f"{v:.4g}" if isinstance(v, float) else str(v) for v in cells)])
+    print(align(header, rows))
+    print(f"pick one: swiftdiff-study export --study {study.study_name} --trial N --out FILE")
+    return 0
+
+
 def run_export(args: argparse.Namespace) -> int:
     study, _, _ = open_study(args.study, storage_url(args.storage))
     trial = chosen_trial(study, args.trial)
     out = export_trial(study, trial, args.home, args.out)
-    print(f"wrote {out}: trial {trial.number} (value {trial.value:.6g}, {trial.params})")
+    print(f"wrote {out}: trial {trial.number} ({format_values(objective_values(study, trial))}, {trial.params})")
     return 0
 
 
 def run_report(args: argparse.Namespace) -> int:
     url = storage_url(args.storage)
-    results, teacher_rows = [], {}
-    names = args.study or stored_study_names(url)
+    results, teacher_rows, drawn = [], {}, []
     device = device_from(args)
-    for name in names:
-        try:
-            study, _, record = open_study(name, url)
-        except StudyError:
-            if args.study:
-                raise
-            continue  # a study some other tool made in the same database
+    out_dir = args.out_dir or args.home / "reports"
+    studies = [(study, record) for study, record in swiftdiff_studies(url, args.study) if has_completed(study)]
+    for study, record in studies:
         teacher = study_teacher(record, args.home)
         data = spec_data(spec_from_dict(record["spec"]))
         if teacher.key not in teacher_rows:
             predictor = teacher.predictor(device)
             teacher_rows[teacher.key] = _row(f"One-step TransFusion ({teacher.key[:8]})", predictor, data, args)
             results.append(teacher_rows[teacher.key])
-        with tempfile.TemporaryDirectory() as folder:
-            path = export_trial(study, best_trial(study), args.home, Path(folder) / "best.pt")
-            predictor = Predictor.from_checkpoint(load_checkpoint(path), device)
-        results.append(_row(f"SwiftDiff, {record['case']} ({name})", predictor, data, args))
+        trials = reported_trials(study)
+        for trial in trials:
+            with tempfile.TemporaryDirectory() as folder:
+                path = export_trial(study, trial, args.home, Path(folder) / "chosen.pt")
+                predictor = Predictor.from_checkpoint(load_checkpoint(path), device)
+            label = f"trial {trial.number}, " if is_multi_objective(study) else ""
+            results.append(_row(f"SwiftDiff, {record['case']} ({label}{study.study_name})", predictor, data, args))
+        drawn += draw_predictions(study, record, trials[0], args.home, out_dir, device=device, progress=not args.quiet)
     if not results:
         raise SwiftDiffError(f"no swiftdiff study with a completed trial in {mask(url)}")
+    drawn = draw_progress(studies, out_dir) + drawn
     print(format_text(results))
-    csv_path, md_path = write_tables(results, args.out_dir or args.home / "reports", stem="report")
-    print(f"wrote {csv_path} and {md_path}")
+    figures = [path for path in drawn if path.suffix == ".png"]
+    csv_path, md_path = write_tables(results, out_dir, stem="report", figures=figures)
+    print(f"wrote {csv_path} and {md_path}, with {len(figures)} figures ({', '.join(p.name for p in figures)})")
     return 0
 
 

@@ -25,8 +25,9 @@ class StudyError(SwiftDiffError):
 
 
 def make_sampler(spec: StudySpec) -> optuna.samplers.BaseSampler:
-    """Optuna's GPSampler (ARD Matern 5/2, log-EI, and q-log-EI over the running trials), or for
-    comparison TPE or random search with the same seed and number of startup trials."""
+    """Optuna's GPSampler (ARD Matern 5/2; log-EI, or for two objectives log-EHVI, each in its
+    q-batch form over the running trials), or for comparison TPE or random search with the same
+    seed and number of startup trials."""
     sampler = spec.sampler
     seed, startup = sampler["seed"], sampler["n_startup_trials"]
     if sampler["type"] == "TPESampler":
@@ -110,7 +111,7 @@ def create_study(
 ) -> tuple[optuna.Study, bool]:
     """Create the study (or reopen it with resume=True). Everything that can fail is checked before
     the storage is written to. Returns the study and whether it already existed."""
-    spec = replace(spec, case=case)
+    spec = spec.with_case(case)
     if name in stored_study_names(storage_url):
         if not resume:
             raise StudyError(f"study '{name}' already exists in {mask(storage_url)}; add --resume to reopen it")
@@ -119,11 +120,12 @@ def create_study(
     teacher = ensure_teacher(spec, data, home, device=device, build=build, progress=progress)
     storage = open_storage(storage_url)  # the first write: everything that can fail has been checked
     study = optuna.create_study(
-        storage=storage, study_name=name, direction="minimize", sampler=make_sampler(spec), pruner=make_pruner(spec)
-    )
+        storage=storage, study_name=name, directions=["minimize"] * len(spec.objectives),
+        sampler=make_sampler(spec), pruner=make_pruner(spec),
+    )  # fmt: skip
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        study.set_metric_names([case])
+        study.set_metric_names(list(spec.objectives))
     study.set_user_attr(RECORD, {
         "version": __version__,
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

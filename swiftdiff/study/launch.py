@@ -102,9 +102,12 @@ def measure_teacher_time(teacher: CachedTeacher, plan: list[tuple[str, int]], sp
 def _update(bar: tqdm, study: optuna.Study) -> None:
     trials = study.get_trials(deepcopy=False)
     bar.update(sum(t.state in FINISHED for t in trials) - bar.n)
-    values = [t.value for t in trials if t.state == TrialState.COMPLETE]
+    complete = [t.values for t in trials if t.state == TrialState.COMPLETE]
     running = sum(t.state == TrialState.RUNNING for t in trials)
-    bar.set_postfix(best=f"{min(values):.4g}" if values else "-", running=running)
+    if len(study.directions) > 1:
+        bar.set_postfix(front=len(study.best_trials) if complete else 0, running=running)
+    else:
+        bar.set_postfix(best=f"{min(complete)[0]:.4g}" if complete else "-", running=running)
 
 
 def _stop(workers: list) -> None:

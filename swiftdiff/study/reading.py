@@ -1,5 +1,5 @@
-"""Reading a study: counts, the best trial with its terms, running trials, and exporting a trial's
-student checkpoint from the artifact store."""
+"""Reading a study: counts, the best trial (or for a two-objective study the Pareto front) with its
+terms, running trials, and exporting a trial's student checkpoint from the artifact store."""
 
 import datetime
 import shutil
@@ -24,29 +24,69 @@ def status(study: optuna.Study, budget: int) -> dict:
          "age_s": round((now - t.datetime_start).total_seconds()) if t.datetime_start else None, "params": t.params}
         for t in trials if t.state == TrialState.RUNNING
     ]  # fmt: skip
-    completed = [t for t in trials if t.state == TrialState.COMPLETE]
-    best = min(completed, key=lambda t: t.value) if completed else None
-    return {
+    out = {
         "study": study.study_name,
         "budget": budget,
         "finished": counts["COMPLETE"] + counts["PRUNED"],
         "counts": counts,
-        "best": None if best is None else {"number": best.number, "value": best.value, "params": best.params},
         "running": running,
     }
+    if is_multi_objective(study):
+        front = pareto_front(study) if counts["COMPLETE"] else []
+        out["front"] = [{"number": t.number, "values": objective_values(study, t), "params": t.params} for t in front]
+    else:
+        best = best_trial(study) if counts["COMPLETE"] else None
+        out["best"] = None if best is None else {"number": best.number, "value": best.value, "params": best.params}
+    return out
 
 
-def best_trial(study: optuna.Study) -> FrozenTrial:
+def is_multi_objective(study: optuna.Study) -> bool:
+    return len(study.directions) > 1
+
+
+def objective_values(study: optuna.Study, trial: FrozenTrial) -> dict[str, float]:
+    names = study.metric_names or [f"objective {i}" for i in range(len(study.directions))]
+    return dict(zip(names, trial.values, strict=True))
+
+
+def format_values(values: dict[str, float]) -> str:
+    return ", ".join(f"{name} {value:.6g}" for name, value in values.items())
+
+
+def reported_trials(study: optuna.Study) -> list[FrozenTrial]:
+    """The trials a report shows: the best one, or every trial of the Pareto front."""
+    return pareto_front(study) if is_multi_objective(study) else [best_trial(study)]
+
+
+def _completed(study: optuna.Study) -> list[FrozenTrial]:
     completed = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
     if not completed:
         raise SwiftDiffError(f"study '{study.study_name}' has no completed trial yet")
-    return min(completed, key=lambda t: t.value)
+    return completed
 
 
-def trial_summary(trial: FrozenTrial) -> dict:
+def best_trial(study: optuna.Study) -> FrozenTrial:
+    if is_multi_objective(study):
+        front = ", ".join(str(t.number) for t in pareto_front(study))
+        raise SwiftDiffError(
+            f"study '{study.study_name}' has two objectives and no single best; choose a trial of its Pareto front "
+            f"with --trial N (front: {front})"
+        )
+    return min(_completed(study), key=lambda t: t.value)
+
+
+def pareto_front(study: optuna.Study) -> list[FrozenTrial]:
+    """The completed trials no other completed trial beats on every objective, by the first objective."""
+    _completed(study)
+    return sorted(study.best_trials, key=lambda t: (t.values, t.number))
+
+
+def trial_summary(study: optuna.Study, trial: FrozenTrial) -> dict:
+    single = {} if is_multi_objective(study) else {"value": trial.value}
     return {
         "number": trial.number,
-        "value": trial.value,
+        **single,
+        "values": objective_values(study, trial),
         "params": trial.params,
         "proposed_by": trial.user_attrs.get("proposed_by"),
         "terms": {name: trial.user_attrs[name] for name in TERMS if name in trial.user_attrs},

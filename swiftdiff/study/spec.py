@@ -2,7 +2,7 @@
 weights, the validation size, the budget and the sampler. Validated on load; every problem is one
 line naming the file and the field."""
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import yaml
@@ -10,7 +10,9 @@ import yaml
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.presets import PRESETS
 
-CASES = ("mse", "balance")
+# What each case asks Optuna to minimise: one value, or for pareto two (the trade-off is the user's).
+OBJECTIVES = {"mse": ("mse",), "balance": ("balance",), "pareto": ("ratio_err", "inference_time_ms")}
+CASES = tuple(OBJECTIVES)
 SAMPLERS = ("GPSampler", "TPESampler", "RandomSampler")  # the product's GP, and the baselines it is measured against
 PARAMETERS = {"lr": float, "num_layers": int, "latent_dim": int}
 
@@ -45,6 +47,14 @@ class StudySpec:
     teacher: dict[str, object]
     heartbeat: dict[str, int]
     source: str = field(default="", compare=False)
+
+    @property
+    def objectives(self) -> tuple[str, ...]:
+        return OBJECTIVES[self.case]
+
+    def with_case(self, case: str) -> "StudySpec":
+        check_case(self.source, case, self.pruner)
+        return replace(self, case=case)
 
     def to_dict(self) -> dict:
         out = asdict(self)
@@ -142,6 +152,13 @@ def _parameter(source: str, name: str, raw: object) -> Parameter:
     return Parameter(low=low, high=high, log=log, step=step if kind is int else None)
 
 
+def check_case(source: str, case: str, pruner: dict | None) -> None:
+    if case not in CASES:
+        raise SpecError(f"{source}: case: '{case}' does not exist (choose from: {', '.join(CASES)})")
+    if len(OBJECTIVES[case]) > 1 and pruner is not None:
+        raise SpecError(f"{source}: pruner: Optuna's pruners judge one objective, the {case} case has two; remove it")
+
+
 def parse_spec(raw: object, source: str = "spec") -> StudySpec:
     if not isinstance(raw, dict):
         raise SpecError(f"{source}: expected a mapping of fields, got {type(raw).__name__}")
@@ -162,8 +179,6 @@ def parse_spec(raw: object, source: str = "spec") -> StudySpec:
     if PRESETS[preset].dataset != dataset:
         raise SpecError(f"{source}: preset: '{preset}' is for {PRESETS[preset].dataset}, not {dataset}")
     case = _typed(f"{source}: case", raw["case"], str)
-    if case not in CASES:
-        raise SpecError(f"{source}: case: '{case}' does not exist (choose from: {', '.join(CASES)})")
     space = raw["search_space"]
     if not isinstance(space, dict) or set(space) != set(PARAMETERS):
         found = ", ".join(space) if isinstance(space, dict) else type(space).__name__
@@ -174,6 +189,7 @@ def parse_spec(raw: object, source: str = "spec") -> StudySpec:
     pruner = raw.get("pruner")
     if pruner is not None and (not isinstance(pruner, dict) or not isinstance(pruner.get("type"), str)):
         raise SpecError(f"{source}: pruner: expected a mapping with a type (an optuna.pruners class name)")
+    check_case(source, case, pruner)
     data = raw.get("data")
     budget = _section(source, "budget", raw["budget"])
     for key in ("trials", "parallel"):

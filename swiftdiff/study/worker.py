@@ -1,7 +1,8 @@
 """A study worker: loads the teacher and the data once, then runs trials until the study's budget
 of finished trials is reached across all workers.
 
-Each trial is one stage-2 distillation scored by its case (eq. 10, or eq. 11-14). The budget is
+Each trial is one stage-2 distillation scored by its case: eq. 10, eq. 11-14, or for pareto the
+pair (Ratio_err of eq. 11, inference time in ms), whose trade-off the user picks. The budget is
 exact: a trial that finds, once created, that earlier live or finished trials already fill the
 budget ends at once as failed ("surplus") instead of training, so concurrent workers never
 overshoot. The trial's student checkpoint is stored with optuna.artifacts and every term of its
@@ -126,10 +127,23 @@ class Objective:
             params[name] = trial.suggest_int(name, int(p.low), int(p.high), step=p.step or 1, log=p.log)
         return params
 
-    def __call__(self, trial: optuna.Trial) -> float:
+    def _no_value(self) -> tuple[float, ...]:
+        """What a trial that trained nothing returns: NaN for each objective, which fails it."""
+        return (math.nan,) * len(self.spec.objectives)
+
+    def _values(self, terms: dict[str, float]) -> tuple[float, ...]:
+        weights = self.spec.weights
+        if self.spec.case == "pareto":
+            return terms["ratio_err"], terms["inference_time"] * 1e3
+        if self.spec.case == "mse":
+            return (terms["mse"],)
+        return (balance(terms["ratio_err"], terms["ratio_acc"], terms["ratio_inf"], weights["a"], weights["b"],
+                        weights["c"]),)  # fmt: skip
+
+    def __call__(self, trial: optuna.Trial) -> tuple[float, ...]:
         if self._surplus(trial):
             trial.set_user_attr("surplus", "the budget was already filled by earlier trials")
-            return math.nan
+            return self._no_value()
         params = self._suggest(trial)
         sampler = self.spec.sampler["type"]
         startup = sampler == "GPSampler" and not trial.relative_params
@@ -153,12 +167,8 @@ class Objective:
             )  # fmt: skip
         except (DivergedError, torch.cuda.OutOfMemoryError) as error:
             trial.set_user_attr("failure", str(error).splitlines()[0])
-            return math.nan
+            return self._no_value()
         terms = result.terms
-        weights = self.spec.weights
-        value = terms["mse"] if self.spec.case == "mse" else balance(
-            terms["ratio_err"], terms["ratio_acc"], terms["ratio_inf"], weights["a"], weights["b"], weights["c"]
-        )  # fmt: skip
         for name, term in terms.items():
             trial.set_user_attr(name, term)
         with tempfile.TemporaryDirectory() as folder:
@@ -167,7 +177,7 @@ class Objective:
                 artifact_store=self.store, file_path=str(path), study_or_trial=trial
             )
         trial.set_user_attr("artifact_id", artifact_id)
-        return value
+        return self._values(terms)
 
 
 def next_step(study: optuna.Study, budget: int) -> str:

@@ -122,7 +122,11 @@ def test_report_compares_the_teacher_with_the_best_student(finished, tmp_path):
     result = run("report", "--study", "svc", "--samples", "3", "--quiet", "--out-dir", str(tmp_path), *common)
     assert result.returncode == 0, result.stderr
     assert "One-step TransFusion" in result.stdout and "SwiftDiff, balance (svc)" in result.stdout
-    assert (tmp_path / "report.md").read_text().count("\n") == 4
+    markdown = (tmp_path / "report.md").read_text()
+    assert sum(line.startswith("|") for line in markdown.splitlines()) == 4  # header, rule, teacher, student
+    assert "![progress](progress.png)" in markdown and "![predictions-svc](predictions-svc.png)" in markdown
+    for name in ("progress.png", "progress.svg", "predictions-svc.png", "predictions-svc.svg"):
+        assert (tmp_path / name).stat().st_size > 1000, name
 
 
 def test_a_pruner_gets_intermediate_values(tmp_path, micro_data, micro_home):

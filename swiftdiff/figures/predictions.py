@@ -1,0 +1,167 @@
+"""Sampled futures as stick figures (the paper's Fig. 4): for one test window, the observed poses,
+the ground truth, and several futures from each model, as a grid and as an animated GIF.
+
+Shapes:
+    window    (T, D)        one test window, T = t_his + t_pred frames, D = 3J (root dropped)
+    futures   (K, t_pred, D)
+    joints    (..., J + 1, 3)  the root put back at the origin (the data is root-relative)
+"""
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from matplotlib.animation import FuncAnimation, PillowWriter
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from tqdm import tqdm
+
+from swiftdiff.data import DatasetConfig
+from swiftdiff.prediction import Predictor
+
+OBSERVED_COLOUR, TRUTH_COLOUR = "#7f7f7f", "#2e2e2e"
+MODEL_COLOURS = ("#1f5fa8", "#e08214", "#2ca02c", "#9467bd", "#c0392b")
+VIEW_DEG = 35.0  # the camera's angle about the vertical axis: legs and arms both stay readable
+
+
+@dataclass(frozen=True)
+class ModelFutures:
+    name: str
+    futures: np.ndarray  # (K, t_pred, D)
+
+
+def sample_futures(
+    predictors: dict[str, Predictor], window: np.ndarray, config: DatasetConfig, *, samples: int, seed: int
+) -> list[ModelFutures]:
+    """K futures of each model from the window's observation, every model drawing the same noise."""
+    x_obs = torch.from_numpy(window[None, : config.t_his])
+    return [
+        ModelFutures(name, predictor.predict(x_obs, samples, torch.Generator().manual_seed(seed))[0].cpu().numpy())
+        for name, predictor in predictors.items()
+    ]
+
+
+def most_multimodal_window(sizes: np.ndarray) -> int:
+    """The test window whose observation is followed by the most distinct ground-truth futures."""
+    return int(np.argmax(sizes))
+
+
+def joints(flat: np.ndarray) -> np.ndarray:
+    """(..., 3J) -> (..., J + 1, 3), the root at the origin."""
+    points = flat.reshape(*flat.shape[:-1], -1, 3)
+    root = np.zeros((*points.shape[:-2], 1, 3), dtype=points.dtype)
+    return np.concatenate([root, points], axis=-2)
+
+
+def project(points: np.ndarray, vertical_axis: int, view_deg: float = VIEW_DEG) -> np.ndarray:
+    """(..., 3) -> (..., 2): the two ground axes seen at `view_deg`, and the vertical one."""
+    ground = [axis for axis in range(3) if axis != vertical_axis]
+    angle = np.deg2rad(view_deg)
+    horizontal = np.cos(angle) * points[..., ground[1]] - np.sin(angle) * points[..., ground[0]]
+    return np.stack([horizontal, points[..., vertical_axis]], axis=-1)
+
+
+def _draw_pose(ax, pose: np.ndarray, config: DatasetConfig, colour: str, shift: float = 0.0, alpha: float = 1.0):
+    """One projected pose (J + 1, 2); the left side drawn lighter so the figure's facing shows."""
+    lines = []
+    for parent, child in config.skeleton.bones():
+        left = config.skeleton.joint_names[child].startswith("l_")
+        (line,) = ax.plot(
+            pose[[parent, child], 0] + shift, pose[[parent, child], 1], color=colour,
+            alpha=alpha * (0.45 if left else 1.0), lw=1.6, solid_capstyle="round",
+        )  # fmt: skip
+        lines.append(line)
+    return lines
+
+
+def _frames_shown(config: DatasetConfig, future_frames: int) -> tuple[list[int], list[int]]:
+    observed = [0, config.t_his // 2, config.t_his - 1]
+    future = np.linspace(config.t_pred / future_frames, config.t_pred, future_frames).round().astype(int) - 1
+    return observed, future.tolist()
+
+
+def prediction_grid(
+    window: np.ndarray, config: DatasetConfig, models: list[ModelFutures], *, title: str, future_frames: int = 6
+) -> Figure:
+    """Rows: the ground truth, then each sample of each model; in every row three observed poses
+    (grey) then `future_frames` future poses at even steps to the horizon."""
+    observed_frames, future_frames_shown = _frames_shown(config, future_frames)
+    truth = project(joints(window), config.vertical_axis)  # (T, J + 1, 2)
+    rows = [("ground truth", TRUTH_COLOUR, truth[config.t_his :])]
+    for index, model in enumerate(models):
+        colour = MODEL_COLOURS[index % len(MODEL_COLOURS)]
+        for k, future in enumerate(model.futures):
+            rows.append((f"{model.name}, sample {k + 1}", colour, project(joints(future), config.vertical_axis)))
+    everything = np.concatenate([truth.reshape(-1, 2), *(row[2].reshape(-1, 2) for row in rows)])
+    width = np.ptp(everything[:, 0]) + 0.15
+    low, high = everything[:, 1].min() - 0.05, everything[:, 1].max() + 0.05
+    columns = len(observed_frames) + len(future_frames_shown)
+    figure = Figure(figsize=(0.9 * columns + 1.6, 1.05 * len(rows) + 0.6), layout="constrained")
+    axes = figure.subplots(len(rows), 1, squeeze=False)[:, 0]
+    for ax, (label, colour, future) in zip(axes, rows, strict=True):
+        for column, frame in enumerate(observed_frames):
+            _draw_pose(ax, truth[frame], config, OBSERVED_COLOUR, shift=column * width)
+        for column, frame in enumerate(future_frames_shown, start=len(observed_frames)):
+            _draw_pose(ax, future[frame], config, colour, shift=column * width)
+        ax.set_xlim(-width, columns * width)
+        ax.set_ylim(low, high)
+        ax.set_aspect("equal")
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_ylabel(label, rotation=0, ha="right", va="center", fontsize=8)
+        for side in ax.spines.values():
+            side.set_visible(False)
+    seconds = [f"+{(frame + 1) / config.fps:.1f}s" for frame in future_frames_shown]
+    axes[-1].set_xticks(np.arange(columns) * width)
+    axes[-1].set_xticklabels([f"{(frame - config.t_his + 1) / config.fps:.1f}s" for frame in observed_frames] + seconds,
+                             fontsize=7)  # fmt: skip
+    figure.suptitle(title, fontsize=10)
+    return figure
+
+
+def write_gif(
+    window: np.ndarray, config: DatasetConfig, models: list[ModelFutures], path: Path, *,
+    samples_each: int = 2, every: int = 2, progress: bool = True,
+) -> Path:  # fmt: skip
+    """An animation of the whole window: the ground truth and the first `samples_each` samples
+    of each model side by side, the observed frames in grey, every `every`-th frame."""
+    truth = project(joints(window), config.vertical_axis)
+    panels = [("ground truth", TRUTH_COLOUR, truth[config.t_his :])]
+    for index, model in enumerate(models):
+        colour = MODEL_COLOURS[index % len(MODEL_COLOURS)]
+        for k, future in enumerate(model.futures[:samples_each]):
+            panels.append((f"{model.name} #{k + 1}", colour, project(joints(future), config.vertical_axis)))
+    everything = np.concatenate([truth.reshape(-1, 2), *(panel[2].reshape(-1, 2) for panel in panels)])
+    (x_low, y_low), (x_high, y_high) = everything.min(axis=0) - 0.05, everything.max(axis=0) + 0.05
+    figure = Figure(figsize=(1.7 * len(panels), 2.6), layout="constrained")
+    FigureCanvasAgg(figure)
+    axes = figure.subplots(1, len(panels), squeeze=False)[0]
+    frames = list(range(0, config.t_total, every))
+    clock = figure.suptitle("", fontsize=9)
+    bones = config.skeleton.bones()
+    lines = []
+    for ax, (label, _, _) in zip(axes, panels, strict=True):
+        ax.set(xlim=(x_low, x_high), ylim=(y_low, y_high), xticks=[], yticks=[], aspect="equal")
+        ax.set_title(label, fontsize=7)
+        lines.append(_draw_pose(ax, truth[0], config, OBSERVED_COLOUR))
+
+    def draw(frame: int) -> list:
+        observed = frame < config.t_his
+        for panel_lines, (_, colour, future) in zip(lines, panels, strict=True):
+            pose = truth[frame] if observed else future[frame - config.t_his]
+            for line, (parent, child) in zip(panel_lines, bones, strict=True):
+                line.set_data(pose[[parent, child], 0], pose[[parent, child], 1])
+                line.set_color(OBSERVED_COLOUR if observed else colour)
+        seconds = (frame - config.t_his + 1) / config.fps
+        clock.set_text(f"{'observed' if observed else 'predicted'}, t = {seconds:+.2f} s")
+        return [clock, *(line for panel_lines in lines for line in panel_lines)]
+
+    animation = FuncAnimation(figure, draw, frames=frames, blit=False)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(f".{path.name}.partial.gif")
+    with tqdm(total=len(frames), desc="gif", unit="frame", disable=not progress, leave=False) as bar:
+        animation.save(partial, writer=PillowWriter(fps=config.fps // every),
+                       progress_callback=lambda *_: bar.update())  # fmt: skip
+    partial.replace(path)
+    return path

@@ -1,0 +1,87 @@
+"""The Bayesian-optimisation progress of each study (the paper's Fig. 3): every completed trial's
+objective by trial number with the best so far, or for a two-objective study the trials in the
+objective plane with their Pareto front."""
+
+from dataclasses import dataclass
+
+import numpy as np
+import optuna
+from matplotlib.figure import Figure
+from optuna.trial import TrialState
+
+from swiftdiff.errors import SwiftDiffError
+
+STARTUP_COLOUR, PROPOSED_COLOUR, FRONT_COLOUR = "#9a9a9a", "#1f5fa8", "#c0392b"
+
+
+@dataclass(frozen=True)
+class StudyProgress:
+    study: str
+    case: str
+    objectives: tuple[str, ...]
+    numbers: np.ndarray  # (T,) completed trials, by number
+    values: np.ndarray  # (T, n_objectives)
+    proposed: np.ndarray  # (T,) True where the sampler (not its random start) proposed the trial
+    front: np.ndarray  # (T,) True on the Pareto front (two objectives) or for the best trial (one)
+
+
+def study_progress(study: optuna.Study, case: str) -> StudyProgress:
+    complete = sorted(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)), key=lambda t: t.number)
+    if not complete:
+        raise SwiftDiffError(f"study '{study.study_name}' has no completed trial to plot")
+    values = np.array([t.values for t in complete], dtype=float)
+    if len(study.directions) > 1:
+        best = {t.number for t in study.best_trials}
+    else:
+        best = {min(complete, key=lambda t: t.value).number}
+    return StudyProgress(
+        study=study.study_name, case=case,
+        objectives=tuple(study.metric_names or [f"objective {i}" for i in range(values.shape[1])]),
+        numbers=np.array([t.number for t in complete]), values=values,
+        proposed=np.array([not str(t.user_attrs.get("proposed_by", "")).startswith("random") for t in complete]),
+        front=np.array([t.number in best for t in complete]),
+    )  # fmt: skip
+
+
+def best_so_far(values: np.ndarray) -> np.ndarray:
+    """The running minimum of a (T,) series."""
+    return np.minimum.accumulate(values)
+
+
+def _wide_range(values: np.ndarray) -> bool:
+    return bool(np.all(values > 0) and values.max() / values.min() > 20)
+
+
+def _draw_single(ax, progress: StudyProgress) -> None:
+    values = progress.values[:, 0]
+    startup = ~progress.proposed
+    ax.scatter(progress.numbers[startup], values[startup], s=18, color=STARTUP_COLOUR, label="random start")
+    ax.scatter(progress.numbers[progress.proposed], values[progress.proposed], s=18, color=PROPOSED_COLOUR,
+               label="GP proposal" if progress.proposed.any() else None)  # fmt: skip
+    ax.step(progress.numbers, best_so_far(values), where="post", color=FRONT_COLOUR, label="best so far")
+    ax.set_xlabel("trial")
+    ax.set_ylabel(f"{progress.objectives[0]} (lower is better)")
+    if _wide_range(values):
+        ax.set_yscale("log")
+
+
+def _draw_front(ax, progress: StudyProgress) -> None:
+    x, y = progress.values[:, 0], progress.values[:, 1]
+    ax.scatter(x[~progress.front], y[~progress.front], s=18, color=STARTUP_COLOUR, label="dominated")
+    order = np.argsort(x[progress.front])
+    ax.plot(x[progress.front][order], y[progress.front][order], "o-", ms=5, color=FRONT_COLOUR, label="Pareto front")
+    for number, xi, yi in zip(progress.numbers[progress.front], x[progress.front], y[progress.front], strict=True):
+        ax.annotate(str(number), (xi, yi), textcoords="offset points", xytext=(4, 4), fontsize=7)
+    ax.set_xlabel(progress.objectives[0])
+    ax.set_ylabel(progress.objectives[1])
+
+
+def progress_figure(studies: list[StudyProgress]) -> Figure:
+    """One panel a study, side by side."""
+    figure = Figure(figsize=(4.6 * len(studies), 3.6), layout="constrained")
+    for ax, progress in zip(figure.subplots(1, len(studies), squeeze=False)[0], studies, strict=True):
+        (_draw_front if len(progress.objectives) > 1 else _draw_single)(ax, progress)
+        ax.set_title(f"{progress.study} ({progress.case}, {len(progress.numbers)} trials)", fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    return figure

@@ -1,0 +1,65 @@
+"""The figures: the math under them against hand-computed values, and each figure drawn to files."""
+
+import numpy as np
+import optuna
+import pytest
+from PIL import Image
+
+from swiftdiff.data import H36M_CONFIG
+from swiftdiff.figures import save_figure
+from swiftdiff.figures.predictions import ModelFutures, joints, prediction_grid, project, write_gif
+from swiftdiff.figures.progress import best_so_far, progress_figure, study_progress
+
+
+def test_best_so_far_is_the_running_minimum():
+    assert best_so_far(np.array([5.0, 7.0, 3.0, 4.0, 1.0])).tolist() == [5.0, 5.0, 3.0, 3.0, 1.0]
+
+
+def test_joints_put_the_root_back_at_the_origin():
+    flat = np.arange(2 * 6, dtype=float).reshape(2, 6)  # two frames of two joints
+    points = joints(flat)
+    assert points.shape == (2, 3, 3)
+    assert points[:, 0].tolist() == [[0, 0, 0], [0, 0, 0]] and points[1, 2].tolist() == [9, 10, 11]
+
+
+def test_projection_by_hand():
+    point = np.array([1.0, 2.0, 3.0])  # x forward, y left, z up
+    assert project(point, vertical_axis=2, view_deg=0).tolist() == [2.0, 3.0]  # seen from the front: y across
+    assert project(point, vertical_axis=2, view_deg=90) == pytest.approx([-1.0, 3.0])  # from the side
+    assert project(point, vertical_axis=2, view_deg=45) == pytest.approx([(2 - 1) / np.sqrt(2), 3.0])
+
+
+def _study(directions: list[str], values: list[list[float]]) -> optuna.Study:
+    study = optuna.create_study(directions=directions)
+    for number, trial_values in enumerate(values):
+        trial = optuna.trial.create_trial(
+            params={}, distributions={}, values=trial_values,
+            user_attrs={"proposed_by": "random (startup)" if number < 2 else "GPSampler"},
+        )  # fmt: skip
+        study.add_trial(trial)
+    return study
+
+
+def test_progress_marks_the_best_and_the_front(tmp_path):
+    single = study_progress(_study(["minimize"], [[3.0], [1.0], [2.0]]), "balance")
+    assert single.front.tolist() == [False, True, False] and single.proposed.tolist() == [False, False, True]
+    pareto = study_progress(_study(["minimize"] * 2, [[1.0, 5.0], [2.0, 2.0], [3.0, 3.0], [4.0, 1.0]]), "pareto")
+    assert pareto.front.tolist() == [True, True, False, True]  # (3, 3) is beaten by (2, 2)
+    paths = save_figure(progress_figure([single, pareto]), tmp_path / "figures" / "progress")
+    assert [path.name for path in paths] == ["progress.png", "progress.svg"]
+    assert Image.open(paths[0]).size[0] > Image.open(paths[0]).size[1]  # two panels side by side
+    assert sorted(p.name for p in (tmp_path / "figures").iterdir()) == ["progress.png", "progress.svg"]
+
+
+def test_prediction_grid_and_gif(tmp_path):
+    config = H36M_CONFIG
+    rng = np.random.default_rng(0)
+    window = rng.normal(scale=0.3, size=(config.t_total, config.input_feats))
+    models = [ModelFutures(name, rng.normal(scale=0.3, size=(2, config.t_pred, config.input_feats))) for name in "ab"]
+    figure = prediction_grid(window, config, models, title="grid")
+    assert len(figure.axes) == 1 + 2 * 2  # the ground truth, then each sample of each model
+    assert save_figure(figure, tmp_path / "grid")[0].stat().st_size > 1000
+    gif = write_gif(window, config, models, tmp_path / "motion.gif", samples_each=1, every=25, progress=False)
+    image = Image.open(gif)
+    assert image.n_frames == len(range(0, config.t_total, 25)) and image.size[0] > image.size[1]
+    assert not list(tmp_path.glob(".*partial*"))
