@@ -1,9 +1,13 @@
 """The CLI end to end, through subprocess, as a user runs it."""
 
+import argparse
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
+
+from swiftdiff.cli import PROG, build_parser
 
 
 def run(*args: str) -> subprocess.CompletedProcess:
@@ -47,3 +51,32 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path):
     assert not (tmp_path / "o").exists()
     usage = run("data", "synth")  # argparse: --out is required
     assert usage.returncode == 2 and "--out" in usage.stderr
+
+
+SHARED_OPTIONS = {"-h", "--help", "--storage", "--home", "--device", "--quiet"}  # described once, above the block
+
+
+def leaf_commands(parser: argparse.ArgumentParser, path: tuple[str, ...] = ()):
+    """(command words, option strings) of every runnable command."""
+    subcommands = [action for action in parser._actions if isinstance(action, argparse._SubParsersAction)]
+    if not subcommands:
+        yield path, {option for action in parser._actions for option in action.option_strings}
+        return
+    for name, subparser in subcommands[0].choices.items():
+        yield from leaf_commands(subparser, (*path, name))
+
+
+def test_the_readme_cli_reference_lists_every_command_and_option():
+    readme = Path(__file__).parents[1].joinpath("README.md").read_text()
+    block = readme.split("## CLI reference", 1)[1].split("```text", 1)[1].split("```", 1)[0]
+    lines = {}
+    for line in block.strip().splitlines():
+        words = line.split()
+        assert words[0] == PROG, line
+        command = tuple(word for word in words[1:3] if word.isalpha() and not word.isupper())
+        lines[command] = line
+    commands = dict(leaf_commands(build_parser()))
+    assert set(lines) == set(commands), set(lines) ^ set(commands)
+    for command, options in commands.items():
+        for option in options - SHARED_OPTIONS:
+            assert f"{option} " in lines[command] + " " or f"{option}]" in lines[command], (command, option)

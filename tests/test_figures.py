@@ -5,7 +5,7 @@ import optuna
 import pytest
 from PIL import Image
 
-from swiftdiff.data import H36M_CONFIG
+from swiftdiff.data import AMASS_CONFIG, H36M_CONFIG
 from swiftdiff.figures import save_figure
 from swiftdiff.figures.predictions import ModelFutures, joints, prediction_grid, project, write_gif
 from swiftdiff.figures.progress import best_so_far, progress_figure, study_progress
@@ -51,8 +51,8 @@ def test_progress_marks_the_best_and_the_front(tmp_path):
     assert sorted(p.name for p in (tmp_path / "figures").iterdir()) == ["progress.png", "progress.svg"]
 
 
-def test_prediction_grid_and_gif(tmp_path):
-    config = H36M_CONFIG
+@pytest.mark.parametrize("config", [H36M_CONFIG, AMASS_CONFIG], ids=["h36m", "amass"])
+def test_prediction_grid_and_gif(tmp_path, config):
     rng = np.random.default_rng(0)
     window = rng.normal(scale=0.3, size=(config.t_total, config.input_feats))
     models = [ModelFutures(name, rng.normal(scale=0.3, size=(2, config.t_pred, config.input_feats))) for name in "ab"]

@@ -104,7 +104,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     dash.set_defaults(action=run_dashboard)
 
     rep = subparsers.add_parser(
-        "report", help="the paper's table: the one-step teacher vs the best student of each study"
+        "report", help="the paper's table and figures: the one-step teacher vs each study's best (pareto: its front)"
     )
     _storage(rep)
     rep.add_argument("--study", action="append", help="studies to include (default: every swiftdiff study there)")
