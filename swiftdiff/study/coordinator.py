@@ -3,11 +3,13 @@ as a user attribute, so a worker needs nothing but the study's name and the stor
 
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
 import optuna
 import torch
+from optuna.trial import FrozenTrial, TrialState
 
 from swiftdiff import __version__
 from swiftdiff.data import MotionData
@@ -24,18 +26,58 @@ class StudyError(SwiftDiffError):
     """A study that does not exist, already exists, or was not made by swiftdiff."""
 
 
+class TrialSeededSampler(optuna.samplers.BaseSampler):
+    """A sampler made afresh for each trial, seeded with the spec's seed plus the trial's number.
+
+    Every worker process loads the study with the same spec, so samplers seeded once per process
+    would draw the same random start in every worker: with 5 workers the first 5 trials would
+    share their parameters. Seeding by trial number gives each trial its own draw, and the same
+    one again when a study is rerun.
+    """
+
+    def __init__(self, make: Callable[[int], optuna.samplers.BaseSampler], seed: int) -> None:
+        self._make, self._seed = make, seed
+        self._sampler = make(seed)
+
+    def before_trial(self, study: optuna.Study, trial: FrozenTrial) -> None:
+        self._sampler = self._make(self._seed + trial.number)
+        self._sampler.before_trial(study, trial)
+
+    def infer_relative_search_space(self, study: optuna.Study, trial: FrozenTrial) -> dict:
+        return self._sampler.infer_relative_search_space(study, trial)
+
+    def sample_relative(self, study: optuna.Study, trial: FrozenTrial, search_space: dict) -> dict:
+        return self._sampler.sample_relative(study, trial, search_space)
+
+    def sample_independent(self, study: optuna.Study, trial: FrozenTrial, name: str, distribution) -> object:
+        return self._sampler.sample_independent(study, trial, name, distribution)
+
+    def after_trial(self, study: optuna.Study, trial: FrozenTrial, state: TrialState, values) -> None:
+        self._sampler.after_trial(study, trial, state, values)
+
+    def reseed_rng(self) -> None:
+        self._sampler.reseed_rng()
+
+
 def make_sampler(spec: StudySpec) -> optuna.samplers.BaseSampler:
     """Optuna's GPSampler (ARD Matern 5/2; log-EI, or for two objectives log-EHVI, each in its
     q-batch form over the running trials), or for comparison TPE or random search with the same
-    seed and number of startup trials."""
+    number of startup trials; seeded per trial."""
     sampler = spec.sampler
-    seed, startup = sampler["seed"], sampler["n_startup_trials"]
+    startup = sampler["n_startup_trials"]
     if sampler["type"] == "TPESampler":
-        return optuna.samplers.TPESampler(seed=seed, n_startup_trials=startup, constant_liar=True)
+        return TrialSeededSampler(
+            lambda seed: optuna.samplers.TPESampler(seed=seed, n_startup_trials=startup, constant_liar=True),
+            sampler["seed"],
+        )
     if sampler["type"] == "RandomSampler":
-        return optuna.samplers.RandomSampler(seed=seed)
-    return optuna.samplers.GPSampler(
-        seed=seed, n_startup_trials=startup, deterministic_objective=sampler["deterministic_objective"]
+        return TrialSeededSampler(lambda seed: optuna.samplers.RandomSampler(seed=seed), sampler["seed"])
+    deterministic = sampler["deterministic_objective"]
+    return TrialSeededSampler(
+        lambda seed: optuna.samplers.GPSampler(
+            seed=seed, n_startup_trials=startup, deterministic_objective=deterministic
+        ),
+        sampler["seed"],
     )
 
 

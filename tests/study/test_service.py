@@ -57,6 +57,8 @@ def test_budget_is_reached_exactly_with_gp_proposals(finished):
     record = study.user_attrs["swiftdiff"]
     assert record["sampler"]["name"] == "GPSampler" and record["case"] == "balance"
     assert study.metric_names == ["balance"]
+    startup = [tuple(sorted(t.params.items())) for t in complete if t.user_attrs["proposed_by"] != "GPSampler"]
+    assert len(set(startup)) == len(startup), startup  # the two workers drew different random starts
     by_gp = [t.number for t in complete if t.user_attrs["proposed_by"] == "GPSampler"]
     assert len(by_gp) >= BUDGET - STARTUP - 2, by_gp  # at most the 2 in flight when the GP took over
 

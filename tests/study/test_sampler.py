@@ -1,0 +1,31 @@
+"""Sampler seeding: workers loading one study with one spec must not draw the same random start."""
+
+import json
+
+import optuna
+
+from swiftdiff.study.coordinator import make_sampler
+from swiftdiff.study.spec import parse_spec
+from tests.study.conftest import write_spec
+
+
+def spec_with(tmp_path, sampler_type: str):
+    raw = json.loads(write_spec(tmp_path / "spec.yaml", tmp_path).read_text())
+    return parse_spec(raw | {"sampler": {"type": sampler_type, "n_startup_trials": 3, "seed": 7}})
+
+
+def draws(tmp_path, sampler_type: str) -> list[float]:
+    """Two workers (two samplers from the same spec) each asking for a trial at the same time."""
+    storage = optuna.storages.InMemoryStorage()
+    spec = spec_with(tmp_path, sampler_type)
+    workers = [optuna.create_study(storage=storage, study_name="s", sampler=make_sampler(spec))]
+    workers.append(optuna.load_study(storage=storage, study_name="s", sampler=make_sampler(spec)))
+    trials = [worker.ask() for worker in workers]
+    return [trial.suggest_float("lr", 1e-4, 1e-2, log=True) for trial in trials]
+
+
+def test_parallel_workers_draw_different_starts_and_the_same_ones_again(tmp_path):
+    for sampler_type in ("GPSampler", "TPESampler", "RandomSampler"):
+        first = draws(tmp_path, sampler_type)
+        assert first[0] != first[1], sampler_type  # trials 0 and 1: seeds 7 and 8
+        assert draws(tmp_path, sampler_type) == first, sampler_type  # a rerun draws the same
