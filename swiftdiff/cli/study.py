@@ -18,6 +18,7 @@ from swiftdiff.report import align, format_text, write_tables
 from swiftdiff.study.coordinator import create_study, open_study, spec_data, study_teacher
 from swiftdiff.study.launch import launch
 from swiftdiff.study.reading import (
+    best_trial,
     chosen_trial,
     export_trial,
     format_values,
@@ -185,7 +186,7 @@ def run_best(args: argparse.Namespace) -> int:
     study, _, record = open_study(args.study, storage_url(args.storage))
     if is_multi_objective(study):
         return _print_front(study, record["case"], args.format)
-    summary = trial_summary(study, reported_trials(study)[0]) | {"case": record["case"]}
+    summary = trial_summary(study, best_trial(study)) | {"case": record["case"]}
     if args.format == "json":
         print(json.dumps(summary, indent=2))
         return 0
@@ -228,7 +229,9 @@ def run_report(args: argparse.Namespace) -> int:
     results, teacher_rows, drawn = [], {}, []
     device = device_from(args)
     out_dir = args.out_dir or args.home / "reports"
-    studies = [(study, record) for study, record in swiftdiff_studies(url, args.study) if has_completed(study)]
+    studies = swiftdiff_studies(url, args.study)
+    if not args.study:  # named studies must have a completed trial; of the rest, those that have one
+        studies = [(study, record) for study, record in studies if has_completed(study)]
     for study, record in studies:
         teacher = study_teacher(record, args.home)
         data = spec_data(spec_from_dict(record["spec"]))

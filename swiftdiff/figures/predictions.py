@@ -122,7 +122,7 @@ def prediction_grid(
 
 def write_gif(
     window: np.ndarray, config: DatasetConfig, models: list[ModelFutures], path: Path, *,
-    samples_each: int = 2, every: int = 2, progress: bool = True,
+    samples_each: int = 1, every: int = 2, progress: bool = True,
 ) -> Path:  # fmt: skip
     """An animation of the whole window: the ground truth and the first `samples_each` samples
     of each model side by side, the observed frames in grey, every `every`-th frame."""
