@@ -63,3 +63,13 @@ def micro_preset():
     from swiftdiff.presets import MICRO
 
     return MICRO
+
+
+LONGEST_FIRST = ("tests/test_tiny_pipeline.py", "tests/study/test_workers_at_scale.py", "tests/test_benchmarks.py")
+
+
+def pytest_collection_modifyitems(items: list) -> None:
+    """The longest files first, so that with several test processes none of them is left running
+    alone at the end (the order within a file is kept)."""
+    rank = {name: index for index, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(Path(item.path).relative_to(Path(__file__).parents[1]).as_posix(), len(rank)))
