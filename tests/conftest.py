@@ -1,14 +1,7 @@
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
-
-if "PYTEST_XDIST_WORKER_COUNT" in os.environ:
-    # Each test process takes its share of the cores: a torch pool as wide as the machine beside
-    # another busy process runs several times slower than one thread alone.
-    torch.set_num_threads(max(1, (os.cpu_count() or 1) // int(os.environ["PYTEST_XDIST_WORKER_COUNT"])))
 
 
 def write_h36m(path: Path, lengths: dict[str, dict[str, int]], seed: int = 0) -> Path:
