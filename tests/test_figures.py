@@ -43,6 +43,7 @@ def _study(directions: list[str], values: list[list[float]]) -> optuna.Study:
 def test_progress_marks_the_best_and_the_front(tmp_path):
     single = study_progress(_study(["minimize"], [[3.0], [1.0], [2.0]]), "balance")
     assert single.front.tolist() == [False, True, False] and single.proposed.tolist() == [False, False, True]
+    assert single.proposer == "GPSampler"
     pareto = study_progress(_study(["minimize"] * 2, [[1.0, 5.0], [2.0, 2.0], [3.0, 3.0], [4.0, 1.0]]), "pareto")
     assert pareto.front.tolist() == [True, True, False, True]  # (3, 3) is beaten by (2, 2)
     paths = save_figure(progress_figure([single, pareto]), tmp_path / "figures" / "progress")

@@ -62,14 +62,14 @@ def project(points: np.ndarray, vertical_axis: int, view_deg: float = VIEW_DEG) 
     return np.stack([horizontal, points[..., vertical_axis]], axis=-1)
 
 
-def _draw_pose(ax, pose: np.ndarray, config: DatasetConfig, colour: str, shift: float = 0.0, alpha: float = 1.0):
+def _draw_pose(ax, pose: np.ndarray, config: DatasetConfig, colour: str, shift: float = 0.0) -> list:
     """One projected pose (J + 1, 2); the left side drawn lighter so the figure's facing shows."""
     lines = []
     for parent, child in config.skeleton.bones():
         left = config.skeleton.joint_names[child].startswith("l_")
         (line,) = ax.plot(
             pose[[parent, child], 0] + shift, pose[[parent, child], 1], color=colour,
-            alpha=alpha * (0.45 if left else 1.0), lw=1.6, solid_capstyle="round",
+            alpha=0.45 if left else 1.0, lw=1.6, solid_capstyle="round",
         )  # fmt: skip
         lines.append(line)
     return lines

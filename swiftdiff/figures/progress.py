@@ -22,6 +22,7 @@ class StudyProgress:
     numbers: np.ndarray  # (T,) completed trials, by number
     values: np.ndarray  # (T, n_objectives)
     proposed: np.ndarray  # (T,) True where the sampler (not its random start) proposed the trial
+    proposer: str  # the sampler's name, as the trials record it
     front: np.ndarray  # (T,) True on the Pareto front (two objectives) or for the best trial (one)
 
 
@@ -30,6 +31,7 @@ def study_progress(study: optuna.Study, case: str) -> StudyProgress:
     if not complete:
         raise SwiftDiffError(f"study '{study.study_name}' has no completed trial to plot")
     values = np.array([t.values for t in complete], dtype=float)
+    proposed_by = [str(t.user_attrs.get("proposed_by", "")) for t in complete]
     if len(study.directions) > 1:
         best = {t.number for t in study.best_trials}
     else:
@@ -38,7 +40,8 @@ def study_progress(study: optuna.Study, case: str) -> StudyProgress:
         study=study.study_name, case=case,
         objectives=tuple(study.metric_names or [f"objective {i}" for i in range(values.shape[1])]),
         numbers=np.array([t.number for t in complete]), values=values,
-        proposed=np.array([not str(t.user_attrs.get("proposed_by", "")).startswith("random") for t in complete]),
+        proposed=np.array([not name.startswith("random") for name in proposed_by]),
+        proposer=next((name for name in proposed_by if name and not name.startswith("random")), "sampler"),
         front=np.array([t.number in best for t in complete]),
     )  # fmt: skip
 
@@ -57,7 +60,7 @@ def _draw_single(ax, progress: StudyProgress) -> None:
     startup = ~progress.proposed
     ax.scatter(progress.numbers[startup], values[startup], s=18, color=STARTUP_COLOUR, label="random start")
     ax.scatter(progress.numbers[progress.proposed], values[progress.proposed], s=18, color=PROPOSED_COLOUR,
-               label="GP proposal" if progress.proposed.any() else None)  # fmt: skip
+               label=f"{progress.proposer} proposal" if progress.proposed.any() else None)  # fmt: skip
     ax.step(progress.numbers, best_so_far(values), where="post", color=FRONT_COLOUR, label="best so far")
     ax.set_xlabel("trial")
     ax.set_ylabel(f"{progress.objectives[0]} (lower is better)")
