@@ -7,6 +7,7 @@ from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import optuna
 import torch
 from optuna.trial import FrozenTrial, TrialState
@@ -26,8 +27,14 @@ class StudyError(SwiftDiffError):
     """A study that does not exist, already exists, or was not made by swiftdiff."""
 
 
+def trial_seed(seed: int, number: int) -> int:
+    """A seed of its own for each (study seed, trial number): independent streams, so seed 1 is
+    not seed 0 shifted by one trial."""
+    return int(np.random.SeedSequence([seed, number]).generate_state(1)[0])
+
+
 class TrialSeededSampler(optuna.samplers.BaseSampler):
-    """A sampler made afresh for each trial, seeded with the spec's seed plus the trial's number.
+    """A sampler made afresh for each trial, seeded by the spec's seed and the trial's number.
 
     Every worker process loads the study with the same spec, so samplers seeded once per process
     would draw the same random start in every worker: with 5 workers the first 5 trials would
@@ -40,7 +47,7 @@ class TrialSeededSampler(optuna.samplers.BaseSampler):
         self._sampler = make(seed)
 
     def before_trial(self, study: optuna.Study, trial: FrozenTrial) -> None:
-        self._sampler = self._make(self._seed + trial.number)
+        self._sampler = self._make(trial_seed(self._seed, trial.number))
         self._sampler.before_trial(study, trial)
 
     def infer_relative_search_space(self, study: optuna.Study, trial: FrozenTrial) -> dict:

@@ -4,7 +4,7 @@ import json
 
 import optuna
 
-from swiftdiff.study.coordinator import make_sampler
+from swiftdiff.study.coordinator import make_sampler, trial_seed
 from swiftdiff.study.spec import parse_spec
 from tests.study.conftest import write_spec
 
@@ -27,5 +27,11 @@ def draws(tmp_path, sampler_type: str) -> list[float]:
 def test_parallel_workers_draw_different_starts_and_the_same_ones_again(tmp_path):
     for sampler_type in ("GPSampler", "TPESampler", "RandomSampler"):
         first = draws(tmp_path, sampler_type)
-        assert first[0] != first[1], sampler_type  # trials 0 and 1: seeds 7 and 8
+        assert first[0] != first[1], sampler_type  # trials 0 and 1 each draw their own
         assert draws(tmp_path, sampler_type) == first, sampler_type  # a rerun draws the same
+
+
+def test_study_seeds_give_independent_streams():
+    streams = {seed: [trial_seed(seed, number) for number in range(20)] for seed in range(3)}
+    assert len({value for stream in streams.values() for value in stream}) == 60  # no seed replays another
+    assert trial_seed(0, 5) == trial_seed(0, 5)
