@@ -17,7 +17,7 @@ from swiftdiff.figures.predictions import most_multimodal_window, prediction_gri
 from swiftdiff.figures.progress import progress_figure, study_progress
 from swiftdiff.prediction import Predictor
 from swiftdiff.study.coordinator import StudyError, open_study, spec_data, study_teacher
-from swiftdiff.study.reading import chosen_trial, export_trial
+from swiftdiff.study.reading import chosen_trial, export_trial, has_completed
 from swiftdiff.study.spec import spec_from_dict
 from swiftdiff.study.storage import mask, storage_url, stored_study_names
 
@@ -72,10 +72,6 @@ def swiftdiff_studies(url: str, names: list[str] | None) -> list[tuple[optuna.St
             continue  # a study some other tool made in the same database
         found.append((study, record))
     return found
-
-
-def has_completed(study: optuna.Study) -> bool:
-    return bool(study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,)))
 
 
 def draw_progress(studies: list[tuple[optuna.Study, dict]], out_dir: Path) -> list[Path]:

@@ -9,7 +9,7 @@ import torch
 
 from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.cli.common import add_device, add_home, add_quiet, device_from
-from swiftdiff.cli.plot import draw_predictions, draw_progress, has_completed, swiftdiff_studies
+from swiftdiff.cli.plot import draw_predictions, draw_progress, swiftdiff_studies
 from swiftdiff.device import resolve_device
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.models import parameter_count
@@ -22,6 +22,7 @@ from swiftdiff.study.reading import (
     chosen_trial,
     export_trial,
     format_values,
+    has_completed,
     is_multi_objective,
     objective_values,
     pareto_front,

@@ -58,6 +58,10 @@ def reported_trials(study: optuna.Study) -> list[FrozenTrial]:
     return pareto_front(study) if is_multi_objective(study) else [best_trial(study)]
 
 
+def has_completed(study: optuna.Study) -> bool:
+    return bool(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
+
+
 def _completed(study: optuna.Study) -> list[FrozenTrial]:
     completed = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
     if not completed:
