@@ -1,9 +1,10 @@
 """Inference latency at the paper's sizes (random weights: time does not depend on them): the
 100-step TransFusion, the S-step teacher, the one-step TransFusion, SwiftDiff and
 SwiftDiff-balance, for one observation and K samples, through the same `Predictor.predict` that
-`evaluate` and the search time. Each time is shown beside its speed-up over the teacher and its
-floor: the model's floating-point operations over this machine's matrix-multiply rate, measured
-in the same run.
+`evaluate` and the search time; SwiftDiff-balance also as the plain module (what packing gains)
+and in bfloat16. Each time is shown beside its speed-up over the teacher and its floor: the
+model's floating-point operations over this machine's matrix-multiply rate in the row's precision,
+measured in the same run.
 
     python -m benchmarks.latency [--smoke] [--device cpu|cuda] [--threads N] [--samples 1 10 50]
 """
@@ -15,7 +16,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
-from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
@@ -23,7 +23,7 @@ from swiftdiff.data import AMASS_CONFIG, H36M_CONFIG, DatasetConfig
 from swiftdiff.device import resolve_device
 from swiftdiff.models import SwiftDiffDenoiser, TransFusionDenoiser
 from swiftdiff.prediction import Predictor, inference_time
-from swiftdiff.presets import AMASS, H36M
+from swiftdiff.presets import AMASS, H36M, PRECISIONS
 
 TARGET_REALTIME_S = 0.020  # one frame at 50 Hz
 TARGET_FLOOR_FACTOR = 2.0
@@ -36,19 +36,8 @@ class Case:
     kind: str  # 'transfusion' or 'swiftdiff'
     config: dict
     num_steps: int
-    bfloat16: bool = False  # weights and activations in bfloat16 (AMX / AVX-512 BF16 on recent CPUs)
-
-
-class BFloat16(nn.Module):
-    """A denoiser run in bfloat16 behind a float32 interface: what the K = 10 real-time target takes
-    on a CPU whose float32 floor is above it. Not the path `evaluate` uses: it changes the outputs."""
-
-    def __init__(self, model: nn.Module) -> None:
-        super().__init__()
-        self.model = model.to(torch.bfloat16)
-
-    def forward(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        return self.model(x.to(torch.bfloat16), t, cond.to(torch.bfloat16)).float()
+    precision: str = "float32"
+    final: bool = True  # False: the module as it trains, not the packed or traced inference form
 
 
 def cases(dataset: str, smoke: bool) -> tuple[DatasetConfig, int, list[Case]]:
@@ -72,7 +61,8 @@ def cases(dataset: str, smoke: bool) -> tuple[DatasetConfig, int, list[Case]]:
         Case(f"Teacher ({steps} steps)", "transfusion", teacher, steps),
         Case("One-step TransFusion", "transfusion", teacher, 1),
         *students,
-        Case(f"{balance.name}, bfloat16", "swiftdiff", balance.config, 1, bfloat16=True),
+        Case(f"{balance.name}, module", "swiftdiff", balance.config, 1, final=False),
+        Case(f"{balance.name}, bfloat16", "swiftdiff", balance.config, 1, precision="bfloat16"),
     ]
 
 
@@ -82,9 +72,11 @@ def build(case: Case, config: DatasetConfig, teacher_steps: int, device: torch.d
     model = (TransFusionDenoiser if case.kind == "transfusion" else SwiftDiffDenoiser)(**common, **case.config)
     for parameter in model.parameters():  # the zero-initialised output layer would make every output 0
         parameter.data.normal_(0.0, 0.02)
-    if case.bfloat16:
-        model = BFloat16(model)
-    return Predictor.for_model(model, config, num_steps=case.num_steps, teacher_steps=teacher_steps, device=device)
+    predictor = Predictor.for_model(
+        model, config, num_steps=case.num_steps, teacher_steps=teacher_steps, device=device, precision=case.precision
+    )
+    predictor.final = case.final
+    return predictor
 
 
 def flops(predictor: Predictor, samples: int) -> int:
@@ -97,9 +89,10 @@ def flops(predictor: Predictor, samples: int) -> int:
 
 
 @torch.inference_mode()
-def matmul_rate(device: torch.device, size: int = 1024, runs: int = 20) -> float:
-    """Floating-point operations per second of a square fp32 matrix product, the best of `runs`."""
-    a, b = torch.randn(size, size, device=device), torch.randn(size, size, device=device)
+def matmul_rate(device: torch.device, size: int = 1024, runs: int = 20, dtype: torch.dtype = torch.float32) -> float:
+    """Floating-point operations per second of a square matrix product, the best of `runs`."""
+    a = torch.randn(size, size, device=device, dtype=dtype)
+    b = torch.randn(size, size, device=device, dtype=dtype)
     synchronize = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     for _ in range(3):
         a @ b
@@ -142,8 +135,10 @@ def main(argv: list[str] | None = None) -> int:
     device = resolve_device(args.device)
     runs = 2 if args.smoke else args.runs
     budget = 0.5 if args.smoke else args.budget
-    rate = matmul_rate(device, size=256 if args.smoke else 1024)
-    print(f"{describe(device)}; device {device}; fp32 matmul {rate / 1e9:.1f} GFLOP/s", flush=True)
+    size = 256 if args.smoke else 1024
+    rates = {name: matmul_rate(device, size=size, dtype=getattr(torch, name)) for name in PRECISIONS}
+    print(f"{describe(device)}; device {device}; matmul " + ", ".join(
+        f"{name} {rate / 1e9:.1f} GFLOP/s" for name, rate in rates.items()), flush=True)  # fmt: skip
 
     header = ["dataset", "model", "K", "time (ms)", "teacher / time", "floor (ms)", "time / floor"]
     rows, measured = [], {}
@@ -153,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
             for case in models:
                 predictor = build(case, config, teacher_steps, device)
                 seconds, used = timed(predictor, samples, runs, budget)
-                floor = flops(predictor, samples) / rate
+                floor = flops(predictor, samples) / rates[case.precision]
                 measured[dataset, case.name, samples] = (seconds, floor)
                 print(f"{dataset} {case.name} K={samples}: {seconds * 1e3:.2f} ms ({used} runs)", flush=True)
             teacher = measured[dataset, models[1].name, samples][0]
@@ -166,14 +161,16 @@ def main(argv: list[str] | None = None) -> int:
     print("\n" + table + "\n" + "\n".join(verdicts))
     if not args.no_record:
         title = "Latency" + (" (smoke)" if args.smoke else "") + f", {device.type}"
-        notes = f"fp32 matrix-multiply rate: {rate / 1e9:.1f} GFLOP/s.\n" + "\n".join(f"- {v}" for v in verdicts)
+        notes = "Matrix-multiply rate (the floor of each row is in its precision): " + ", ".join(
+            f"{name} {rate / 1e9:.1f} GFLOP/s" for name, rate in rates.items()) + ".\n"  # fmt: skip
+        notes += "\n".join(f"- {v}" for v in verdicts)
         append_results(title, table, notes, args.results)
     return 0
 
 
 def targets(measured: dict, samples: list[int], models: list[Case]) -> list[str]:
     """The issue's targets at H36M sizes, each with what was measured."""
-    teacher, balance, bfloat16 = models[1].name, models[-2].name, models[-1].name
+    teacher, balance, bfloat16 = models[1].name, models[-3].name, models[-1].name
     out = []
 
     def verdict(ok: bool) -> str:
@@ -185,13 +182,17 @@ def targets(measured: dict, samples: list[int], models: list[Case]) -> list[str]
             out.append(f"{name} at K=10: {seconds * 1e3:.1f} ms, target {TARGET_REALTIME_S * 1e3:.0f} ms: "
                        f"{verdict(seconds <= TARGET_REALTIME_S)}")  # fmt: skip
     if 1 in samples:
-        seconds, floor = measured["h36m", balance, 1]
-        out.append(f"{balance} at K=1: {seconds / floor:.2f}x its floor, target {TARGET_FLOOR_FACTOR:.0f}x: "
-                   f"{verdict(seconds <= TARGET_FLOOR_FACTOR * floor)}")  # fmt: skip
+        float32_floor = measured["h36m", balance, 1][1]
+        for name in (balance, bfloat16):
+            seconds, floor = measured["h36m", name, 1]
+            out.append(f"{name} at K=1: {seconds / float32_floor:.2f}x the float32 floor ({seconds / floor:.2f}x "
+                       f"its own), target {TARGET_FLOOR_FACTOR:.0f}x the float32 floor: "
+                       f"{verdict(seconds <= TARGET_FLOOR_FACTOR * float32_floor)}")  # fmt: skip
     if 50 in samples:
-        speedup = measured["h36m", teacher, 50][0] / measured["h36m", balance, 50][0]
-        out.append(f"{balance} at K=50: {speedup:.1f}x faster than the {teacher.lower()}, target "
-                   f"{TARGET_SPEEDUP:.0f}x: {verdict(speedup >= TARGET_SPEEDUP)}")  # fmt: skip
+        for name in (balance, bfloat16):
+            speedup = measured["h36m", teacher, 50][0] / measured["h36m", name, 50][0]
+            out.append(f"{name} at K=50: {speedup:.1f}x faster than the {teacher.lower()}, target "
+                       f"{TARGET_SPEEDUP:.0f}x: {verdict(speedup >= TARGET_SPEEDUP)}")  # fmt: skip
     return out
 
 

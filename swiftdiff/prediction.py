@@ -9,7 +9,9 @@ Shapes:
 import statistics
 import time
 import warnings
+from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
+from functools import partial
 
 import numpy as np
 import torch
@@ -20,55 +22,85 @@ from swiftdiff.checkpoint import Checkpoint
 from swiftdiff.data import DatasetConfig, MotionData, dataset_config
 from swiftdiff.dct import DCTBasis
 from swiftdiff.diffusion import DiffusionSampler, MotionDiffusion
+from swiftdiff.errors import SwiftDiffError
 from swiftdiff.metrics import MetricAverager
+from swiftdiff.models import SwiftDiffDenoiser
+from swiftdiff.models.packed import PackedSwiftDiff, packing_available
+from swiftdiff.presets import PRECISIONS
 
 
 class Predictor:
     """A denoiser (in eval mode) with its sampler: S DDIM steps for a teacher, one step otherwise.
 
     With final=True (the weights will not change: a loaded checkpoint, a trained student) `predict`
-    runs the network as a TorchScript trace frozen and optimised for inference on the CPU: weights
-    prepacked for oneDNN and small ops fused, 1.3-1.4x faster for the paper's MLP at K = 1 and
-    equal to the module's output within float rounding (benchmarks/RESULTS.md). A model still in
-    training must stay final=False: the trace holds its weights as constants.
+    runs the network in its fastest form on the CPU: a SwiftDiff MLP packed for oneDNN and scripted
+    (swiftdiff/models/packed.py), any other denoiser as a TorchScript trace frozen and optimised for
+    inference. Both equal the module's output within float rounding (benchmarks/RESULTS.md has the
+    times). A model still in training must stay final=False: both forms hold its weights as
+    constants.
+
+    precision="bfloat16" trades about 2e-3 of the output's size for speed on CPUs with AMX or
+    AVX-512 BF16: the packed MLP's products run in bfloat16, any other network under autocast.
     """
 
     def __init__(
-        self, model: nn.Module, sampler: DiffusionSampler, config: DatasetConfig, *, final: bool = False
+        self,
+        model: nn.Module,
+        sampler: DiffusionSampler,
+        config: DatasetConfig,
+        *,
+        final: bool = False,
+        precision: str = "float32",
     ) -> None:
+        if precision not in PRECISIONS:
+            raise SwiftDiffError(f"unknown precision '{precision}' (use {' or '.join(PRECISIONS)})")
         self.model, self.sampler, self.config = model, sampler, config
         self.basis = sampler.diffusion.basis
         self.device = self.basis.dct.device
-        self.final = final
-        self._frozen: torch.jit.ScriptModule | None = None
+        self.final, self.precision = final, precision
+        self._network: Callable[..., torch.Tensor] | None = None
 
     def network(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        if not self.final or self.device.type != "cpu":
-            return self.model(x, t, cond)
-        if self._frozen is None:
+        if self._network is None:
             with warnings.catch_warnings():  # torch 2.13 marks TorchScript deprecated; the project pins 2.13
                 warnings.simplefilter("ignore", torch.jit.TracerWarning)
                 warnings.simplefilter("ignore", DeprecationWarning)
-                traced = torch.jit.trace(self.model.eval(), (x, t, cond), check_trace=False)
-                self._frozen = torch.jit.optimize_for_inference(traced)
-        return self._frozen(x, t, cond)
+                self._network = self._inference_network(x, t, cond)
+        return self._network(x, t, cond)
+
+    def _inference_network(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> Callable[..., torch.Tensor]:
+        on_cpu = self.device.type == "cpu"
+        if self.final and on_cpu and isinstance(self.model, SwiftDiffDenoiser) and packing_available(self.precision):
+            return torch.jit.script(PackedSwiftDiff(self.model, precision=self.precision))
+        if self.precision == "bfloat16":
+            return partial(_in_bfloat16, self.model, self.device.type)
+        if self.final and on_cpu:
+            return torch.jit.optimize_for_inference(torch.jit.trace(self.model.eval(), (x, t, cond), check_trace=False))
+        return self.model
 
     @classmethod
     def for_model(
-        cls, model: nn.Module, config: DatasetConfig, *, num_steps: int, teacher_steps: int, device: torch.device
+        cls,
+        model: nn.Module,
+        config: DatasetConfig,
+        *,
+        num_steps: int,
+        teacher_steps: int,
+        device: torch.device,
+        precision: str = "float32",
     ) -> "Predictor":
         diffusion = MotionDiffusion(DCTBasis(config.t_his, config.t_pred, device=device))
         if num_steps == 1:
             sampler = DiffusionSampler.one_step(diffusion, teacher_steps)
         else:
             sampler = DiffusionSampler.ddim(diffusion, num_steps)
-        return cls(model.to(device).eval(), sampler, config, final=True)
+        return cls(model.to(device).eval(), sampler, config, final=True, precision=precision)
 
     @classmethod
-    def from_checkpoint(cls, checkpoint: Checkpoint, device: torch.device) -> "Predictor":
+    def from_checkpoint(cls, checkpoint: Checkpoint, device: torch.device, precision: str = "float32") -> "Predictor":
         return cls.for_model(
-            checkpoint.build(device), dataset_config(checkpoint.dataset),
-            num_steps=checkpoint.num_sampling_steps, teacher_steps=checkpoint.teacher_steps, device=device,
+            checkpoint.build(device), dataset_config(checkpoint.dataset), num_steps=checkpoint.num_sampling_steps,
+            teacher_steps=checkpoint.teacher_steps, device=device, precision=precision,
         )  # fmt: skip
 
     def coefficient_shape(self, batch: int) -> tuple[int, int, int]:
@@ -84,6 +116,11 @@ class Predictor:
         y = self.sampler.sample(self.network, cond, eps, noise)
         motion = self.basis.inverse(y)  # (V*K, N, D)
         return motion[:, self.config.t_his :].reshape(views, samples, self.config.t_pred, -1)
+
+
+def _in_bfloat16(model: nn.Module, device_type: str, *inputs: torch.Tensor) -> torch.Tensor:
+    with torch.autocast(device_type, dtype=torch.bfloat16):
+        return model(*inputs).float()
 
 
 @torch.inference_mode()

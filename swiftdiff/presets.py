@@ -10,6 +10,10 @@ from swiftdiff.data.h36m import H36M_FILE
 from swiftdiff.data.synthetic import write_synthetic
 from swiftdiff.errors import SwiftDiffError
 
+# How a trained network may run (swiftdiff/models/packed.py): float32 reproduces the module,
+# bfloat16 products are faster where the CPU has AMX or AVX-512 BF16.
+PRECISIONS = ("float32", "bfloat16")
+
 
 @dataclass(frozen=True)
 class TrainSettings:

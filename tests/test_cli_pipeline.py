@@ -1,11 +1,14 @@
 """teacher build / show / import, distill and evaluate end to end through subprocess."""
 
+import csv
 import re
 
 import pytest
 import torch
 
+from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.models import TransFusionDenoiser
+from swiftdiff.models.packed import packing_available
 from tests.test_cli import assert_user_error, run
 
 
@@ -59,6 +62,28 @@ def test_distill_then_evaluate(built):
     markdown = (root / "report" / "evaluation.md").read_text()
     assert markdown.count("\n") == 5 and "ADE-B/M/W" in markdown
     assert (root / "report" / "evaluation.csv").read_text().startswith("model,steps,params,inference_time_s,APD,ADE-B")
+
+
+@pytest.mark.skipif(not packing_available("bfloat16"), reason="no bfloat16 products on this CPU")
+def test_evaluate_in_bfloat16_stays_close_to_float32(built):
+    root, _data, common, _, _, key = built
+    student = root / "student-bf16.pt"
+    distilled = run("distill", "--teacher", key, "--layers", "2", "--dim", "64", "--epochs", "2",
+                    "--precision", "bfloat16", "--out", str(student), *common)  # fmt: skip
+    assert distilled.returncode == 0, distilled.stderr
+    assert load_checkpoint(student).meta["precision"] == "bfloat16"
+    metrics = {}
+    for precision in ("float32", "bfloat16"):
+        out = root / f"report-{precision}"
+        table = run("evaluate", "--checkpoint", str(student), "--samples", "5", "--precision", precision,
+                    "--out-dir", str(out), "--home", str(root / "home"), "--quiet", "--device", "cpu")  # fmt: skip
+        assert table.returncode == 0, table.stderr
+        (metrics[precision],) = csv.DictReader((out / "evaluation.csv").open())
+    for name in ("APD", "ADE-B", "FDE-B", "MMADE-B"):
+        assert float(metrics["bfloat16"][name]) == pytest.approx(float(metrics["float32"][name]), rel=1e-2)
+    refused = run("evaluate", "--checkpoint", str(student), "--precision", "half")  # argparse: usage, then the error
+    assert refused.returncode == 2 and "--precision: invalid choice: 'half'" in refused.stderr
+    assert "Traceback" not in refused.stderr
 
 
 def test_import_of_a_released_state_dict(tmp_path):

@@ -7,6 +7,7 @@ from pathlib import Path
 import torch
 
 from swiftdiff.device import resolve_device
+from swiftdiff.presets import PRECISIONS
 
 DEFAULT_HOME = "storage"
 
@@ -20,6 +21,14 @@ def add_home(parser: argparse.ArgumentParser) -> None:
 
 def add_device(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="auto", help="cpu, cuda, cuda:N or auto (default: auto)")
+
+
+def add_precision(parser: argparse.ArgumentParser, what: str) -> None:
+    parser.add_argument(
+        "--precision", choices=PRECISIONS, default="float32",
+        help=f"{what}: float32 (the module's outputs) or bfloat16 (faster on CPUs with AMX or AVX-512 BF16, "
+        "outputs within about 2e-3; default: float32)",
+    )  # fmt: skip
 
 
 def add_data(parser: argparse.ArgumentParser) -> None:

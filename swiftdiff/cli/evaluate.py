@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from swiftdiff.checkpoint import load_checkpoint, save_checkpoint
-from swiftdiff.cli.common import add_data, add_device, add_home, add_quiet, device_from
+from swiftdiff.cli.common import add_data, add_device, add_home, add_precision, add_quiet, device_from
 from swiftdiff.data import load_dataset
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.models import parameter_count
@@ -29,6 +29,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--baseline", action="store_true", help="add the last-observed-pose predictor as a row")
     ev.add_argument("--out-dir", type=Path, help="where the CSV and Markdown go (default: HOME/reports)")
     ev.add_argument("--name", action="append", help="row names, in the order of --checkpoint")
+    add_precision(ev, "how every checkpoint runs")
     for add in (add_data, add_home, add_device, add_quiet):
         add(ev)
     ev.set_defaults(action=run_evaluate)
@@ -42,6 +43,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     distill.add_argument("--epochs", type=int, help="epochs (default: the preset's)")
     distill.add_argument("--seed", type=int, default=0)
     distill.add_argument("--out", type=Path, required=True, help="student checkpoint file to write")
+    add_precision(distill, "how the trained student is timed and its Acc measured")
     for add in (add_data, add_home, add_device, add_quiet):
         add(distill)
     distill.set_defaults(action=run_distill)
@@ -72,7 +74,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
     for index, (path, checkpoint) in enumerate(zip(args.checkpoint, checkpoints, strict=True)):
         if args.steps and checkpoint.role == "teacher":
             checkpoint.teacher_steps = args.steps
-        predictor = Predictor.from_checkpoint(checkpoint, device)
+        predictor = Predictor.from_checkpoint(checkpoint, device, args.precision)
         name = args.name[index] if args.name else f"{ROLE_NAMES[checkpoint.role]} ({path.name})"
         results.append({
             "name": name, "steps": checkpoint.num_sampling_steps, "params": parameter_count(predictor.model),
@@ -96,6 +98,7 @@ def run_distill(args: argparse.Namespace) -> int:
         teacher, data, settings, num_layers=args.layers or preset.student["num_layers"],
         latent_dim=args.dim or preset.student["latent_dim"], dropout=preset.student["dropout"],
         device=device_from(args), seed=args.seed, progress=not args.quiet, timing_samples=preset.eval_samples,
+        precision=args.precision,
     )  # fmt: skip
     save_checkpoint(args.out, result.checkpoint)
     print(json.dumps({name: round(value, 6) for name, value in result.terms.items()}, indent=2))

@@ -235,7 +235,8 @@ def run_report(args: argparse.Namespace) -> int:
         studies = [(study, record) for study, record in studies if has_completed(study)]
     for study, record in studies:
         teacher = study_teacher(record, args.home)
-        data = spec_data(spec_from_dict(record["spec"]))
+        spec = spec_from_dict(record["spec"])
+        data = spec_data(spec)
         if teacher.key not in teacher_rows:
             predictor = teacher.predictor(device)
             teacher_rows[teacher.key] = _row(f"One-step TransFusion ({teacher.key[:8]})", predictor, data, args)
@@ -244,7 +245,7 @@ def run_report(args: argparse.Namespace) -> int:
         for trial in trials:
             with tempfile.TemporaryDirectory() as folder:
                 path = export_trial(study, trial, args.home, Path(folder) / "chosen.pt")
-                predictor = Predictor.from_checkpoint(load_checkpoint(path), device)
+                predictor = Predictor.from_checkpoint(load_checkpoint(path), device, spec.timing["precision"])
             label = f"trial {trial.number}, " if is_multi_objective(study) else ""
             results.append(_row(f"SwiftDiff, {record['case']} ({label}{study.study_name})", predictor, data, args))
         drawn += draw_predictions(study, record, trials[0], args.home, out_dir, device=device, progress=not args.quiet)

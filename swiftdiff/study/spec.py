@@ -8,7 +8,7 @@ from pathlib import Path
 import yaml
 
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.presets import PRESETS
+from swiftdiff.presets import PRECISIONS, PRESETS
 
 # What each case asks Optuna to minimise: one value, or for pareto two (the trade-off is the user's).
 OBJECTIVES = {"mse": ("mse",), "balance": ("balance",), "pareto": ("ratio_err", "inference_time_ms")}
@@ -40,7 +40,7 @@ class StudySpec:
     search_space: dict[str, Parameter]
     training: dict[str, float]
     validation: dict[str, int]
-    timing: dict[str, int]
+    timing: dict[str, int | str]
     budget: dict[str, int]
     sampler: dict[str, object]
     pruner: dict[str, object] | None
@@ -76,7 +76,7 @@ _DEFAULTS = {
     "weights": {"a": 15.0, "b": 15.0, "c": 1.0},
     "training": {},
     "validation": {},
-    "timing": {"samples": 50, "runs": 10},
+    "timing": {"samples": 50, "runs": 10, "precision": "float32"},
     "sampler": {"type": "GPSampler", "n_startup_trials": 10, "seed": 0, "deterministic_objective": False},
     "pruner": None,
     "teacher": {"checkpoint": None, "seed": 0},
@@ -87,13 +87,14 @@ _SECTION_KEYS = {
     "weights": {"a": float, "b": float, "c": float},
     "training": {"epochs": int, "batch_size": int, "windows_per_epoch": int, "weight_decay": float, "dropout": float},
     "validation": {"pairs": int, "acc_samples": int},
-    "timing": {"samples": int, "runs": int},
+    "timing": {"samples": int, "runs": int, "precision": str},
     "budget": {"trials": int, "parallel": int, "max_failed": int},
     "sampler": {"type": str, "n_startup_trials": int, "seed": int, "deterministic_objective": bool},
     "teacher": {"checkpoint": str, "seed": int},
     "heartbeat": {"interval": int, "grace_period": int, "max_retry": int},
 }
 _POSITIVE = {"training", "validation", "timing", "budget", "heartbeat"}
+_NOT_POSITIVE = {"weight_decay", "dropout", "precision"}  # may be zero, or are not numbers
 
 
 def _typed(where: str, value: object, kind: type) -> object:
@@ -119,7 +120,9 @@ def _section(source: str, name: str, raw: object, allow_none: bool = False) -> d
             out[key] = None
             continue
         out[key] = _typed(f"{where}.{key}", value, allowed[key])
-        if name in _POSITIVE and key != "weight_decay" and key != "dropout" and out[key] <= 0:
+        if key == "precision" and value not in PRECISIONS:
+            raise SpecError(f"{where}.{key}: '{value}' is not one of {', '.join(PRECISIONS)}")
+        if name in _POSITIVE and key not in _NOT_POSITIVE and out[key] <= 0:
             raise SpecError(f"{where}.{key}: must be positive, got {value}")
     return out
 

@@ -164,6 +164,7 @@ class Objective:
                 dropout=dropout, device=self.device, seed=self.spec.sampler["seed"] + trial.number,
                 callbacks=callbacks, progress=False, timing_samples=self.spec.timing["samples"],
                 timing_runs=self.spec.timing["runs"], timing_lock=self.timing_gate,
+                precision=self.spec.timing["precision"],
             )  # fmt: skip
         except (DivergedError, torch.cuda.OutOfMemoryError) as error:
             trial.set_user_attr("failure", str(error).splitlines()[0])

@@ -74,9 +74,11 @@ def train_student(
     timing_samples: int = 50,
     timing_runs: int = 10,
     timing_lock: AbstractContextManager | None = None,
+    precision: str = "float32",
 ) -> StudentResult:
     """Train a SwiftDiff MLP (random init) on eq. 3 against the frozen one-step teacher, then
-    measure it. A NaN or infinite loss raises `DivergedError`; a callback may raise to prune."""
+    measure it (Acc and Time in `precision`). A NaN or infinite loss raises `DivergedError`; a
+    callback may raise to prune."""
     teacher.check_data(data)
     one_step = teacher.predictor(device)
     model_config = {
@@ -90,7 +92,7 @@ def train_student(
         student, settings, loss, seed=seed, description=f"stage 2: SwiftDiff {num_layers}x{latent_dim}",
         callbacks=callbacks, progress=progress,
     )  # fmt: skip
-    predictor = Predictor(student.eval(), one_step.sampler, data.config, final=True)
+    predictor = Predictor(student.eval(), one_step.sampler, data.config, final=True, precision=precision)
     terms = student_terms(
         teacher, predictor, timing_samples=timing_samples, timing_runs=timing_runs, timing_lock=timing_lock
     )
@@ -100,6 +102,6 @@ def train_student(
         teacher_steps=teacher.checkpoint.teacher_steps, state_dict=student.state_dict(),
         meta={"teacher_key": teacher.key, "data_fingerprint": data.fingerprint,
               "data_sources": [str(path) for path in data.sources], "lr": settings.lr,
-              "epochs": settings.epochs, "seed": seed, "terms": terms},
+              "epochs": settings.epochs, "seed": seed, "precision": precision, "terms": terms},
     )  # fmt: skip
     return StudentResult(checkpoint=checkpoint, predictor=predictor, terms=terms)

@@ -50,6 +50,7 @@ SPEC_CASES = {
     "unknown field": ({"epochs": 3}, "epochs: unknown field"),
     "inverted bounds": ({"search_space": {**SPACE, "lr": {"low": 1e-2, "high": 1e-4}}}, "must be below high"),
     "unknown case": ({"case": "fastest"}, "case: 'fastest' does not exist"),
+    "unknown precision": ({"timing": {"precision": "half"}}, "timing.precision: 'half' is not one of float32"),
     "missing dataset": (lambda tmp: {"data": str(tmp / "nowhere")}, "not found"),
     "dataset of the wrong layout": (lambda tmp: {"data": str(wrong_layout(tmp / "wrong"))}, "expected (frames, 32, 3)"),
     "corrupted checkpoint": (

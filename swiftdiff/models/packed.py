@@ -1,0 +1,98 @@
+"""SwiftDiff's denoiser packed for inference on the CPU: the function of `SwiftDiffDenoiser`, built
+once from a trained one and scripted by the predictor.
+
+What makes it faster than the module (benchmarks/RESULTS.md):
+- the channel-mixing weights are reordered once into oneDNN's blocked layout, with the GELU fused
+  into the first product;
+- token mixing is a batched product of the 21x21 weights with the (21, D) tokens, instead of two
+  transposed copies around a Linear;
+- the squeeze-excitation gate is applied inside the residual add (one `addcmul`).
+
+With `precision="bfloat16"` the channel-mixing products (almost all of the arithmetic) run in
+bfloat16 with float32 accumulation, on AMX or AVX-512 BF16 where the CPU has them; the residual
+stream, the layer norms, token mixing and the gates stay float32, so the output of the paper's
+10 x 768 moves by about 2e-3 of its size, where the whole network in bfloat16 moves it by 1e-2
+(tests/models/test_packed.py).
+
+Shapes as in swiftdiff/models/swiftdiff.py:
+    h         (B, 21, D)    the residual stream
+    z         (B * 21, D)   a normalised stream as the channel-mixing products take it
+"""
+
+import torch
+from torch import nn
+from torch.nn import functional
+
+from swiftdiff.models.swiftdiff import MixerBlock, SwiftDiffDenoiser
+from swiftdiff.presets import PRECISIONS
+
+
+def packing_available(precision: str) -> bool:
+    """oneDNN is in every x86 build of torch; bfloat16 products need AVX-512 (AMX makes them fast)."""
+    if not torch.backends.mkldnn.is_available():
+        return False
+    return precision == "float32" or torch.ops.mkldnn._is_mkldnn_bf16_supported()
+
+
+def _constant(tensor: torch.Tensor) -> torch.Tensor:
+    return tensor.detach().clone()
+
+
+def _packed(linear: nn.Linear, precision: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+    """The weight reordered into oneDNN's blocked layout, and the bias, both copies in `precision`."""
+    weight = torch.ops.mkldnn._reorder_linear_weight(linear.weight.detach().to(precision, copy=True))
+    return weight, linear.bias.detach().to(precision, copy=True)
+
+
+class PackedMixerBlock(nn.Module):
+    def __init__(self, block: MixerBlock, precision: torch.dtype) -> None:
+        super().__init__()
+        token, channel, gate = block.mlp_block_token_mixing, block.mlp_block_channel_mixing, block.se.excitation
+        self.dim = block.LN1.normalized_shape[0]
+        self.eps = block.LN1.eps
+        self.low_precision = precision != torch.float32
+        self.norm1_weight, self.norm1_bias = _constant(block.LN1.weight), _constant(block.LN1.bias)
+        self.norm2_weight, self.norm2_bias = _constant(block.LN2.weight), _constant(block.LN2.bias)
+        self.token1_weight, self.token1_bias = _constant(token.fc1.weight), _constant(token.fc1.bias[:, None])
+        self.token2_weight, self.token2_bias = _constant(token.fc2.weight), _constant(token.fc2.bias[:, None])
+        self.channel1_weight, self.channel1_bias = _packed(channel.fc1, precision)
+        self.channel2_weight, self.channel2_bias = _packed(channel.fc2, precision)
+        self.squeeze_weight, self.excite_weight = _constant(gate[0].weight), _constant(gate[2].weight)
+
+    def gate(self, y: torch.Tensor) -> torch.Tensor:
+        squeezed = torch.relu(functional.linear(y.mean(dim=-1), self.squeeze_weight))  # (B, 5)
+        return torch.sigmoid(functional.linear(squeezed, self.excite_weight)).unsqueeze(-1)  # (B, 21, 1)
+
+    def forward(self, h: torch.Tensor) -> torch.Tensor:
+        batch = h.shape[0]
+        z = functional.layer_norm(h, [self.dim], self.norm1_weight, self.norm1_bias, self.eps)
+        y = torch.matmul(self.token1_weight, z).add_(self.token1_bias)  # mixes the 21 tokens
+        y = torch.matmul(self.token2_weight, functional.gelu(y)).add_(self.token2_bias)
+        h = torch.addcmul(h, y, self.gate(y))
+        z = functional.layer_norm(h, [self.dim], self.norm2_weight, self.norm2_bias, self.eps).reshape(-1, self.dim)
+        if self.low_precision:
+            z = z.to(torch.bfloat16)
+        y = torch.ops.mkldnn._linear_pointwise(z, self.channel1_weight, self.channel1_bias, "gelu", [], "none")
+        y = torch.ops.mkldnn._linear_pointwise(y, self.channel2_weight, self.channel2_bias, "none", [], "")
+        y = y.reshape(batch, -1, self.dim).float()
+        return torch.addcmul(h, y, self.gate(y))
+
+
+class PackedSwiftDiff(nn.Module):
+    """(x, t, cond) -> predicted noise, as `SwiftDiffDenoiser.forward`; inference only."""
+
+    def __init__(self, model: SwiftDiffDenoiser, *, precision: str = "float32") -> None:
+        super().__init__()
+        if precision not in PRECISIONS:
+            raise ValueError(f"unknown precision {precision!r} (use {' or '.join(PRECISIONS)})")
+        self.cond_weight, self.cond_bias = _constant(model.cond_embed.weight), _constant(model.cond_embed.bias)
+        self.joint_weight, self.joint_bias = _constant(model.joint_embed.weight), _constant(model.joint_embed.bias)
+        self.out_weight, self.out_bias = _constant(model.out.weight), _constant(model.out.bias)
+        self.blocks = nn.ModuleList(PackedMixerBlock(block, getattr(torch, precision)) for block in model.blocks)
+
+    def forward(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        token = functional.linear(cond.reshape(cond.shape[0], -1), self.cond_weight, self.cond_bias).unsqueeze(1)
+        h = torch.cat([token, functional.linear(x, self.joint_weight, self.joint_bias)], dim=1)  # (B, 21, D)
+        for block in self.blocks:
+            h = block(h)
+        return functional.linear(h[:, 1:], self.out_weight, self.out_bias)
