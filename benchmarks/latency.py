@@ -22,6 +22,7 @@ from benchmarks.machine import RESULTS, append_results, describe, markdown_table
 from swiftdiff.data import AMASS_CONFIG, H36M_CONFIG, DatasetConfig
 from swiftdiff.device import resolve_device
 from swiftdiff.models import SwiftDiffDenoiser, TransFusionDenoiser
+from swiftdiff.models.packed import packing_available
 from swiftdiff.prediction import Predictor, inference_time
 from swiftdiff.presets import AMASS, H36M, PRECISIONS
 
@@ -40,8 +41,9 @@ class Case:
     final: bool = True  # False: the module as it trains, not the packed or traced inference form
 
 
-def cases(dataset: str, smoke: bool) -> tuple[DatasetConfig, int, list[Case]]:
-    """The models of the paper's Tables I-III for one dataset: (config, teacher steps, cases)."""
+def cases(dataset: str, smoke: bool, device: torch.device) -> tuple[DatasetConfig, int, list[Case]]:
+    """The models of the paper's Tables I-III for one dataset: (config, teacher steps, cases); the
+    balance student also as the plain module, and in bfloat16 where `device` has the packed path."""
     config, preset = (H36M_CONFIG, H36M) if dataset == "h36m" else (AMASS_CONFIG, AMASS)
     teacher = {**preset.teacher, "dropout": 0.0}
     winners = {"h36m": {"SwiftDiff": (12, 768), "SwiftDiff-balance": (10, 768)},
@@ -56,13 +58,15 @@ def cases(dataset: str, smoke: bool) -> tuple[DatasetConfig, int, list[Case]]:
         for name, (layers, dim) in winners.items()
     ]
     balance = students[-1]
+    variants = [Case(f"{balance.name}, module", "swiftdiff", balance.config, 1, final=False)]
+    if device.type == "cpu" and packing_available("bfloat16"):
+        variants.append(Case(f"{balance.name}, bfloat16", "swiftdiff", balance.config, 1, precision="bfloat16"))
     return config, steps, [
         Case(f"TransFusion ({long_run} steps)", "transfusion", teacher, long_run),
         Case(f"Teacher ({steps} steps)", "transfusion", teacher, steps),
         Case("One-step TransFusion", "transfusion", teacher, 1),
         *students,
-        Case(f"{balance.name}, module", "swiftdiff", balance.config, 1, final=False),
-        Case(f"{balance.name}, bfloat16", "swiftdiff", balance.config, 1, precision="bfloat16"),
+        *variants,
     ]
 
 
@@ -143,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     header = ["dataset", "model", "K", "time (ms)", "teacher / time", "floor (ms)", "time / floor"]
     rows, measured = [], {}
     for dataset in args.datasets:
-        config, teacher_steps, models = cases(dataset, args.smoke)
+        config, teacher_steps, models = cases(dataset, args.smoke, device)
         for samples in args.samples:
             for case in models:
                 predictor = build(case, config, teacher_steps, device)
@@ -157,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
                 rows.append([dataset, case.name, str(samples), f"{seconds * 1e3:.2f}", f"{teacher / seconds:.2f}x",
                              f"{floor * 1e3:.3f}", f"{seconds / floor:.2f}"])  # fmt: skip
     table = markdown_table(header, rows)
-    verdicts = targets(measured, args.samples, cases("h36m", args.smoke)[2]) if "h36m" in args.datasets else []
+    verdicts = targets(measured, args.samples, cases("h36m", args.smoke, device)[2]) if "h36m" in args.datasets else []
     print("\n" + table + "\n" + "\n".join(verdicts))
     if not args.no_record:
         title = "Latency" + (" (smoke)" if args.smoke else "") + f", {device.type}"
@@ -169,27 +173,29 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def targets(measured: dict, samples: list[int], models: list[Case]) -> list[str]:
-    """The issue's targets at H36M sizes, each with what was measured."""
-    teacher, balance, bfloat16 = models[1].name, models[-3].name, models[-1].name
+    """The issue's targets at H36M sizes, each with what was measured, for the balance student in
+    float32 and (where it was timed) bfloat16."""
+    teacher, balance = models[1].name, models[4].name
+    contenders = [balance] + [case.name for case in models if case.precision == "bfloat16"]
     out = []
 
     def verdict(ok: bool) -> str:
         return "met" if ok else "MISSED"
 
     if 10 in samples:
-        for name in (balance, bfloat16):
+        for name in contenders:
             seconds = measured["h36m", name, 10][0]
             out.append(f"{name} at K=10: {seconds * 1e3:.1f} ms, target {TARGET_REALTIME_S * 1e3:.0f} ms: "
                        f"{verdict(seconds <= TARGET_REALTIME_S)}")  # fmt: skip
     if 1 in samples:
         float32_floor = measured["h36m", balance, 1][1]
-        for name in (balance, bfloat16):
+        for name in contenders:
             seconds, floor = measured["h36m", name, 1]
             out.append(f"{name} at K=1: {seconds / float32_floor:.2f}x the float32 floor ({seconds / floor:.2f}x "
                        f"its own), target {TARGET_FLOOR_FACTOR:.0f}x the float32 floor: "
                        f"{verdict(seconds <= TARGET_FLOOR_FACTOR * float32_floor)}")  # fmt: skip
     if 50 in samples:
-        for name in (balance, bfloat16):
+        for name in contenders:
             speedup = measured["h36m", teacher, 50][0] / measured["h36m", name, 50][0]
             out.append(f"{name} at K=50: {speedup:.1f}x faster than the {teacher.lower()}, target "
                        f"{TARGET_SPEEDUP:.0f}x: {verdict(speedup >= TARGET_SPEEDUP)}")  # fmt: skip

@@ -11,7 +11,6 @@ import time
 import warnings
 from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
-from functools import partial
 
 import numpy as np
 import torch
@@ -39,8 +38,9 @@ class Predictor:
     times). A model still in training must stay final=False: both forms hold its weights as
     constants.
 
-    precision="bfloat16" trades about 2e-3 of the output's size for speed on CPUs with AMX or
-    AVX-512 BF16: the packed MLP's products run in bfloat16, any other network under autocast.
+    precision="bfloat16" runs the packed MLP's products in bfloat16: about 2e-3 of the output's size
+    for 1.5-2x the speed on CPUs with AMX or AVX-512 BF16. Only there: TransFusion under autocast
+    moved the demo teacher's test ADE-B by 16 % (benchmarks/RESULTS.md), and no GPU path is measured.
     """
 
     def __init__(
@@ -52,12 +52,12 @@ class Predictor:
         final: bool = False,
         precision: str = "float32",
     ) -> None:
-        if precision not in PRECISIONS:
-            raise SwiftDiffError(f"unknown precision '{precision}' (use {' or '.join(PRECISIONS)})")
         self.model, self.sampler, self.config = model, sampler, config
         self.basis = sampler.diffusion.basis
         self.device = self.basis.dct.device
         self.final, self.precision = final, precision
+        check_precision(precision, self.device, model)
+        assert final or precision == "float32", "bfloat16 is a packed form: only a final predictor has one"
         self._network: Callable[..., torch.Tensor] | None = None
 
     def network(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
@@ -72,8 +72,6 @@ class Predictor:
         on_cpu = self.device.type == "cpu"
         if self.final and on_cpu and isinstance(self.model, SwiftDiffDenoiser) and packing_available(self.precision):
             return torch.jit.script(PackedSwiftDiff(self.model, precision=self.precision))
-        if self.precision == "bfloat16":
-            return partial(_in_bfloat16, self.model, self.device.type)
         if self.final and on_cpu:
             return torch.jit.optimize_for_inference(torch.jit.trace(self.model.eval(), (x, t, cond), check_trace=False))
         return self.model
@@ -118,9 +116,17 @@ class Predictor:
         return motion[:, self.config.t_his :].reshape(views, samples, self.config.t_pred, -1)
 
 
-def _in_bfloat16(model: nn.Module, device_type: str, *inputs: torch.Tensor) -> torch.Tensor:
-    with torch.autocast(device_type, dtype=torch.bfloat16):
-        return model(*inputs).float()
+def check_precision(precision: str, device: torch.device, model: nn.Module | None = None) -> None:
+    """Refuses a precision this device cannot run a trained `model` in (None: a SwiftDiff student)."""
+    if precision not in PRECISIONS:
+        raise SwiftDiffError(f"unknown precision '{precision}' (use {' or '.join(PRECISIONS)})")
+    if precision == "float32":
+        return
+    if model is not None and not isinstance(model, SwiftDiffDenoiser):
+        raise SwiftDiffError(f"bfloat16 runs SwiftDiff students only, not a {type(model).__name__}")
+    if device.type != "cpu" or not packing_available(precision):
+        where = f"device {device}" if device.type != "cpu" else "this CPU (no AVX-512 BF16, or torch without oneDNN)"
+        raise SwiftDiffError(f"bfloat16 inference is the CPU's packed SwiftDiff path; {where} cannot run it")
 
 
 @torch.inference_mode()

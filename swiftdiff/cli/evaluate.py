@@ -29,7 +29,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--baseline", action="store_true", help="add the last-observed-pose predictor as a row")
     ev.add_argument("--out-dir", type=Path, help="where the CSV and Markdown go (default: HOME/reports)")
     ev.add_argument("--name", action="append", help="row names, in the order of --checkpoint")
-    add_precision(ev, "how every checkpoint runs")
+    add_precision(ev, "how SwiftDiff checkpoints run (TransFusion ones always run float32)")
     for add in (add_data, add_home, add_device, add_quiet):
         add(ev)
     ev.set_defaults(action=run_evaluate)
@@ -74,7 +74,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
     for index, (path, checkpoint) in enumerate(zip(args.checkpoint, checkpoints, strict=True)):
         if args.steps and checkpoint.role == "teacher":
             checkpoint.teacher_steps = args.steps
-        predictor = Predictor.from_checkpoint(checkpoint, device, args.precision)
+        precision = args.precision if checkpoint.kind == "swiftdiff" else "float32"
+        predictor = Predictor.from_checkpoint(checkpoint, device, precision)
         name = args.name[index] if args.name else f"{ROLE_NAMES[checkpoint.role]} ({path.name})"
         results.append({
             "name": name, "steps": checkpoint.num_sampling_steps, "params": parameter_count(predictor.model),

@@ -23,7 +23,7 @@ from optuna.trial import TrialState
 
 from swiftdiff.checkpoint import save_checkpoint
 from swiftdiff.objectives import balance
-from swiftdiff.prediction import Predictor
+from swiftdiff.prediction import Predictor, check_precision
 from swiftdiff.presets import get_preset
 from swiftdiff.study.coordinator import StudyError, open_study, spec_data, study_teacher
 from swiftdiff.study.spec import StudySpec
@@ -108,6 +108,7 @@ class Objective:
         stop: StopSignal,
     ) -> None:  # fmt: skip
         self.study, self.spec, self.teacher, self.device, self.stop = study, spec, teacher, device, stop
+        check_precision(spec.timing["precision"], device)
         self.data = spec_data(spec)
         teacher.check_data(self.data)
         self.store = artifact_store(home)

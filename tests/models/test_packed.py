@@ -11,7 +11,7 @@ from swiftdiff.data import H36M_CONFIG
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.models import SwiftDiffDenoiser, TransFusionDenoiser
 from swiftdiff.models.packed import PackedSwiftDiff, packing_available
-from swiftdiff.prediction import Predictor
+from swiftdiff.prediction import Predictor, check_precision
 
 pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning")
 needs_packing = pytest.mark.skipif(not packing_available("float32"), reason="this torch build has no oneDNN")
@@ -133,9 +133,12 @@ def test_a_final_teacher_runs_a_frozen_trace_and_predicts_the_same():
 @needs_bfloat16
 def test_bfloat16_predictions_stay_close_to_float32s():
     student, student_float32 = predictor_pair(trained_like(3, 64), precision="bfloat16")
-    reference_futures = futures(student_float32).double()
-    assert 1e-7 < relative_error(futures(student), reference_futures) < 5e-3
-    model = small_teacher()
-    teacher, teacher_float32 = predictor_pair(model.eval(), precision="bfloat16")  # autocast: not packed
-    assert 1e-7 < relative_error(futures(teacher), futures(teacher_float32).double()) < 5e-2
-    assert not isinstance(teacher._network, torch.jit.ScriptModule)
+    assert 1e-7 < relative_error(futures(student), futures(student_float32).double()) < 5e-3
+
+
+def test_bfloat16_is_refused_where_no_packed_student_runs():
+    with pytest.raises(SwiftDiffError, match="bfloat16 runs SwiftDiff students only, not a TransFusionDenoiser"):
+        predictor_pair(small_teacher(), precision="bfloat16")
+    with pytest.raises(SwiftDiffError, match="device cuda:0 cannot run it"):
+        check_precision("bfloat16", torch.device("cuda:0"))
+    check_precision("float32", torch.device("cuda:0"))
