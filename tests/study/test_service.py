@@ -7,6 +7,8 @@ import optuna
 import pytest
 from optuna.trial import TrialState
 
+from swiftdiff.checkpoint import load_checkpoint
+from swiftdiff.models.packed import packing_available
 from swiftdiff.study.storage import open_storage
 from tests.study.conftest import write_spec
 from tests.test_cli import assert_user_error, run
@@ -151,3 +153,18 @@ def test_a_pruner_gets_intermediate_values(tmp_path, micro_data, micro_home):
     bad = tmp_path / "bad.yaml"
     write_spec(bad, micro_data.sources[0].parent, pruner={"type": "NoSuchPruner"})
     assert_user_error(run("create", "--spec", str(bad), "--no-build", "--study", "other", *common), "NoSuchPruner")
+
+
+@pytest.mark.skipif(not packing_available("bfloat16"), reason="no bfloat16 products on this CPU")
+def test_a_bfloat16_study_times_and_measures_its_students_in_bfloat16(tmp_path, micro_data, micro_home):
+    spec = tmp_path / "spec.yaml"
+    write_spec(spec, micro_data.sources[0].parent, budget={"trials": 1, "parallel": 1},
+               timing={"samples": 4, "runs": 2, "precision": "bfloat16"})  # fmt: skip
+    common = ["--storage", f"sqlite:///{tmp_path / 'study.db'}", "--home", str(micro_home)]
+    assert run("create", "--spec", str(spec), "--no-build", *common).returncode == 0
+    worker = run("worker", "--study", "svc", "--device", "cpu", *common)
+    assert worker.returncode == 0, worker.stderr
+    out = tmp_path / "chosen.pt"
+    assert run("export", "--study", "svc", "--out", str(out), *common).returncode == 0
+    student = load_checkpoint(out)
+    assert student.meta["precision"] == "bfloat16" and student.meta["terms"]["inference_time"] > 0
