@@ -39,7 +39,7 @@ class Predictor:
     constants.
 
     precision="bfloat16" runs the packed MLP's products in bfloat16: about 2e-3 of the output's size
-    for 1.5-2x the speed on CPUs with AMX or AVX-512 BF16. Only there: TransFusion under autocast
+    for 1.2-2.2x the speed on CPUs with AMX or AVX-512 BF16. Only there: TransFusion under autocast
     moved the demo teacher's test ADE-B by 16 % (benchmarks/RESULTS.md), and no GPU path is measured.
     """
 
