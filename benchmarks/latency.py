@@ -79,8 +79,7 @@ def build(case: Case, config: DatasetConfig, teacher_steps: int, device: torch.d
     predictor = Predictor.for_model(
         model, config, num_steps=case.num_steps, teacher_steps=teacher_steps, device=device, precision=case.precision
     )
-    predictor.final = case.final
-    return predictor
+    return predictor if case.final else Predictor(predictor.model, predictor.sampler, predictor.config)
 
 
 def flops(predictor: Predictor, samples: int) -> int:
