@@ -23,7 +23,7 @@ from swiftdiff.data import AMASS_CONFIG, H36M_CONFIG, DatasetConfig
 from swiftdiff.device import resolve_device
 from swiftdiff.models import SwiftDiffDenoiser, TransFusionDenoiser
 from swiftdiff.models.packed import packing_available
-from swiftdiff.prediction import Predictor, inference_time
+from swiftdiff.prediction import Predictor, time_predictions
 from swiftdiff.presets import AMASS, H36M, PRECISIONS
 
 TARGET_REALTIME_S = 0.020  # one frame at 50 Hz
@@ -118,7 +118,7 @@ def timed(predictor: Predictor, samples: int, runs: int, budget_s: float) -> tup
     single = time.perf_counter() - start
     runs = max(3, min(runs, int(budget_s / max(single, 1e-9))))
     warmup = 1 if single > 0.5 else 3
-    return inference_time(predictor, samples=samples, runs=runs, warmup=warmup), runs
+    return time_predictions(predictor, samples=samples, runs=runs, warmup=warmup).median, runs
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -152,6 +152,7 @@ def worker_footprint(size: str) -> None:
     from swiftdiff.diffusion import DiffusionSampler, MotionDiffusion
     from swiftdiff.models import SwiftDiffDenoiser, TransFusionDenoiser
     from swiftdiff.presets import H36M, TINY, preset_data
+    from swiftdiff.scoring import StudentScorer
     from swiftdiff.teacher_cache import build_teacher
     from swiftdiff.training.stages import distillation_loss, run_training
     from swiftdiff.training.student import train_student
@@ -162,8 +163,9 @@ def worker_footprint(size: str) -> None:
         with tempfile.TemporaryDirectory() as home:
             teacher, _ = build_teacher(TINY, data, Path(home), device=cpu, progress=False)
             settings = TINY.stage2.with_overrides(epochs=1)
+            scorer = StudentScorer(teacher, cpu, timing_samples=50, timing_runs=2)
             train_student(teacher, data, settings, num_layers=4, latent_dim=256, device=cpu, progress=False,
-                          timing_samples=50, timing_runs=2)  # fmt: skip
+                          scorer=scorer)  # fmt: skip
         print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
         return
     feats = data.config.input_feats

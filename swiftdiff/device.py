@@ -32,11 +32,3 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
-
-
-def device_kind(device: torch.device) -> str:
-    """A name for the kind of device, the key under which timings are cached: two workers on the
-    same GPU model share it, a CPU run records its thread count."""
-    if device.type == "cuda":
-        return f"cuda:{torch.cuda.get_device_name(device)}"
-    return f"cpu:{cpu_model()}:threads={torch.get_num_threads()}"

@@ -5,8 +5,10 @@ a denoiser and calls it.
 Notation (paper symbol -> code):
     T = 1000            num_train_steps
     abar_t              alphas_cumprod[t]
-    S                   DDIM steps of the teacher; timesteps = range(0, T, T // S) + 1
+    S                   DDIM steps of the teacher; timesteps = range(0, T, T // S) + 1 (S + 1 of
+                        them when S does not divide T, as the reference iterates)
     t*                  the single timestep of a one-step model, the last of the teacher's sequence
+    x0_hat              (x_t - sqrt(1 - abar_t) eps_hat) / sqrt(abar_t), the predicted clean sample
     c                   cond, (B, L, D)   the DCT of the LastFrame-padded observation
     eps                 (B, L, D)         the starting noise
     z                   inpaint_noise, (S, B, L, D)  the noise that brings c to each step's level
@@ -15,6 +17,10 @@ Notation (paper symbol -> code):
 The inpainting (eq. 1-2): noise c to level prev_t, take the first t_his frames of its time-domain
 motion and the rest from the current sample's, return to the coefficient domain. Drawing z from a
 generator the caller seeds is what makes F a deterministic function of its inputs.
+
+An S-step sampler's every step is a DDIM update, the last one from t = 1 to prev_t = 0. A one-step
+model's single step is not: it lands on x0_hat itself (no sqrt(1 - abar_0) eps_hat term, about
+0.0064 eps_hat) and inpaints once at prev_t = 0, as METHOD.md and the reference evaluation do.
 """
 
 import math
@@ -40,10 +46,11 @@ def cosine_betas(num_steps: int = NUM_TRAIN_STEPS, s: float = 0.008, max_beta: f
 
 
 def ddim_timesteps(num_steps: int, num_train_steps: int = NUM_TRAIN_STEPS) -> list[int]:
-    """The reference sequence: range(0, T, T // S) + 1, e.g. 1, 51, ..., 951 for S = 20."""
+    """The reference sequence: range(0, T, T // S) + 1, e.g. 1, 51, ..., 951 for S = 20. Where S does
+    not divide T it has more than S entries, as the reference's: 31 ending at 991 for S = 30."""
     if not 1 <= num_steps <= num_train_steps:
         raise ValueError(f"DDIM steps must lie in [1, {num_train_steps}], got {num_steps}")
-    return [t + 1 for t in range(0, num_train_steps, num_train_steps // num_steps)][:num_steps]
+    return [t + 1 for t in range(0, num_train_steps, num_train_steps // num_steps)]
 
 
 class MotionDiffusion:
@@ -66,11 +73,15 @@ class MotionDiffusion:
         abar = self.alphas_cumprod[t.cpu()].to(y0.device, y0.dtype).reshape(-1, 1, 1)
         return abar.sqrt() * y0 + (1 - abar).sqrt() * noise
 
+    def predict_x0(self, eps_hat: torch.Tensor, x: torch.Tensor, t: int) -> torch.Tensor:
+        """x0_hat = (x_t - sqrt(1 - abar_t) eps_hat) / sqrt(abar_t)."""
+        abar = float(self.alphas_cumprod[t])
+        return (x - math.sqrt(1 - abar) * eps_hat) / math.sqrt(abar)
+
     def ddim_update(self, eps_hat: torch.Tensor, x: torch.Tensor, t: int, prev_t: int) -> torch.Tensor:
         """Deterministic DDIM (eta = 0) from t to prev_t."""
-        abar, abar_prev = float(self.alphas_cumprod[t]), float(self.alphas_cumprod[prev_t])
-        x0 = (x - math.sqrt(1 - abar) * eps_hat) / math.sqrt(abar)
-        return math.sqrt(abar_prev) * x0 + math.sqrt(1 - abar_prev) * eps_hat
+        abar_prev = float(self.alphas_cumprod[prev_t])
+        return math.sqrt(abar_prev) * self.predict_x0(eps_hat, x, t) + math.sqrt(1 - abar_prev) * eps_hat
 
     def inpaint(self, x: torch.Tensor, cond: torch.Tensor, prev_t: int, noise: torch.Tensor) -> torch.Tensor:
         """Replace the observed frames of x by those of c noised to level prev_t (eq. 1-2)."""
@@ -81,25 +92,37 @@ class MotionDiffusion:
         return self.basis.forward(merged)
 
     def step(
-        self, denoiser: Denoiser, x: torch.Tensor, t: int, prev_t: int, cond: torch.Tensor, noise: torch.Tensor
+        self,
+        denoiser: Denoiser,
+        x: torch.Tensor,
+        t: int,
+        prev_t: int,
+        cond: torch.Tensor,
+        noise: torch.Tensor,
+        *,
+        to_x0: bool = False,
     ) -> torch.Tensor:
-        """One denoising step: predict the noise at t, DDIM to prev_t, inpaint."""
+        """One denoising step: predict the noise at t, DDIM to prev_t (or, with to_x0, take x0_hat
+        itself), inpaint at prev_t."""
         timestep = torch.full((x.shape[0],), t, dtype=torch.long, device=x.device)
         eps_hat = denoiser(x, timestep, cond)
-        return self.inpaint(self.ddim_update(eps_hat, x, t, prev_t), cond, prev_t, noise)
+        denoised = self.predict_x0(eps_hat, x, t) if to_x0 else self.ddim_update(eps_hat, x, t, prev_t)
+        return self.inpaint(denoised, cond, prev_t, noise)
 
 
 class DiffusionSampler:
     """F(x^O, eps): a fixed sequence of steps of one `MotionDiffusion`.
 
     `DiffusionSampler.ddim(diffusion, S)` is the S-step teacher; `DiffusionSampler.one_step(diffusion, S)`
-    runs a one-step model at t* = the last timestep of the S-step sequence, straight to prev_t = 0.
+    runs a one-step model at t* = the last timestep of the S-step sequence, straight to x0_hat
+    (`lands_on_x0`), inpainted at prev_t = 0.
     """
 
-    def __init__(self, diffusion: MotionDiffusion, timesteps: list[int]) -> None:
+    def __init__(self, diffusion: MotionDiffusion, timesteps: list[int], *, lands_on_x0: bool = False) -> None:
         self.diffusion = diffusion
         self.timesteps = list(timesteps)
         self.prev_timesteps = [0, *self.timesteps[:-1]]
+        self.lands_on_x0 = lands_on_x0
 
     @classmethod
     def ddim(cls, diffusion: MotionDiffusion, num_steps: int) -> "DiffusionSampler":
@@ -107,7 +130,7 @@ class DiffusionSampler:
 
     @classmethod
     def one_step(cls, diffusion: MotionDiffusion, teacher_steps: int) -> "DiffusionSampler":
-        return cls(diffusion, ddim_timesteps(teacher_steps, diffusion.num_train_steps)[-1:])
+        return cls(diffusion, ddim_timesteps(teacher_steps, diffusion.num_train_steps)[-1:], lands_on_x0=True)
 
     @property
     def num_steps(self) -> int:
@@ -123,7 +146,8 @@ class DiffusionSampler:
         """Run every step from eps; inpaint_noise[k] serves the k-th step run (the last one reaches 0)."""
         x = eps
         for k, i in enumerate(reversed(range(self.num_steps))):
-            x = self.diffusion.step(denoiser, x, self.timesteps[i], self.prev_timesteps[i], cond, inpaint_noise[k])
+            t, prev_t = self.timesteps[i], self.prev_timesteps[i]
+            x = self.diffusion.step(denoiser, x, t, prev_t, cond, inpaint_noise[k], to_x0=self.lands_on_x0 and i == 0)
         return x
 
     def __call__(

@@ -10,7 +10,7 @@ import statistics
 import time
 import warnings
 from collections.abc import Callable
-from contextlib import AbstractContextManager, nullcontext
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -22,6 +22,7 @@ from swiftdiff.data import DatasetConfig, MotionData, dataset_config
 from swiftdiff.dct import DCTBasis
 from swiftdiff.diffusion import DiffusionSampler, MotionDiffusion
 from swiftdiff.errors import SwiftDiffError
+from swiftdiff.host_gate import OPEN, Gate
 from swiftdiff.metrics import MetricAverager
 from swiftdiff.models import SwiftDiffDenoiser
 from swiftdiff.models.packed import PackedSwiftDiff, packing_available
@@ -131,45 +132,71 @@ def check_precision(precision: str, device: torch.device, model: nn.Module | Non
 
 @torch.inference_mode()
 def outputs_on_pairs(
-    predictor: Predictor, x_obs: torch.Tensor, eps: torch.Tensor, inpaint_noise: torch.Tensor, chunk: int = 256
+    predictor: Predictor,
+    x_obs: torch.Tensor,
+    eps: torch.Tensor,
+    inpaint_noise: torch.Tensor,
+    *,
+    chunk: int = 256,
+    gate: Gate = OPEN,
 ) -> torch.Tensor:
-    """F(x^O_m, eps_m) for fixed pairs and their inpainting noise (S, M, L, D): (M, L, D) on the CPU."""
+    """F(x^O_m, eps_m) for fixed pairs and their inpainting noise (S, M, L, D): (M, L, D) on the CPU,
+    through the same form of the network that `predict` runs (packed, bfloat16 where asked)."""
     device, outputs = predictor.device, []
     for begin in range(0, len(eps), chunk):
         part = slice(begin, begin + chunk)
-        cond = predictor.basis.condition(x_obs[part].to(device))
-        noise = inpaint_noise[:, part].to(device)
-        outputs.append(predictor.sampler.sample(predictor.model, cond, eps[part].to(device), noise).cpu())
+        with gate.computing():
+            cond = predictor.basis.condition(x_obs[part].to(device))
+            noise = inpaint_noise[:, part].to(device)
+            outputs.append(predictor.sampler.sample(predictor.network, cond, eps[part].to(device), noise).cpu())
     return torch.cat(outputs)
 
 
-def inference_time(
-    predictor: Predictor,
-    *,
-    samples: int,
-    runs: int = 10,
-    warmup: int = 3,
-    lock: AbstractContextManager | None = None,
-) -> float:
-    """Median seconds to predict `samples` futures of one observation, after warm-up. `lock`
-    serialises timing between the workers of one host so they do not slow each other's clock."""
+@dataclass(frozen=True)
+class Timing:
+    """Seconds per prediction of repeated runs after warm-up; the paper's Time is their mean."""
+
+    seconds: tuple[float, ...]
+
+    @property
+    def mean(self) -> float:
+        return statistics.fmean(self.seconds)
+
+    @property
+    def median(self) -> float:
+        return statistics.median(self.seconds)
+
+
+def time_predictions(predictor: Predictor, *, samples: int, runs: int = 10, warmup: int = 3) -> Timing:
+    """Time `runs` predictions of `samples` futures of one observation, after `warmup` untimed ones."""
     x_obs = torch.zeros(1, predictor.config.t_his, predictor.config.input_feats)
     generator = torch.Generator().manual_seed(0)
     synchronize = torch.cuda.synchronize if predictor.device.type == "cuda" else (lambda: None)
+    for _ in range(warmup):
+        predictor.predict(x_obs, samples, generator)
+    synchronize()
     timings = []
-    with lock or nullcontext():
-        for _ in range(warmup):
-            predictor.predict(x_obs, samples, generator)
+    for _ in range(runs):
+        start = time.perf_counter()
+        predictor.predict(x_obs, samples, generator)
         synchronize()
-        for _ in range(runs):
-            start = time.perf_counter()
-            predictor.predict(x_obs, samples, generator)
-            synchronize()
-            timings.append(time.perf_counter() - start)
-    return statistics.median(timings)
+        timings.append(time.perf_counter() - start)
+    return Timing(tuple(timings))
 
 
-def best_of_k_ade(predictor: Predictor, windows: np.ndarray, *, samples: int, seed: int, chunk: int = 64) -> float:
+def time_against_teacher(
+    teacher: Predictor, student: Predictor, *, samples: int, runs: int = 10, gate: Gate = OPEN
+) -> tuple[Timing, Timing]:
+    """Time_t and Time_s of eq. 13, measured back to back in one exclusive hold of the host's gate,
+    so both see the same load."""
+    with gate.timing():
+        teacher_timing = time_predictions(teacher, samples=samples, runs=runs)
+        return teacher_timing, time_predictions(student, samples=samples, runs=runs)
+
+
+def best_of_k_ade(
+    predictor: Predictor, windows: np.ndarray, *, samples: int, seed: int, chunk: int = 64, gate: Gate = OPEN
+) -> float:
     """Acc of eq. 12: the mean over windows of the best-of-K ADE. Noise is drawn window by window
     from one seeded generator, so teacher and student see the same noise."""
     t_his = predictor.config.t_his
@@ -177,7 +204,8 @@ def best_of_k_ade(predictor: Predictor, windows: np.ndarray, *, samples: int, se
     errors = []
     for begin in range(0, len(windows), chunk):
         part = torch.from_numpy(windows[begin : begin + chunk])
-        futures = predictor.predict(part[:, :t_his], samples, generator).cpu()  # (W, K, T, D)
+        with gate.computing():
+            futures = predictor.predict(part[:, :t_his], samples, generator).cpu()  # (W, K, T, D)
         distance = torch.linalg.vector_norm(futures - part[:, None, t_his:], dim=-1)  # (W, K, T)
         errors.append(distance.mean(dim=-1).min(dim=1).values.double())
     return torch.cat(errors).mean().item()

@@ -48,7 +48,7 @@ class Preset:
     cond_drop: float = 0.2  # reference mod_train = 0.8
     ema_decay: float = 0.995
     eval_samples: int = 50  # K of the test tables
-    timing_runs: int = 10  # runs averaged into Time of eq. 13 (after warm-up; the median is taken)
+    timing_runs: int = 10  # runs averaged into Time of eq. 13 (after warm-up)
     synthetic_data: str | None = None  # folder of the synthetic dataset this preset generates if absent
     notes: tuple[str, ...] = field(default=())
 

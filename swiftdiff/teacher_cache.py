@@ -6,12 +6,16 @@
         one_step.pt       the one-step TransFusion checkpoint
         validation.pt     M fixed pairs (x^O_m, eps_m) with their inpainting noise and the
                           teacher's outputs F_t on them (eq. 10-11), and the validation windows
-        timing.json       Time_t (eq. 13) per device kind, measured on first use there
 
-The key is a content hash of (data fingerprint, teacher weights, stage-1 and validation settings):
-the same inputs give the same folder, so a second build is a cache hit that trains nothing, and a
-change of any input builds anew. A folder appears only when complete (it is built under a
-temporary name and renamed). Loading it needs neither the S-step teacher nor stage 0.
+Time_t (eq. 13) is not cached: every trial times the teacher beside its student (scoring.py).
+
+The key is a content hash of (the algorithm's version, data fingerprint, teacher weights, stage-1
+and validation settings): the same inputs give the same folder, so a second build is a cache hit
+that trains nothing, and a change of any input builds anew. The versions stand for the code: a
+change that alters what a stage produces from the same inputs bumps its version, and every entry
+made before, bundled or not, becomes a miss (tests/test_bundled_teachers.py recomputes the bundled
+outputs with today's code, so a change that forgets the bump fails there). A folder appears only
+when complete (it is built under a temporary name and renamed). Loading it needs neither the S-step teacher nor stage 0.
 
 The package ships the results of the tiny preset on the default synthetic dataset under
 `swiftdiff/assets/teachers/` (the stage-0 checkpoint as `<stage-0 key>.pt`, the cached one-step
@@ -21,10 +25,8 @@ and 30 minutes on a 2-core CPU, the rest of the pipeline minutes. Only exactly t
 
 import hashlib
 import json
-import os
 import shutil
 import time
-from contextlib import AbstractContextManager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -33,9 +35,8 @@ import torch
 from swiftdiff import __version__
 from swiftdiff.checkpoint import Checkpoint, CheckpointError, load_checkpoint, read_torch_file, save_checkpoint
 from swiftdiff.data import MotionData
-from swiftdiff.device import device_kind
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.prediction import Predictor, best_of_k_ade, inference_time, outputs_on_pairs
+from swiftdiff.prediction import Predictor, best_of_k_ade, outputs_on_pairs
 from swiftdiff.presets import Preset, TrainSettings
 from swiftdiff.training.stages import distill_one_step, train_teacher
 
@@ -43,7 +44,11 @@ BUNDLED_TEACHERS = Path(__file__).parent / "assets" / "teachers"
 MANIFEST = "manifest.json"
 ONE_STEP = "one_step.pt"
 VALIDATION = "validation.pt"
-TIMING = "timing.json"
+
+# What stage 0 (teacher training: its loss, model, data sampling, DCT) and the one-step teacher
+# (stage 1's loss, the samplers, the validation set) compute; bump on any change of their outputs.
+STAGE0_ALGORITHM = 1
+ONE_STEP_ALGORITHM = 2  # 2: a one-step model's output is x0_hat, no longer a DDIM update to t = 0
 
 
 class TeacherCacheError(SwiftDiffError):
@@ -141,23 +146,6 @@ class CachedTeacher:
                 "rebuild it with `swiftdiff-study teacher build`"
             )
 
-    def timings(self) -> dict[str, float]:
-        path = self.folder / TIMING
-        return json.loads(path.read_text()) if path.is_file() else {}
-
-    def teacher_time(
-        self, device: torch.device, *, samples: int, runs: int = 10, lock: AbstractContextManager | None = None
-    ) -> float:
-        """Time_t of eq. 13 on this kind of device, measured once and cached."""
-        kind = f"{device_kind(device)}|K={samples}"
-        cached = self.timings()
-        if kind not in cached:
-            cached[kind] = inference_time(self.predictor(device), samples=samples, runs=runs, lock=lock)
-            partial = self.folder / f".{TIMING}.{os.getpid()}.partial"
-            partial.write_text(json.dumps({**self.timings(), kind: cached[kind]}, indent=2))
-            partial.replace(self.folder / TIMING)
-        return cached[kind]
-
 
 def teacher_folder(storage: Path) -> Path:
     return storage / "teachers"
@@ -179,6 +167,54 @@ def open_teacher(storage: Path, key: str) -> CachedTeacher:
     return matches[0]
 
 
+def find_teacher(
+    storage: Path, preset: Preset, data: MotionData, *, seed: int = 0, teacher_checkpoint: Path | None = None
+) -> CachedTeacher:
+    """The newest cached teacher that `build_teacher` with these arguments would have made, without
+    building: same algorithm, data, preset, stage-1 and validation settings, seed, and teacher (the
+    given checkpoint's weights, or stage 0's result). An error names what the closest one differs in."""
+    wanted = {
+        "algorithm": ONE_STEP_ALGORITHM,
+        "preset": preset.name,
+        "stage-1 settings": asdict(preset.stage1),
+        "validation pairs": preset.validation_pairs,
+        "validation acc_samples": preset.acc_samples,
+        "seed": seed,
+        "teacher": "stage 0",
+    }
+    if teacher_checkpoint is not None:
+        wanted["teacher"] = weights_digest(load_checkpoint(teacher_checkpoint).state_dict)
+
+    def cached(manifest: dict) -> dict:
+        stage1 = {name: value for name, value in manifest["stage1"].items() if name not in ("seed", "final_loss")}
+        source = manifest["teacher"]["source"]
+        return {
+            "algorithm": manifest.get("algorithm", {}).get("one_step", 1),
+            "preset": manifest["preset"],
+            "stage-1 settings": stage1,
+            "validation pairs": manifest["validation"]["pairs"],
+            "validation acc_samples": manifest["validation"]["acc_samples"],
+            "seed": manifest["validation"]["seed"],
+            "teacher": manifest["teacher"]["digest"] if source.startswith("checkpoint:") else "stage 0",
+        }
+
+    differences = []
+    for teacher in list_teachers(storage):
+        if teacher.manifest["data_fingerprint"] != data.fingerprint:
+            continue
+        have = cached(teacher.manifest)
+        differing = [name for name in wanted if have[name] != wanted[name]]
+        differences.append((len(differing), teacher.manifest["created"], teacher, differing, have))
+    exact = [entry for entry in differences if entry[0] == 0]
+    if exact:
+        return max(exact, key=lambda entry: entry[1])[2]
+    if not differences:
+        raise TeacherCacheError(f"no cached teacher for this data in {teacher_folder(storage)}")
+    _, _, closest, differing, have = min(differences, key=lambda entry: (entry[0], entry[1]))
+    detail = "; ".join(f"{name} {have[name]} (wanted {wanted[name]})" for name in differing)
+    raise TeacherCacheError(f"no cached teacher matches: the closest for this data, {closest.key}, differs in {detail}")
+
+
 def check_teacher_checkpoint(teacher: Checkpoint, data: MotionData, source: str) -> None:
     if teacher.role != "teacher" or teacher.kind != "transfusion":
         what = f"a {teacher.role} {teacher.kind} checkpoint"
@@ -187,14 +223,19 @@ def check_teacher_checkpoint(teacher: Checkpoint, data: MotionData, source: str)
         raise CheckpointError(f"{source}: a teacher for {teacher.dataset}, but the data is {data.config.name}")
 
 
+def stage0_key(preset: Preset, data: MotionData, *, settings: TrainSettings, seed: int) -> str:
+    """Names the S-step teacher stage 0 trains from these inputs with today's algorithm."""
+    return content_key("stage0", STAGE0_ALGORITHM, data.fingerprint, preset.teacher, preset.teacher_steps,
+                       asdict(settings), preset.cond_drop, preset.ema_decay, seed)  # fmt: skip
+
+
 def stage0_teacher(
     preset: Preset, data: MotionData, storage: Path, *, device: torch.device, seed: int,
     settings: TrainSettings, progress: bool,
 ) -> tuple[Checkpoint, str]:  # fmt: skip
     """The S-step teacher trained from scratch, cached like the one-step one (and resumable), or
     the bundled one when the inputs are exactly those it was made from."""
-    key = content_key("stage0", data.fingerprint, preset.teacher, preset.teacher_steps, asdict(settings),
-                      preset.cond_drop, preset.ema_decay, seed)  # fmt: skip
+    key = stage0_key(preset, data, settings=settings, seed=seed)
     folder = teacher_folder(storage) / "trained" / key
     path = folder / "teacher.pt"
     bundled = BUNDLED_TEACHERS / f"{key}.pt"
@@ -260,7 +301,8 @@ def build_teacher(
         )  # fmt: skip
     digest = weights_digest(teacher.state_dict)
     validation_config = {"pairs": preset.validation_pairs, "acc_samples": preset.acc_samples, "seed": seed}
-    key = content_key(data.fingerprint, digest, teacher.teacher_steps, asdict(stage1), validation_config)
+    key = content_key(ONE_STEP_ALGORITHM, data.fingerprint, digest, teacher.teacher_steps, asdict(stage1),
+                      validation_config)  # fmt: skip
     folder = teacher_folder(storage) / key
     if (folder / MANIFEST).is_file():
         return CachedTeacher(folder), True
@@ -290,6 +332,7 @@ def build_teacher(
         "key": key,
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "swiftdiff": __version__,
+        "algorithm": {"stage0": STAGE0_ALGORITHM, "one_step": ONE_STEP_ALGORITHM},
         "preset": preset.name,
         "dataset": data.config.name,
         "data_fingerprint": data.fingerprint,

@@ -27,6 +27,15 @@ def test_reference_timestep_sequences():
     assert DiffusionSampler.one_step(MotionDiffusion(DCTBasis(25, 100)), 50).timesteps == [981]
 
 
+def test_timestep_sequences_for_steps_that_do_not_divide_1000():
+    # The reference iterates range(0, 1000, 1000 // S) + 1: for S = 30 that is 31 steps, 1 ... 991.
+    assert ddim_timesteps(30) == [1 + 33 * k for k in range(31)]
+    assert ddim_timesteps(30)[-1] == 991 and len(ddim_timesteps(7)) == 8 and ddim_timesteps(7)[-1] == 995
+    diffusion = MotionDiffusion(DCTBasis(25, 100))
+    assert DiffusionSampler.ddim(diffusion, 30).num_steps == 31
+    assert DiffusionSampler.one_step(diffusion, 30).timesteps == [991]
+
+
 def test_ddim_step_by_hand():
     diffusion = MotionDiffusion(DCTBasis(25, 100))
     x, eps_hat = torch.full((1, 20, 3), 2.0, dtype=torch.float64), torch.full((1, 20, 3), 0.5, dtype=torch.float64)
@@ -50,25 +59,65 @@ def test_inpainting_by_hand():
     torch.testing.assert_close(diffusion.inpaint(x, cond, 51, noise)[0], d @ merged)
 
 
-def test_oracle_denoiser_recovers_the_window():
-    """With the true noise predicted at every step, DDIM + inpainting lands on the window's
-    low-pass coefficients, up to the inpainted observation."""
+def constant_denoiser(eps_hat: torch.Tensor):
+    return lambda x, timestep, cond: eps_hat.expand_as(x)
+
+
+def test_one_step_output_is_x0_hat_inpainted_once_by_hand():
+    """METHOD.md: x0_hat = (eps - sqrt(1 - abar_t*) eps_hat) / sqrt(abar_t*), then one inpainting
+    at prev_t = 0 (not a DDIM update to t = 0, which adds sqrt(1 - abar_0) eps_hat)."""
+    basis = DCTBasis(2, 3, n_pre=5, dtype=torch.float64)
+    sampler = DiffusionSampler.one_step(MotionDiffusion(basis), 20)
+    d = dct_matrix(5, torch.float64)
+    cond, eps, eps_hat, z = (torch.randn(1, 5, 2, dtype=torch.float64) for _ in range(4))
+    a_star, a_0 = f(952 / 1000) / f(0), f(1 / 1000) / f(0)
+    x0_hat = (eps[0] - math.sqrt(1 - a_star) * eps_hat[0]) / math.sqrt(a_star)
+    known = d.T @ (math.sqrt(a_0) * cond[0] + math.sqrt(1 - a_0) * z[0])
+    expected = d @ torch.cat([known[:2], (d.T @ x0_hat)[2:]])
+    out = sampler.sample(constant_denoiser(eps_hat), cond, eps, z[None])
+    torch.testing.assert_close(out[0], expected, rtol=1e-12, atol=1e-12)
+
+
+def test_two_step_teacher_by_hand():
+    """S = 2: timesteps 1 and 501; DDIM 501 -> 1 and inpaint at 1, then DDIM 1 -> 0 and inpaint at 0."""
+    basis = DCTBasis(2, 3, n_pre=5, dtype=torch.float64)
+    sampler = DiffusionSampler.ddim(MotionDiffusion(basis), 2)
+    d = dct_matrix(5, torch.float64)
+    cond, eps, eps_hat = (torch.randn(1, 5, 2, dtype=torch.float64) for _ in range(3))
+    z = torch.randn(2, 1, 5, 2, dtype=torch.float64)
+    abar = {t: f((t + 1) / 1000) / f(0) for t in (0, 1, 501)}
+
+    def by_hand(x, t, prev_t, noise):
+        x0 = (x - math.sqrt(1 - abar[t]) * eps_hat[0]) / math.sqrt(abar[t])
+        moved = math.sqrt(abar[prev_t]) * x0 + math.sqrt(1 - abar[prev_t]) * eps_hat[0]
+        known = d.T @ (math.sqrt(abar[prev_t]) * cond[0] + math.sqrt(1 - abar[prev_t]) * noise)
+        return d @ torch.cat([known[:2], (d.T @ moved)[2:]])
+
+    expected = by_hand(by_hand(eps[0], 501, 1, z[0, 0]), 1, 0, z[1, 0])
+    out = sampler.sample(constant_denoiser(eps_hat), cond, eps, z)
+    torch.testing.assert_close(out[0], expected, rtol=1e-12, atol=1e-12)
+
+
+def test_inpainting_puts_the_observation_in_the_output():
+    """An oracle that denoises towards a window shifted by 1 m everywhere: the sample's future
+    follows the oracle, but the inpainting brings its observed frames back to the true ones."""
     basis = DCTBasis(25, 100, dtype=torch.float64)
     diffusion = MotionDiffusion(basis)
     t = torch.arange(125, dtype=torch.float64)[:, None] / 50
     window = torch.sin(t * torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64)).unsqueeze(0)  # (1, N, 3)
-    y0 = basis.forward(window)
+    shifted = basis.forward(window + 1.0)
 
     def oracle(x, timestep, cond):
         abar = diffusion.alphas_cumprod[timestep].reshape(-1, 1, 1)
-        return (x - abar.sqrt() * y0) / (1 - abar).sqrt()
+        return (x - abar.sqrt() * shifted) / (1 - abar).sqrt()
 
     for sampler in (DiffusionSampler.ddim(diffusion, 20), DiffusionSampler.one_step(diffusion, 20)):
-        out = sampler(
-            oracle, window[:, :25], torch.randn(1, 20, 3, dtype=torch.float64), torch.Generator().manual_seed(0)
-        )
-        future_error = (basis.inverse(out) - basis.inverse(y0))[:, 25:].abs().max()
-        assert future_error < 0.05
+        eps = torch.randn(1, 20, 3, dtype=torch.float64)
+        motion = basis.inverse(sampler(oracle, window[:, :25], eps, torch.Generator().manual_seed(0)))
+        observed_error = (motion - window)[:, :25].abs().mean()
+        future_shift = (motion - window)[:, 40:].mean()
+        assert observed_error < 0.15, f"{sampler.num_steps} steps: observed frames off by {observed_error:.3f} m"
+        assert 0.8 < future_shift < 1.2
 
 
 def test_teacher_mapping_is_deterministic_bit_for_bit():

@@ -10,9 +10,10 @@ from swiftdiff.cli.common import add_data, add_device, add_home, add_precision, 
 from swiftdiff.data import load_dataset
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.models import parameter_count
-from swiftdiff.prediction import Predictor, evaluate, inference_time, last_pose_metrics
+from swiftdiff.prediction import Predictor, evaluate, last_pose_metrics, time_predictions
 from swiftdiff.presets import PRESETS, get_preset, preset_data
 from swiftdiff.report import format_text, write_tables
+from swiftdiff.scoring import StudentScorer
 from swiftdiff.teacher_cache import open_teacher
 from swiftdiff.training.student import train_student
 
@@ -79,7 +80,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
         name = args.name[index] if args.name else f"{ROLE_NAMES[checkpoint.role]} ({path.name})"
         results.append({
             "name": name, "steps": checkpoint.num_sampling_steps, "params": parameter_count(predictor.model),
-            "inference_time": inference_time(predictor, samples=args.samples),
+            "inference_time": time_predictions(predictor, samples=args.samples).mean,
             "metrics": evaluate(predictor, data, samples=args.samples, seed=args.seed, progress=not args.quiet),
         })  # fmt: skip
     if args.baseline:
@@ -95,11 +96,12 @@ def run_distill(args: argparse.Namespace) -> int:
     teacher = open_teacher(args.home, args.teacher)
     data = preset_data(preset, args.data)
     settings = preset.stage2.with_overrides(lr=args.lr, epochs=args.epochs)
+    device = device_from(args)
+    scorer = StudentScorer(teacher, device, timing_samples=preset.eval_samples, precision=args.precision)
     result = train_student(
         teacher, data, settings, num_layers=args.layers or preset.student["num_layers"],
         latent_dim=args.dim or preset.student["latent_dim"], dropout=preset.student["dropout"],
-        device=device_from(args), seed=args.seed, progress=not args.quiet, timing_samples=preset.eval_samples,
-        precision=args.precision,
+        device=device, seed=args.seed, progress=not args.quiet, scorer=scorer,
     )  # fmt: skip
     save_checkpoint(args.out, result.checkpoint)
     print(json.dumps({name: round(value, 6) for name, value in result.terms.items()}, indent=2))

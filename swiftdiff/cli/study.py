@@ -13,7 +13,7 @@ from swiftdiff.cli.plot import draw_predictions, draw_progress, swiftdiff_studie
 from swiftdiff.device import resolve_device
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.models import parameter_count
-from swiftdiff.prediction import Predictor, evaluate, inference_time
+from swiftdiff.prediction import Predictor, evaluate, time_predictions
 from swiftdiff.report import align, format_text, write_tables
 from swiftdiff.study.coordinator import create_study, open_study, spec_data, study_teacher
 from swiftdiff.study.launch import launch
@@ -262,7 +262,7 @@ def run_report(args: argparse.Namespace) -> int:
 def _row(name: str, predictor: Predictor, data, args: argparse.Namespace) -> dict:
     return {
         "name": name, "steps": predictor.sampler.num_steps, "params": parameter_count(predictor.model),
-        "inference_time": inference_time(predictor, samples=args.samples),
+        "inference_time": time_predictions(predictor, samples=args.samples).mean,
         "metrics": evaluate(predictor, data, samples=args.samples, progress=not args.quiet),
     }  # fmt: skip
 

@@ -18,7 +18,7 @@ from swiftdiff.errors import SwiftDiffError
 from swiftdiff.presets import Preset, get_preset, preset_data
 from swiftdiff.study.spec import StudySpec, spec_from_dict
 from swiftdiff.study.storage import mask, open_storage, stored_study_names
-from swiftdiff.teacher_cache import CachedTeacher, TeacherCacheError, build_teacher, list_teachers, open_teacher
+from swiftdiff.teacher_cache import CachedTeacher, TeacherCacheError, build_teacher, find_teacher, open_teacher
 
 RECORD = "swiftdiff"  # the study user attribute holding everything a worker needs
 
@@ -117,32 +117,36 @@ def spec_data(spec: StudySpec) -> MotionData:
 
 
 def build_command(spec: StudySpec) -> str:
+    """The command that builds the spec's teacher; `create` without --no-build where the spec's
+    validation settings are not the preset's (`teacher build` takes the preset's)."""
+    if spec.validation:
+        return "swiftdiff-study create without --no-build"
     parts = ["swiftdiff-study", "teacher", "build", "--preset", spec.preset]
     if spec.data:
         parts += ["--data", spec.data]
     if spec.teacher.get("checkpoint"):
         parts += ["--teacher", str(spec.teacher["checkpoint"])]
+    if spec.teacher["seed"]:
+        parts += ["--seed", str(spec.teacher["seed"])]
     return " ".join(parts)
 
 
 def ensure_teacher(
     spec: StudySpec, data: MotionData, home: Path, *, device: torch.device, build: bool, progress: bool
 ) -> CachedTeacher:
-    """The spec's cached teacher: built (stages 0-1 as needed), or with build=False the newest one
-    cached for this data and preset, or an error giving the exact command that builds it."""
-    if not build:
-        cached = [
-            teacher for teacher in list_teachers(home)
-            if teacher.manifest["data_fingerprint"] == data.fingerprint and teacher.manifest["preset"] == spec.preset
-        ]  # fmt: skip
-        if not cached:
-            raise TeacherCacheError(f"no cached teacher for this data in {home}; build it with: {build_command(spec)}")
-        return max(cached, key=lambda teacher: teacher.manifest["created"])
+    """The spec's cached teacher: built (stages 0-1 as needed), or with build=False the one a build
+    would have made, or an error saying what the cached ones differ in and how to build it."""
     checkpoint = spec.teacher.get("checkpoint")
+    preset, seed = teacher_preset(spec), spec.teacher["seed"]
+    teacher_checkpoint = Path(checkpoint) if checkpoint else None
+    if not build:
+        try:
+            return find_teacher(home, preset, data, seed=seed, teacher_checkpoint=teacher_checkpoint)
+        except TeacherCacheError as error:
+            raise TeacherCacheError(f"{error}; build it with: {build_command(spec)}") from None
     teacher, _ = build_teacher(
-        teacher_preset(spec), data, home, device=device, seed=spec.teacher["seed"],
-        teacher_checkpoint=Path(checkpoint) if checkpoint else None, progress=progress,
-    )  # fmt: skip
+        preset, data, home, device=device, seed=seed, teacher_checkpoint=teacher_checkpoint, progress=progress
+    )
     return teacher
 
 

@@ -10,18 +10,14 @@ import time
 from pathlib import Path
 
 import optuna
-import torch
 from optuna.trial import TrialState
 from tqdm import tqdm
 
-from swiftdiff.device import resolve_device
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.study.coordinator import open_study, study_teacher
-from swiftdiff.study.spec import StudySpec
 from swiftdiff.study.stopping import StopSignal
 from swiftdiff.study.storage import STORAGE_ENV
-from swiftdiff.study.worker import FINISHED, finished_trials, timing_gate
-from swiftdiff.teacher_cache import CachedTeacher
+from swiftdiff.study.worker import FINISHED, finished_trials
 
 STOP_GRACE_S = 60
 
@@ -52,9 +48,8 @@ def worker_command(
 
 def launch(name: str, storage_url: str, *, n: int, devices: list[str], home: Path, progress: bool = True) -> int:
     study, spec, record = open_study(name, storage_url)
-    teacher = study_teacher(record, home)  # fail here, not in every worker, when the teacher is missing
+    study_teacher(record, home)  # fail here, not in every worker, when the teacher is missing
     plan = worker_plan(n, devices, os.cpu_count() or 1)
-    measure_teacher_time(teacher, plan, spec, home)
     logs = home / "logs" / name
     logs.mkdir(parents=True, exist_ok=True)
     workers = []
@@ -83,20 +78,6 @@ def launch(name: str, storage_url: str, *, n: int, devices: list[str], home: Pat
     if failed:
         raise SwiftDiffError(f"worker(s) {', '.join(map(str, failed))} failed; see {logs}")
     return 0
-
-
-def measure_teacher_time(teacher: CachedTeacher, plan: list[tuple[str, int]], spec: StudySpec, home: Path) -> None:
-    """Time_t for each kind of worker, measured before any worker starts (so on a quiet host) and
-    cached with the teacher, where the workers find it."""
-    threads, gate = torch.get_num_threads(), timing_gate(home)
-    try:
-        for device, worker_threads in sorted(set(plan)):
-            torch.set_num_threads(worker_threads)
-            teacher.teacher_time(
-                resolve_device(device), samples=spec.timing["samples"], runs=spec.timing["runs"], lock=gate
-            )
-    finally:
-        torch.set_num_threads(threads)
 
 
 def _update(bar: tqdm, study: optuna.Study) -> None:

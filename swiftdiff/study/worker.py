@@ -9,7 +9,6 @@ overshoot. The trial's student checkpoint is stored with optuna.artifacts and ev
 score is recorded as a user attribute.
 """
 
-import fcntl
 import math
 import os
 import socket
@@ -22,15 +21,17 @@ import torch
 from optuna.trial import TrialState
 
 from swiftdiff.checkpoint import save_checkpoint
+from swiftdiff.host_gate import host_gate
 from swiftdiff.objectives import balance
-from swiftdiff.prediction import Predictor, check_precision
+from swiftdiff.prediction import check_precision
 from swiftdiff.presets import get_preset
-from swiftdiff.study.coordinator import StudyError, open_study, spec_data, study_teacher
+from swiftdiff.scoring import StudentScorer
+from swiftdiff.study.coordinator import StudyError, open_study, spec_data, study_teacher, trial_seed
 from swiftdiff.study.spec import StudySpec
 from swiftdiff.study.stopping import StopSignal, StopWhenAsked
 from swiftdiff.teacher_cache import CachedTeacher
 from swiftdiff.training.loop import Callback, DivergedError, TrainingRun
-from swiftdiff.training.student import train_student, validation_gap
+from swiftdiff.training.student import train_student
 
 FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
 LIVE = (TrialState.RUNNING, TrialState.WAITING, *FINISHED)
@@ -43,63 +44,25 @@ def artifact_store(home: Path) -> optuna.artifacts.FileSystemArtifactStore:
     return optuna.artifacts.FileSystemArtifactStore(str(folder))
 
 
-class TimingGate:
-    """One host's gate between timing and training, a file lock next to the storage.
-
-    Timing holds it exclusively; every training step of every worker on the host passes through it
-    shared (taken and released at once), so while one worker times, the others pause between two
-    steps instead of competing for the cores. Shared holds last an instant, so timing is not
-    starved.
-    """
-
-    def __init__(self, path: Path) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self._handle = path.open("a")
-
-    def __enter__(self) -> "TimingGate":
-        fcntl.flock(self._handle, fcntl.LOCK_EX)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        fcntl.flock(self._handle, fcntl.LOCK_UN)
-
-    def pass_through(self) -> None:
-        fcntl.flock(self._handle, fcntl.LOCK_SH)
-        fcntl.flock(self._handle, fcntl.LOCK_UN)
-
-
-def timing_gate(home: Path) -> TimingGate:
-    return TimingGate(home / "locks" / "timing.lock")
-
-
-class PauseWhileTiming(Callback):
-    def __init__(self, gate: TimingGate) -> None:
-        self.gate = gate
-
-    def on_step(self, run: TrainingRun) -> None:
-        self.gate.pass_through()
-
-
 def finished_trials(study: optuna.Study) -> int:
     return len(study.get_trials(deepcopy=False, states=FINISHED))
 
 
-class ReportValidation(Callback):
-    """Reports the validation gap every `every` epochs and lets the pruner stop the trial."""
+class ReportObjective(Callback):
+    """Reports the estimated objective every `every` epochs and lets the pruner stop the trial."""
 
-    def __init__(self, trial: optuna.Trial, teacher: CachedTeacher, every: int, case: str, weight: float) -> None:
-        self.trial, self.teacher, self.every, self.case, self.weight = trial, teacher, every, case, weight
+    def __init__(
+        self, trial: optuna.Trial, scorer: StudentScorer, spec: StudySpec, timing: dict[str, float], every: int
+    ) -> None:  # fmt: skip
+        self.trial, self.scorer, self.spec, self.timing, self.every = trial, scorer, spec, timing, every
 
     def on_epoch_end(self, run: TrainingRun) -> None:
         if run.state.epoch % self.every:
             return
-        one_step = self.teacher.predictor(next(run.model.parameters()).device)
-        gap = validation_gap(self.teacher, Predictor(run.model.eval(), one_step.sampler, one_step.config))
-        run.model.train()
-        value = gap["mse"] if self.case == "mse" else self.weight * gap["ratio_err"]
+        value = self.scorer.estimate(run.model, case=self.spec.case, weights=self.spec.weights, timing=self.timing)
         self.trial.report(value, step=run.state.epoch)
         if self.trial.should_prune():
-            raise optuna.TrialPruned(f"pruned at epoch {run.state.epoch} (intermediate value {value:.4g})")
+            raise optuna.TrialPruned(f"pruned at epoch {run.state.epoch} (estimated objective {value:.4g})")
 
 
 class Objective:
@@ -112,7 +75,11 @@ class Objective:
         self.data = spec_data(spec)
         teacher.check_data(self.data)
         self.store = artifact_store(home)
-        self.timing_gate = timing_gate(home)
+        self.gate = host_gate(home)
+        self.scorer = StudentScorer(
+            teacher, device, timing_samples=spec.timing["samples"], timing_runs=spec.timing["runs"],
+            precision=spec.timing["precision"], gate=self.gate,
+        )  # fmt: skip
         self.worker = f"{socket.gethostname()}:{os.getpid()}"
 
     def _surplus(self, trial: optuna.Trial) -> bool:
@@ -155,17 +122,19 @@ class Objective:
         training = dict(self.spec.training)
         dropout = training.pop("dropout", preset.student["dropout"])
         settings = preset.stage2.with_overrides(lr=params["lr"], **training)
-        callbacks = [PauseWhileTiming(self.timing_gate), StopWhenAsked(self.stop)]
-        if self.spec.pruner is not None:
-            every = max(1, settings.epochs // 10)
-            callbacks.append(ReportValidation(trial, self.teacher, every, self.spec.case, self.spec.weights["a"]))
+
+        def callbacks(timing: dict[str, float]) -> list[Callback]:
+            hooks: list[Callback] = [StopWhenAsked(self.stop)]
+            if self.spec.pruner is not None:
+                every = max(1, settings.epochs // 10)
+                hooks.append(ReportObjective(trial, self.scorer, self.spec, timing, every))
+            return hooks
+
         try:
             result = train_student(
                 self.teacher, self.data, settings, num_layers=params["num_layers"], latent_dim=params["latent_dim"],
-                dropout=dropout, device=self.device, seed=self.spec.sampler["seed"] + trial.number,
-                callbacks=callbacks, progress=False, timing_samples=self.spec.timing["samples"],
-                timing_runs=self.spec.timing["runs"], timing_lock=self.timing_gate,
-                precision=self.spec.timing["precision"],
+                dropout=dropout, device=self.device, seed=trial_seed(self.spec.sampler["seed"], trial.number),
+                callbacks=callbacks, progress=False, scorer=self.scorer,
             )  # fmt: skip
         except (DivergedError, torch.cuda.OutOfMemoryError) as error:
             trial.set_user_attr("failure", str(error).splitlines()[0])
@@ -173,7 +142,7 @@ class Objective:
         terms = result.terms
         for name, term in terms.items():
             trial.set_user_attr(name, term)
-        with tempfile.TemporaryDirectory() as folder:
+        with tempfile.TemporaryDirectory() as folder, self.gate.computing():
             path = save_checkpoint(Path(folder) / f"trial-{trial.number}.pt", result.checkpoint)
             artifact_id = optuna.artifacts.upload_artifact(
                 artifact_store=self.store, file_path=str(path), study_or_trial=trial

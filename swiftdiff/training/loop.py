@@ -4,11 +4,14 @@ The loop owns the optimiser (AdamW), the learning-rate schedule (linear warm-up 
 10 % of the steps, then cosine annealing to zero), the optional EMA of the weights, and the random
 generators, and can save and restore all of them so an interrupted run resumes where it stopped.
 A stage provides `compute_loss(run)`, which draws its own batch from `run.rng` / `run.torch_rng`.
+Each step runs inside `step_context()`: a study worker passes its host gate's shared hold there,
+so that no step runs while another worker of the host times (swiftdiff/host_gate.py).
 """
 
 import copy
 import math
 from collections.abc import Callable, Sequence
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -85,8 +88,10 @@ class TrainingRun:
         seed: int,
         ema_decay: float | None = None,
         callbacks: Sequence[Callback] = (),
+        step_context: Callable[[], AbstractContextManager] = nullcontext,
     ) -> None:
         self.model = model
+        self.step_context = step_context
         self.settings = settings
         self.compute_loss = compute_loss
         self.callbacks = list(callbacks)
@@ -110,19 +115,8 @@ class TrainingRun:
             self.model.train()
             total = 0.0
             for _ in range(settings.steps_per_epoch):
-                loss = self.compute_loss(self)
-                value = loss.item()
-                if not math.isfinite(value):
-                    raise DivergedError(
-                        f"training diverged: the loss became {value} at epoch {self.state.epoch + 1}, "
-                        f"step {self.state.step + 1} (learning rate {self.scheduler.get_last_lr()[0]:.3g})"
-                    )
-                self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                self.optimizer.step()
-                self.scheduler.step()
-                if self.ema is not None:
-                    self.ema.update(self.model)
+                with self.step_context():
+                    value = self._step()
                 self.state.step += 1
                 self.state.last_loss = value
                 total += value
@@ -136,6 +130,22 @@ class TrainingRun:
         self.model.eval()
         self._trigger("on_train_end")
         return self.state
+
+    def _step(self) -> float:
+        loss = self.compute_loss(self)
+        value = loss.item()
+        if not math.isfinite(value):
+            raise DivergedError(
+                f"training diverged: the loss became {value} at epoch {self.state.epoch + 1}, "
+                f"step {self.state.step + 1} (learning rate {self.scheduler.get_last_lr()[0]:.3g})"
+            )
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.scheduler.step()
+        if self.ema is not None:
+            self.ema.update(self.model)
+        return value
 
     @property
     def final_model(self) -> nn.Module:

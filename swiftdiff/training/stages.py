@@ -6,6 +6,7 @@ Shapes: B batch, N = t_his + t_pred frames, L = 20 coefficients, D = 3J features
 
 import copy
 from collections.abc import Callable, Sequence
+from contextlib import AbstractContextManager, nullcontext
 from pathlib import Path
 
 import torch
@@ -87,13 +88,16 @@ def run_training(
     signature: str = "",
     callbacks: Sequence[Callback] = (),
     progress: bool = True,
+    step_context: Callable[[], AbstractContextManager] = nullcontext,
 ) -> TrainingRun:
     """Fit with a progress bar; with `resume_path`, continue from the run saved there when it was
     started with the same `signature`, and keep saving to it every epoch."""
     hooks = [ProgressBar(description, disable=not progress), *callbacks]
     if resume_path is not None:
         hooks.append(ResumeCheckpoint(resume_path, signature=signature))
-    run = TrainingRun(model, settings, loss, seed=seed, ema_decay=ema_decay, callbacks=hooks)
+    run = TrainingRun(
+        model, settings, loss, seed=seed, ema_decay=ema_decay, callbacks=hooks, step_context=step_context
+    )
     if resume_path is not None and resume_path.is_file():
         saved = read_torch_file(resume_path)
         if isinstance(saved, dict) and saved.get("signature") == signature:

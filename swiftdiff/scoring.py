@@ -1,0 +1,115 @@
+"""What the search scores a student by (eq. 10-13), measured against the cached one-step teacher.
+
+Every term comes through the one form of the student's network that is timed (packed, in the
+trial's precision): F_s for eq. 10-11, the futures of Acc for eq. 12 and Time_s for eq. 13. The
+teacher's and the student's times are taken back to back in one exclusive hold of the host's gate
+in every trial, so Ratio_inf compares numbers measured under the same load; a student's time
+depends only on its architecture, so it is timed before its training starts, and Ratio_inf is
+known from the first epoch on.
+
+While training, the objective can be estimated (`estimate`): Ratio_err on all M validation pairs,
+Ratio_acc on `ESTIMATE_WINDOWS` evenly spaced validation windows (the teacher's Acc on the same
+windows, with the same K and noise), Ratio_inf as timed. That is what a pruner sees.
+"""
+
+import numpy as np
+import torch
+from torch import nn
+
+from swiftdiff.host_gate import OPEN, Gate
+from swiftdiff.objectives import balance, distillation_mse, error_ratio, relative_change
+from swiftdiff.prediction import Predictor, best_of_k_ade, outputs_on_pairs, time_against_teacher
+from swiftdiff.teacher_cache import CachedTeacher
+
+ESTIMATE_WINDOWS = 32
+
+
+def estimate_windows(windows: torch.Tensor, count: int = ESTIMATE_WINDOWS) -> np.ndarray:
+    """`count` evenly spaced windows of the validation set (all of them when it has fewer)."""
+    index = np.unique(np.linspace(0, len(windows) - 1, num=min(count, len(windows))).round().astype(int))
+    return windows.numpy()[index]
+
+
+class StudentScorer:
+    """Scores the students of one worker against its cached teacher on one device."""
+
+    def __init__(
+        self,
+        teacher: CachedTeacher,
+        device: torch.device,
+        *,
+        timing_samples: int = 50,
+        timing_runs: int = 10,
+        precision: str = "float32",
+        gate: Gate = OPEN,
+    ) -> None:
+        self.teacher, self.device, self.gate = teacher, device, gate
+        self.timing_samples, self.timing_runs, self.precision = timing_samples, timing_runs, precision
+        self.one_step = teacher.predictor(device)
+        self._estimate_windows: np.ndarray | None = None
+        self._estimated_acc_teacher: float | None = None
+
+    def final_predictor(self, model: nn.Module) -> Predictor:
+        """The form of a trained student that is timed, measured and deployed."""
+        sampler, config = self.one_step.sampler, self.one_step.config
+        return Predictor(model.eval(), sampler, config, final=True, precision=self.precision)
+
+    def time(self, model: nn.Module) -> dict[str, float]:
+        """Eq. 13 and its parts, Time = the mean of the runs (their median is recorded beside it)."""
+        teacher, student = time_against_teacher(
+            self.one_step, self.final_predictor(model), samples=self.timing_samples, runs=self.timing_runs,
+            gate=self.gate,
+        )  # fmt: skip
+        return {
+            "inference_time": student.mean,
+            "inference_time_median": student.median,
+            "teacher_inference_time": teacher.mean,
+            "teacher_inference_time_median": teacher.median,
+            "ratio_inf": relative_change(student.mean, teacher.mean),
+        }
+
+    def validation_gap(self, predictor: Predictor) -> dict[str, float]:
+        """Eq. 10 and 11 against the cached teacher outputs."""
+        validation = self.teacher.validation
+        f_student = outputs_on_pairs(
+            predictor, validation.x_obs, validation.eps, validation.inpaint_noise, gate=self.gate
+        )
+        f_teacher = validation.teacher_outputs
+        return {"mse": distillation_mse(f_teacher, f_student), "ratio_err": error_ratio(f_teacher, f_student)}
+
+    def _acc(self, predictor: Predictor, windows: np.ndarray) -> float:
+        validation = self.teacher.validation
+        return best_of_k_ade(
+            predictor, windows, samples=validation.acc_samples, seed=validation.acc_seed, gate=self.gate
+        )
+
+    def accuracy(self, predictor: Predictor) -> dict[str, float]:
+        """Eq. 12 on every validation window."""
+        acc = self._acc(predictor, self.teacher.validation.windows.numpy())
+        acc_teacher = self.teacher.acc_teacher
+        return {"ade_b": acc, "teacher_ade_b": acc_teacher, "ratio_acc": relative_change(acc, acc_teacher)}
+
+    def estimated_ratio_acc(self, predictor: Predictor) -> float:
+        """Eq. 12 on the estimation windows, against the teacher's Acc on the same windows."""
+        if self._estimate_windows is None:
+            self._estimate_windows = estimate_windows(self.teacher.validation.windows)
+            self._estimated_acc_teacher = self._acc(self.one_step, self._estimate_windows)
+        return relative_change(self._acc(predictor, self._estimate_windows), self._estimated_acc_teacher)
+
+    def terms(self, predictor: Predictor) -> dict[str, float]:
+        """Eq. 10-12 of a trained student, through its final form."""
+        return self.validation_gap(predictor) | self.accuracy(predictor)
+
+    def estimate(self, model: nn.Module, *, case: str, weights: dict[str, float], timing: dict[str, float]) -> float:
+        """The objective of `case` for a student still in training (its float32 module), with the
+        acc term estimated on fewer windows."""
+        training = model.training
+        predictor = Predictor(model.eval(), self.one_step.sampler, self.one_step.config)
+        try:
+            gap = self.validation_gap(predictor)
+            if case == "mse":
+                return gap["mse"]
+            ratio_acc = self.estimated_ratio_acc(predictor)
+        finally:
+            model.train(training)
+        return balance(gap["ratio_err"], ratio_acc, timing["ratio_inf"], weights["a"], weights["b"], weights["c"])
