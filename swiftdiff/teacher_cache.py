@@ -229,6 +229,12 @@ def stage0_key(preset: Preset, data: MotionData, *, settings: TrainSettings, see
                        asdict(settings), preset.cond_drop, preset.ema_decay, seed)  # fmt: skip
 
 
+def one_step_key(data: MotionData, teacher: Checkpoint, stage1: TrainSettings, validation_config: dict) -> str:
+    """Names the cached one-step teacher stage 1 makes from these inputs with today's algorithm."""
+    return content_key(ONE_STEP_ALGORITHM, data.fingerprint, weights_digest(teacher.state_dict),
+                       teacher.teacher_steps, asdict(stage1), validation_config)  # fmt: skip
+
+
 def stage0_teacher(
     preset: Preset, data: MotionData, storage: Path, *, device: torch.device, seed: int,
     settings: TrainSettings, progress: bool,
@@ -301,8 +307,7 @@ def build_teacher(
         )  # fmt: skip
     digest = weights_digest(teacher.state_dict)
     validation_config = {"pairs": preset.validation_pairs, "acc_samples": preset.acc_samples, "seed": seed}
-    key = content_key(ONE_STEP_ALGORITHM, data.fingerprint, digest, teacher.teacher_steps, asdict(stage1),
-                      validation_config)  # fmt: skip
+    key = one_step_key(data, teacher, stage1, validation_config)
     folder = teacher_folder(storage) / key
     if (folder / MANIFEST).is_file():
         return CachedTeacher(folder), True

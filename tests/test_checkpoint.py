@@ -11,17 +11,27 @@ CONFIG = {"input_feats": 48, "num_frames": 20, "num_layers": 2, "latent_dim": 32
 
 
 def student() -> Checkpoint:
+    torch.manual_seed(0)
     model = SwiftDiffDenoiser(**CONFIG)
+    torch.nn.init.normal_(model.out.weight)  # zero-initialised: give it values a scramble would change
     return Checkpoint("swiftdiff", "student", CONFIG, "h36m", 20, model.state_dict(), {"note": "test"})
 
 
 def test_round_trip(tmp_path):
-    path = save_checkpoint(tmp_path / "a.pt", student())
+    original = student()
+    path = save_checkpoint(tmp_path / "a.pt", original)
     loaded = load_checkpoint(path)
     assert loaded.model_config == CONFIG and loaded.meta == {"note": "test"} and loaded.num_sampling_steps == 1
-    original = student().state_dict
+    assert (loaded.kind, loaded.role, loaded.dataset, loaded.teacher_steps) == ("swiftdiff", "student", "h36m", 20)
     rebuilt = loaded.build().state_dict()
-    assert rebuilt.keys() == original.keys()
+    assert list(rebuilt) == list(original.state_dict)
+    for key, tensor in original.state_dict.items():
+        assert torch.equal(rebuilt[key], tensor), key
+    x, cond = torch.randn(2, 20, 48), torch.randn(2, 20, 48)
+    t = torch.full((2,), 951)
+    model = SwiftDiffDenoiser(**CONFIG)
+    model.load_state_dict(original.state_dict)
+    assert torch.equal(loaded.build().eval()(x, t, cond), model.eval()(x, t, cond))
     assert [p.name for p in tmp_path.iterdir()] == ["a.pt"]  # no partial file left behind
 
 

@@ -6,8 +6,9 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
-from swiftdiff.cli import PROG, build_parser
+from swiftdiff.cli import PROG, build_parser, main
 
 
 def run(*args: str) -> subprocess.CompletedProcess:
@@ -22,9 +23,27 @@ def assert_user_error(result: subprocess.CompletedProcess, *fragments: str) -> N
         assert fragment in lines[0]
 
 
-def test_help_lists_the_commands():
+COMMANDS = ("data", "teacher", "evaluate", "distill", "create", "worker", "launch", "status", "best", "export",
+            "dashboard", "report", "demo", "plot")  # fmt: skip
+
+
+def test_help_lists_every_command_with_its_summary():
     result = run("--help")
-    assert result.returncode == 0 and "data" in result.stdout
+    assert result.returncode == 0 and result.stdout.startswith("usage: swiftdiff-study")
+    section = result.stdout.split("commands:", 1)[1].splitlines()
+    listed = [line.split()[0] for line in section if line.startswith("    ") and not line.startswith("     ")]
+    assert listed == list(COMMANDS)
+    for command, summary in (("distill", "stage 2: train one SwiftDiff MLP"), ("launch", "start N workers")):
+        line = next(line for line in result.stdout.splitlines() if line.strip().startswith(command))
+        assert summary in line
+
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_every_command_has_its_own_help(command, capsys):
+    with pytest.raises(SystemExit) as exited:
+        main([command, "--help"])
+    assert exited.value.code == 0 and capsys.readouterr().out.startswith(f"usage: swiftdiff-study {command}")
 
 
 def test_synth_writes_a_dataset_and_summarises_it(tmp_path):

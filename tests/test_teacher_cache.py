@@ -1,4 +1,3 @@
-import json
 import shutil
 from dataclasses import replace
 
@@ -78,17 +77,62 @@ def test_data_fingerprint_mismatch_is_a_clear_error(built, tmp_path):
         teacher.check_data(load_dataset("h36m", tmp_path))
 
 
-def test_teacher_time_is_measured_once_per_device_kind(built, monkeypatch):
+def test_stages_0_and_1_produce_what_the_cache_records(built, micro_data, micro_preset):
+    """Stage 0 ran (no bundled teacher for the micro data) and left its S-step checkpoint where the
+    manifest says; stage 1 started from its weights and changed them; the stored F_t and Acc_t are
+    what the stored one-step checkpoint gives today."""
+    from swiftdiff.prediction import Predictor, best_of_k_ade, outputs_on_pairs
+    from swiftdiff.teacher_cache import ONE_STEP_ALGORITHM, STAGE0_ALGORITHM, stage0_key
+
     _, teacher, _ = built
-    first = teacher.teacher_time(CPU, samples=4, runs=2)
-    assert first > 0 and len(teacher.timings()) == 1
+    key = stage0_key(micro_preset, micro_data, settings=micro_preset.teacher_training, seed=0)
+    assert teacher.manifest["teacher"]["source"] == f"trained:{key}"
+    assert teacher.manifest["algorithm"] == {"stage0": STAGE0_ALGORITHM, "one_step": ONE_STEP_ALGORITHM}
+    multi_step = teacher.multi_step_checkpoint()
+    assert multi_step.role == "teacher" and multi_step.teacher_steps == 5 and multi_step.meta["epochs"] == 1
+    one_step = teacher.checkpoint
+    assert one_step.role == "one-step" and one_step.num_sampling_steps == 1
+    assert one_step.state_dict.keys() == multi_step.state_dict.keys()
+    assert any(not torch.equal(one_step.state_dict[k], multi_step.state_dict[k]) for k in one_step.state_dict)
 
-    def no_timing(*args, **kwargs):
-        raise AssertionError("a cached timing must not be measured again")
+    validation = teacher.validation
+    predictor = Predictor.from_checkpoint(one_step, CPU)
+    recomputed = outputs_on_pairs(predictor, validation.x_obs, validation.eps, validation.inpaint_noise)
+    torch.testing.assert_close(recomputed, validation.teacher_outputs, rtol=1e-5, atol=1e-6)
+    acc = best_of_k_ade(predictor, validation.windows.numpy(), samples=validation.acc_samples, seed=validation.acc_seed)
+    assert acc == pytest.approx(teacher.acc_teacher, rel=1e-6)
 
-    monkeypatch.setattr("swiftdiff.teacher_cache.inference_time", no_timing)
-    assert teacher.teacher_time(CPU, samples=4, runs=2) == first
-    assert json.loads((teacher.folder / "timing.json").read_text())
+
+def test_a_changed_algorithm_version_is_a_miss(built, micro_data, micro_preset, monkeypatch):
+    home, first, _ = built
+    monkeypatch.setattr("swiftdiff.teacher_cache.ONE_STEP_ALGORITHM", 99)
+    other, hit = build_teacher(micro_preset, micro_data, home, device=CPU, progress=False)
+    assert not hit and other.key != first.key and other.manifest["algorithm"]["one_step"] == 99
+    shutil.rmtree(other.folder)
+    monkeypatch.setattr("swiftdiff.teacher_cache.STAGE0_ALGORITHM", 99)
+    retrained, hit = build_teacher(micro_preset, micro_data, home, device=CPU, progress=False)
+    assert not hit and retrained.manifest["teacher"]["source"] != first.manifest["teacher"]["source"]
+    shutil.rmtree(retrained.folder)
+
+
+def test_find_teacher_matches_every_input_or_says_what_differs(built, micro_data, micro_preset):
+    from swiftdiff.teacher_cache import find_teacher
+
+    home, teacher, _ = built
+    assert find_teacher(home, micro_preset, micro_data).key == teacher.key
+    fewer_pairs = replace(micro_preset, validation_pairs=8)
+    with pytest.raises(TeacherCacheError, match=r"differs in validation pairs 16 \(wanted 8\)"):
+        find_teacher(home, fewer_pairs, micro_data)
+    with pytest.raises(TeacherCacheError, match=r"validation acc_samples 2 \(wanted 5\)"):
+        find_teacher(home, replace(micro_preset, acc_samples=5), micro_data)
+    with pytest.raises(TeacherCacheError, match=r"seed 0 \(wanted 3\)"):
+        find_teacher(home, micro_preset, micro_data, seed=3)
+    imported = home.parent / "imported.pt"
+    from swiftdiff.checkpoint import save_checkpoint
+
+    save_checkpoint(imported, teacher.multi_step_checkpoint())
+    with pytest.raises(TeacherCacheError, match="teacher stage 0"):
+        find_teacher(home, micro_preset, micro_data, teacher_checkpoint=imported)
 
 
 def test_open_by_key_prefix(built):

@@ -5,15 +5,14 @@ import torch
 
 from swiftdiff.models import SwiftDiffDenoiser, TransFusionDenoiser, parameter_count
 
-SPEC = Path(__file__).resolve().parents[3] / "shared" / "spec"
+# The reference implementations' state-dict listings (key, shape), copied from ../shared/spec so
+# that every clone checks them.
+REFERENCE = Path(__file__).parent / "reference"
 
 
 def reference_shapes(name: str) -> list[tuple[str, tuple[int, ...]]]:
-    path = SPEC / name
-    if not path.is_file():
-        pytest.skip(f"the reference listing {path} is not beside this checkout")
     rows = []
-    for line in path.read_text().splitlines():
+    for line in (REFERENCE / name).read_text().splitlines():
         if line.strip() and not line.startswith("#"):
             key, shape = line.split("\t")
             rows.append((key, tuple(int(n) for n in shape.strip("()").split(",") if n.strip())))

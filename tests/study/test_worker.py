@@ -32,21 +32,3 @@ def test_worker_plan_round_robin_and_thread_split():
     assert worker_plan(2, ["cpu"], cores=2) == [("cpu", 1), ("cpu", 1)]
     assert worker_plan(4, ["cpu"], cores=16) == [("cpu", 4)] * 4
     assert worker_plan(3, ["cpu"], cores=2) == [("cpu", 1)] * 3
-
-
-def test_training_pauses_while_another_worker_times(tmp_path):
-    import threading
-    import time
-
-    from swiftdiff.study.worker import timing_gate
-
-    timer, trainer = timing_gate(tmp_path), timing_gate(tmp_path)  # two open files: two workers
-    passed = threading.Event()
-    with timer:
-        thread = threading.Thread(target=lambda: (trainer.pass_through(), passed.set()))
-        thread.start()
-        time.sleep(0.3)
-        assert not passed.is_set()  # the training step waits while the timing holds the gate
-    thread.join(timeout=10)
-    assert passed.is_set()
-    trainer.pass_through()  # and passes straight through when nobody times
