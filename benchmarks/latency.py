@@ -52,7 +52,7 @@ def cases(dataset: str, smoke: bool, device: torch.device) -> tuple[DatasetConfi
     if smoke:
         teacher = dict(latent_dim=32, num_layers=1, num_heads=2, ff_size=64, dropout=0.0)
         winners = {name: (2, 32) for name in winners}
-        steps, long_run = 3, 5
+        steps, long_run = 4, 5
     students = [
         Case(f"{name} ({layers}x{dim})", "swiftdiff", {"num_layers": layers, "latent_dim": dim, "dropout": 0.0}, 1)
         for name, (layers, dim) in winners.items()

@@ -29,10 +29,15 @@ from collections.abc import Callable
 import torch
 
 from swiftdiff.dct import DCTBasis
+from swiftdiff.errors import SwiftDiffError
 
 Denoiser = Callable[[torch.Tensor, torch.Tensor, torch.Tensor | None], torch.Tensor]
 
 NUM_TRAIN_STEPS = 1000
+
+
+class ScheduleError(SwiftDiffError, ValueError):
+    """A number of sampling steps the schedule cannot run."""
 
 
 def cosine_betas(num_steps: int = NUM_TRAIN_STEPS, s: float = 0.008, max_beta: float = 0.999) -> torch.Tensor:
@@ -47,10 +52,18 @@ def cosine_betas(num_steps: int = NUM_TRAIN_STEPS, s: float = 0.008, max_beta: f
 
 def ddim_timesteps(num_steps: int, num_train_steps: int = NUM_TRAIN_STEPS) -> list[int]:
     """The reference sequence: range(0, T, T // S) + 1, e.g. 1, 51, ..., 951 for S = 20. Where S does
-    not divide T it has more than S entries, as the reference's: 31 ending at 991 for S = 30."""
+    not divide T it has more than S entries, as the reference's: 31 ending at 991 for S = 30. An S
+    whose sequence would reach t = T (S = 3: 1, 334, 667, 1000), past the schedule, is refused."""
     if not 1 <= num_steps <= num_train_steps:
-        raise ValueError(f"DDIM steps must lie in [1, {num_train_steps}], got {num_steps}")
-    return [t + 1 for t in range(0, num_train_steps, num_train_steps // num_steps)]
+        raise ScheduleError(f"DDIM steps must lie in [1, {num_train_steps}], got {num_steps}")
+    timesteps = [t + 1 for t in range(0, num_train_steps, num_train_steps // num_steps)]
+    if timesteps[-1] >= num_train_steps:
+        raise ScheduleError(
+            f"{num_steps} DDIM steps: the reference sequence range(0, {num_train_steps}, "
+            f"{num_train_steps // num_steps}) + 1 ends at t = {timesteps[-1]}, past the schedule's last step "
+            f"{num_train_steps - 1}; choose another number of steps (any divisor of {num_train_steps} works)"
+        )
+    return timesteps
 
 
 class MotionDiffusion:

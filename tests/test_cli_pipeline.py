@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from swiftdiff.checkpoint import load_checkpoint
+from swiftdiff.cli import main
 from swiftdiff.models import TransFusionDenoiser
 from swiftdiff.models.packed import packing_available
 from tests.test_cli import assert_user_error, run
@@ -98,6 +99,17 @@ def test_import_of_a_released_state_dict(tmp_path):
         "does not fit the TransFusionDenoiser",
     )
     assert not (tmp_path / "x.pt").exists()
+    code = main(["teacher", "import", "--checkpoint", str(released), "--dataset", "h36m", "--steps", "3",
+                 "--out", str(tmp_path / "y.pt")])  # fmt: skip
+    assert code == 2 and not (tmp_path / "y.pt").exists()
+
+
+def test_evaluate_with_steps_the_schedule_cannot_run(built, capsys):
+    root, data, *_ = built
+    teacher = next((root / "home" / "teachers" / "trained").glob("*/teacher.pt"))
+    code = main(["evaluate", "--checkpoint", str(teacher), "--data", str(data), "--steps", "3", "--quiet"])
+    error = capsys.readouterr().err.strip()
+    assert code == 2 and len(error.splitlines()) == 1 and "ends at t = 1000" in error
 
 
 def test_bad_input(built, tmp_path):

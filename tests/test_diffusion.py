@@ -1,9 +1,10 @@
 import math
 
+import pytest
 import torch
 
 from swiftdiff.dct import DCTBasis, dct_matrix
-from swiftdiff.diffusion import DiffusionSampler, MotionDiffusion, cosine_betas, ddim_timesteps
+from swiftdiff.diffusion import DiffusionSampler, MotionDiffusion, ScheduleError, cosine_betas, ddim_timesteps
 
 
 def f(u: float) -> float:
@@ -34,6 +35,10 @@ def test_timestep_sequences_for_steps_that_do_not_divide_1000():
     diffusion = MotionDiffusion(DCTBasis(25, 100))
     assert DiffusionSampler.ddim(diffusion, 30).num_steps == 31
     assert DiffusionSampler.one_step(diffusion, 30).timesteps == [991]
+    with pytest.raises(ScheduleError, match="ends at t = 1000, past the schedule's last step 999"):
+        ddim_timesteps(3)  # the reference's 1, 334, 667, 1000 would index past the schedule
+    with pytest.raises(ScheduleError, match="must lie in"):
+        ddim_timesteps(0)
 
 
 def test_ddim_step_by_hand():

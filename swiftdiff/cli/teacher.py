@@ -9,6 +9,7 @@ import torch
 from swiftdiff.checkpoint import Checkpoint, CheckpointError, load_weights, read_torch_file, save_checkpoint
 from swiftdiff.cli.common import add_data, add_device, add_home, add_quiet, device_from
 from swiftdiff.data import dataset_config
+from swiftdiff.diffusion import ddim_timesteps
 from swiftdiff.models import TransFusionDenoiser
 from swiftdiff.presets import PRESETS, get_preset, preset_data
 from swiftdiff.teacher_cache import build_teacher, list_teachers, open_teacher, teacher_folder
@@ -95,12 +96,14 @@ def _state_dict_of(path: Path) -> dict[str, torch.Tensor]:
 def run_import(args: argparse.Namespace) -> int:
     preset = get_preset(args.dataset)
     config = dataset_config(args.dataset)
+    steps = args.steps or preset.teacher_steps
+    ddim_timesteps(steps)  # a number of steps the schedule cannot run is refused before any file is read
     model_config = {"input_feats": config.input_feats, "num_frames": 20, **preset.teacher}
     state_dict = _state_dict_of(args.checkpoint)
     load_weights(TransFusionDenoiser(**model_config), state_dict, f"{args.checkpoint}")
     checkpoint = Checkpoint(
         kind="transfusion", role="teacher", model_config=model_config, dataset=args.dataset,
-        teacher_steps=args.steps or preset.teacher_steps, state_dict=state_dict,
+        teacher_steps=steps, state_dict=state_dict,
         meta={"imported_from": str(args.checkpoint)},
     )  # fmt: skip
     save_checkpoint(args.out, checkpoint)
@@ -111,7 +114,7 @@ def run_import(args: argparse.Namespace) -> int:
 def run_show(args: argparse.Namespace) -> int:
     if args.key:
         teacher = open_teacher(args.home, args.key)
-        details = {**teacher.manifest, "timings": teacher.timings()}
+        details = teacher.manifest
         if args.json:
             print(json.dumps(details, indent=2))
         else:
