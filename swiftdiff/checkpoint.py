@@ -6,7 +6,6 @@ code. A plain state dict (the authors' released TransFusion files) is recognised
 `teacher import`.
 """
 
-import os
 import pickle
 import warnings
 import zipfile
@@ -17,6 +16,7 @@ import torch
 from torch import nn
 
 from swiftdiff.errors import SwiftDiffError
+from swiftdiff.files import written_whole
 from swiftdiff.models import DENOISERS, build_denoiser
 
 FORMAT = "swiftdiff-checkpoint"
@@ -82,9 +82,8 @@ def save_checkpoint(path: Path, checkpoint: Checkpoint) -> Path:
         "state_dict": {key: value.detach().cpu() for key, value in checkpoint.state_dict.items()},
         "meta": checkpoint.meta,
     }
-    partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
-    torch.save(payload, partial)
-    partial.replace(path)
+    with written_whole(path) as partial:
+        torch.save(payload, partial)
     return path
 
 

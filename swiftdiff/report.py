@@ -4,6 +4,7 @@ import csv
 from collections.abc import Sequence
 from pathlib import Path
 
+from swiftdiff.files import written_whole
 from swiftdiff.metrics import METRIC_NAMES
 
 GROUPS = ("ADE", "FDE", "MMADE", "MMFDE")
@@ -49,7 +50,7 @@ def write_tables(
     """CSV and Markdown; the Markdown embeds `figures` (files in `out_dir`) under the table."""
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path, md_path = out_dir / f"{stem}.csv", out_dir / f"{stem}.md"
-    with csv_path.open("w", newline="") as handle:
+    with written_whole(csv_path) as partial, partial.open("w", newline="") as handle:
         writer = csv.writer(handle)
         writer.writerow(["model", "steps", "params", "inference_time_s", *METRIC_NAMES])
         for result in results:
@@ -59,5 +60,6 @@ def write_tables(
                 *(f"{result['metrics'][name]:.6f}" for name in METRIC_NAMES),
             ])  # fmt: skip
     embedded = "".join(f"\n![{path.stem}]({path.relative_to(out_dir)})\n" for path in figures)
-    md_path.write_text(format_markdown(results) + embedded)
+    with written_whole(md_path) as partial:
+        partial.write_text(format_markdown(results) + embedded)
     return csv_path, md_path

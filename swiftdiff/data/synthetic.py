@@ -27,6 +27,7 @@ from swiftdiff.data.config import AMASS_CONFIG, H36M_CONFIG
 from swiftdiff.data.h36m import H36M_FILE, H36M_KEY, TEST_SUBJECTS, TRAIN_SUBJECTS
 from swiftdiff.data.skeleton import AMASS, H36M, H36M_FILE_JOINTS, H36M_KEPT_JOINTS
 from swiftdiff.errors import SwiftDiffError
+from swiftdiff.files import written_whole
 
 SUBJECTS = TRAIN_SUBJECTS + TEST_SUBJECTS
 STYLES = ("Walking", "Sitting", "Greeting")
@@ -419,9 +420,7 @@ def write_synthetic(
         payload = {AMASS_TRAIN_FILE: {AMASS_KEY: train}, AMASS_TEST_FILE: {AMASS_KEY: test}}
     written = []
     for name, arrays in payload.items():
-        final = out / name
-        partial = out / f".{name}.partial.npz"
-        np.savez_compressed(partial, **arrays)
-        partial.replace(final)
-        written.append(final)
+        with written_whole(out / name) as partial:
+            np.savez_compressed(partial, **arrays)
+        written.append(out / name)
     return written

@@ -18,6 +18,7 @@ from matplotlib.figure import Figure
 from tqdm import tqdm
 
 from swiftdiff.data import DatasetConfig
+from swiftdiff.files import written_whole
 from swiftdiff.prediction import Predictor
 
 OBSERVED_COLOUR, TRUTH_COLOUR = "#7f7f7f", "#2e2e2e"
@@ -158,10 +159,8 @@ def write_gif(
         return [clock, *(line for panel_lines in lines for line in panel_lines)]
 
     animation = FuncAnimation(figure, draw, frames=frames, blit=False)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(f".{path.name}.partial.gif")
-    with tqdm(total=len(frames), desc="gif", unit="frame", disable=not progress, leave=False) as bar:
+    bar = tqdm(total=len(frames), desc="gif", unit="frame", disable=not progress, leave=False)
+    with bar, written_whole(path) as partial:
         animation.save(partial, writer=PillowWriter(fps=config.fps // every),
                        progress_callback=lambda *_: bar.update())  # fmt: skip
-    partial.replace(path)
     return path

@@ -2,7 +2,6 @@
 terms, running trials, and exporting a trial's student checkpoint from the artifact store."""
 
 import datetime
-import shutil
 from pathlib import Path
 
 import optuna
@@ -10,6 +9,7 @@ from optuna.trial import FrozenTrial, TrialState
 
 from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.errors import SwiftDiffError
+from swiftdiff.files import written_whole
 from swiftdiff.study.worker import artifact_store
 
 TERMS = ("mse", "ratio_err", "ratio_acc", "ratio_inf", "ade_b", "inference_time", "params", "epochs_run", "device")
@@ -112,17 +112,14 @@ def export_trial(study: optuna.Study, trial: FrozenTrial, home: Path, out: Path)
     artifact_id = trial.user_attrs.get("artifact_id")
     if not artifact_id:
         raise SwiftDiffError(f"trial {trial.number} of '{study.study_name}' has no stored checkpoint")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    partial = out.with_name(f".{out.name}.partial")
-    try:
-        optuna.artifacts.download_artifact(
-            artifact_store=artifact_store(home), file_path=str(partial), artifact_id=artifact_id
-        )
-    except Exception as error:  # the store's own errors vary by backend
-        partial.unlink(missing_ok=True)
-        raise SwiftDiffError(
-            f"cannot read trial {trial.number}'s checkpoint from {home / 'artifacts'}: {error}"
-        ) from None
-    load_checkpoint(partial)
-    shutil.move(partial, out)
+    with written_whole(out) as partial:
+        try:
+            optuna.artifacts.download_artifact(
+                artifact_store=artifact_store(home), file_path=str(partial), artifact_id=artifact_id
+            )
+        except Exception as error:  # the store's own errors vary by backend
+            raise SwiftDiffError(
+                f"cannot read trial {trial.number}'s checkpoint from {home / 'artifacts'}: {error}"
+            ) from None
+        load_checkpoint(partial)
     return out

@@ -21,6 +21,7 @@ from torch import nn
 from tqdm import tqdm
 
 from swiftdiff.errors import SwiftDiffError
+from swiftdiff.files import written_whole
 from swiftdiff.presets import TrainSettings
 
 
@@ -206,10 +207,8 @@ class ResumeCheckpoint(Callback):
         self.path, self.signature, self.every = path, signature, max(1, every)
 
     def _save(self, run: TrainingRun) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        partial = self.path.with_name(f".{self.path.name}.partial")
-        torch.save({**run.state_dict(), "signature": self.signature}, partial)
-        partial.replace(self.path)
+        with written_whole(self.path) as partial:
+            torch.save({**run.state_dict(), "signature": self.signature}, partial)
 
     def on_epoch_end(self, run: TrainingRun) -> None:
         if run.state.epoch % self.every == 0:

@@ -78,6 +78,23 @@ def test_create_refuses_and_writes_nothing(case, micro_spec, home, tmp_path, cap
     assert not database.exists()
 
 
+NO_BUILD_CASES = {
+    "other validation pairs": ({"validation": {"pairs": 8}}, "validation pairs 16 (wanted 8)", "create without"),
+    "other acc samples": ({"validation": {"acc_samples": 3}}, "acc_samples 2 (wanted 3)", "create without"),
+    "other teacher seed": ({"teacher": {"seed": 4}}, "seed 0 (wanted 4)", "teacher build --preset micro"),
+}
+
+
+@pytest.mark.parametrize("case", NO_BUILD_CASES)
+def test_create_without_building_needs_the_teacher_the_spec_asks_for(case, micro_spec, home, tmp_path, capsys):
+    change, difference, hint = NO_BUILD_CASES[case]
+    database = tmp_path / "new.db"
+    args = ["create", "--spec", str(micro_spec(**change)), "--no-build", "--storage", f"sqlite:///{database}",
+            "--home", str(home), "--quiet"]  # fmt: skip
+    assert_one_line_error(capsys, args, "no cached teacher matches", difference, hint)
+    assert not database.exists()
+
+
 @pytest.fixture
 def existing(micro_spec, home, tmp_path, capsys):
     """A created study with no trials, and a snapshot of everything in its storage."""
