@@ -20,6 +20,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
 from swiftdiff.data import AMASS_CONFIG, H36M_CONFIG, DatasetConfig
+from swiftdiff.dct import N_PRE
 from swiftdiff.device import resolve_device
 from swiftdiff.models import SwiftDiffDenoiser, TransFusionDenoiser
 from swiftdiff.models.packed import packing_available
@@ -72,7 +73,7 @@ def cases(dataset: str, smoke: bool, device: torch.device) -> tuple[DatasetConfi
 
 def build(case: Case, config: DatasetConfig, teacher_steps: int, device: torch.device) -> Predictor:
     torch.manual_seed(0)
-    common = {"input_feats": config.input_feats, "num_frames": 20}
+    common = {"input_feats": config.input_feats, "num_frames": N_PRE}
     model = (TransFusionDenoiser if case.kind == "transfusion" else SwiftDiffDenoiser)(**common, **case.config)
     for parameter in model.parameters():  # the zero-initialised output layer would make every output 0
         parameter.data.normal_(0.0, 0.02)

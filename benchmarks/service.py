@@ -148,7 +148,7 @@ def worker_footprint(size: str) -> None:
     """Prints its own peak resident MB when done."""
     import torch
 
-    from swiftdiff.dct import DCTBasis
+    from swiftdiff.dct import N_PRE, DCTBasis
     from swiftdiff.diffusion import DiffusionSampler, MotionDiffusion
     from swiftdiff.models import SwiftDiffDenoiser, TransFusionDenoiser
     from swiftdiff.presets import H36M, TINY, preset_data
@@ -169,8 +169,8 @@ def worker_footprint(size: str) -> None:
         print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
         return
     feats = data.config.input_feats
-    teacher = TransFusionDenoiser(input_feats=feats, num_frames=20, **{**H36M.teacher, "dropout": 0.0})
-    student = SwiftDiffDenoiser(input_feats=feats, num_frames=20, num_layers=12, latent_dim=768)
+    teacher = TransFusionDenoiser(input_feats=feats, num_frames=N_PRE, **{**H36M.teacher, "dropout": 0.0})
+    student = SwiftDiffDenoiser(input_feats=feats, num_frames=N_PRE, num_layers=12, latent_dim=768)
     diffusion = MotionDiffusion(DCTBasis(data.config.t_his, data.config.t_pred))
     sampler = DiffusionSampler.one_step(diffusion, H36M.teacher_steps)
     settings = H36M.stage2.with_overrides(epochs=1, windows_per_epoch=2 * H36M.stage2.batch_size)

@@ -4,8 +4,11 @@ import csv
 from collections.abc import Sequence
 from pathlib import Path
 
+from swiftdiff.data import MotionData
 from swiftdiff.files import written_whole
 from swiftdiff.metrics import METRIC_NAMES
+from swiftdiff.models import parameter_count
+from swiftdiff.prediction import Predictor, evaluate, time_predictions
 
 GROUPS = ("ADE", "FDE", "MMADE", "MMFDE")
 
@@ -42,6 +45,18 @@ def format_markdown(results: list[dict]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(row) + " |" for row in rows]
     return "\n".join(lines) + "\n"
+
+
+def model_row(
+    name: str, predictor: Predictor, data: MotionData, *, samples: int, seed: int = 0, progress: bool = True
+) -> dict:
+    """One model's row: its sampling steps, size, mean time for `samples` futures of one observation
+    and the metrics on the test windows."""
+    return {
+        "name": name, "steps": predictor.sampler.num_steps, "params": parameter_count(predictor.model),
+        "inference_time": time_predictions(predictor, samples=samples).mean,
+        "metrics": evaluate(predictor, data, samples=samples, seed=seed, progress=progress),
+    }  # fmt: skip
 
 
 def write_tables(

@@ -123,3 +123,16 @@ def test_bad_input(built, tmp_path):
     assert_user_error(run("teacher", "build", "--preset", "h36m", "--home", str(tmp_path)), "needs --data")
     assert_user_error(run("teacher", "build", "--teacher", str(broken), *common), "broken.pt")
     assert_user_error(run("evaluate", "--checkpoint", str(broken), "--device", "cuda:3"), "cuda:3")
+
+
+@pytest.mark.parametrize(
+    ("option", "value"), [("--lr", "-1"), ("--layers", "0"), ("--dim", "-8"), ("--epochs", "0")]
+)
+def test_distill_refuses_overrides_the_spec_would_refuse(built, tmp_path, capsys, option, value):
+    _root, _data, common, _, _, key = built
+    out = tmp_path / "s.pt"
+    code = main(["distill", "--teacher", key, "--preset", "micro", option, value, "--out", str(out), *common])
+    error = capsys.readouterr().err.strip()
+    given = float(value) if option == "--lr" else int(value)
+    assert code == 2 and error == f"swiftdiff-study: error: {option}: must be positive, got {given}"
+    assert not out.exists()

@@ -9,11 +9,11 @@ from swiftdiff.checkpoint import load_checkpoint, save_checkpoint
 from swiftdiff.cli.common import add_data, add_device, add_home, add_precision, add_quiet, device_from
 from swiftdiff.data import load_dataset
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.models import parameter_count
-from swiftdiff.prediction import Predictor, evaluate, last_pose_metrics, time_predictions
+from swiftdiff.prediction import Predictor, last_pose_metrics
 from swiftdiff.presets import PRESETS, get_preset, preset_data
-from swiftdiff.report import format_text, write_tables
+from swiftdiff.report import format_text, model_row, write_tables
 from swiftdiff.scoring import StudentScorer
+from swiftdiff.study.spec import check_positive
 from swiftdiff.teacher_cache import open_teacher
 from swiftdiff.training.student import train_student
 
@@ -78,11 +78,9 @@ def run_evaluate(args: argparse.Namespace) -> int:
         precision = args.precision if checkpoint.kind == "swiftdiff" else "float32"
         predictor = Predictor.from_checkpoint(checkpoint, device, precision)
         name = args.name[index] if args.name else f"{ROLE_NAMES[checkpoint.role]} ({path.name})"
-        results.append({
-            "name": name, "steps": checkpoint.num_sampling_steps, "params": parameter_count(predictor.model),
-            "inference_time": time_predictions(predictor, samples=args.samples).mean,
-            "metrics": evaluate(predictor, data, samples=args.samples, seed=args.seed, progress=not args.quiet),
-        })  # fmt: skip
+        results.append(
+            model_row(name, predictor, data, samples=args.samples, seed=args.seed, progress=not args.quiet)
+        )
     if args.baseline:
         results.append({"name": "Last observed pose", "steps": 0, "params": 0, "metrics": last_pose_metrics(data)})
     print(format_text(results))
@@ -92,6 +90,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
 
 
 def run_distill(args: argparse.Namespace) -> int:
+    for option in ("layers", "dim", "lr", "epochs"):
+        check_positive(f"--{option}", getattr(args, option))
     preset = get_preset(args.preset)
     teacher = open_teacher(args.home, args.teacher)
     data = preset_data(preset, args.data)
@@ -99,8 +99,8 @@ def run_distill(args: argparse.Namespace) -> int:
     device = device_from(args)
     scorer = StudentScorer(teacher, device, timing_samples=preset.eval_samples, precision=args.precision)
     result = train_student(
-        teacher, data, settings, num_layers=args.layers or preset.student["num_layers"],
-        latent_dim=args.dim or preset.student["latent_dim"], dropout=preset.student["dropout"],
+        teacher, data, settings, num_layers=preset.student["num_layers"] if args.layers is None else args.layers,
+        latent_dim=preset.student["latent_dim"] if args.dim is None else args.dim, dropout=preset.student["dropout"],
         device=device, seed=args.seed, progress=not args.quiet, scorer=scorer,
     )  # fmt: skip
     save_checkpoint(args.out, result.checkpoint)

@@ -12,9 +12,8 @@ from swiftdiff.cli.common import add_device, add_home, add_quiet, device_from
 from swiftdiff.cli.plot import draw_predictions, draw_progress, swiftdiff_studies
 from swiftdiff.device import resolve_device
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.models import parameter_count
-from swiftdiff.prediction import Predictor, evaluate, time_predictions
-from swiftdiff.report import align, format_text, write_tables
+from swiftdiff.prediction import Predictor
+from swiftdiff.report import align, format_text, model_row, write_tables
 from swiftdiff.study.coordinator import create_study, open_study, spec_data, study_teacher
 from swiftdiff.study.launch import launch
 from swiftdiff.study.reading import (
@@ -260,11 +259,7 @@ def run_report(args: argparse.Namespace) -> int:
 
 
 def _row(name: str, predictor: Predictor, data, args: argparse.Namespace) -> dict:
-    return {
-        "name": name, "steps": predictor.sampler.num_steps, "params": parameter_count(predictor.model),
-        "inference_time": time_predictions(predictor, samples=args.samples).mean,
-        "metrics": evaluate(predictor, data, samples=args.samples, progress=not args.quiet),
-    }  # fmt: skip
+    return model_row(name, predictor, data, samples=args.samples, progress=not args.quiet)
 
 
 def run_demo(args: argparse.Namespace) -> int:

@@ -9,9 +9,11 @@ import torch
 from swiftdiff.checkpoint import Checkpoint, CheckpointError, load_weights, read_torch_file, save_checkpoint
 from swiftdiff.cli.common import add_data, add_device, add_home, add_quiet, device_from
 from swiftdiff.data import dataset_config
+from swiftdiff.dct import N_PRE
 from swiftdiff.diffusion import ddim_timesteps
 from swiftdiff.models import TransFusionDenoiser
 from swiftdiff.presets import PRESETS, get_preset, preset_data
+from swiftdiff.study.spec import check_positive
 from swiftdiff.teacher_cache import build_teacher, list_teachers, open_teacher, teacher_folder
 from swiftdiff.training.stages import train_teacher
 
@@ -56,6 +58,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_build(args: argparse.Namespace) -> int:
+    check_positive("--teacher-epochs", args.teacher_epochs)
+    check_positive("--stage1-epochs", args.stage1_epochs)
     preset = get_preset(args.preset)
     data = preset_data(preset, args.data)
     teacher, hit = build_teacher(
@@ -71,6 +75,7 @@ def run_build(args: argparse.Namespace) -> int:
 
 
 def run_train(args: argparse.Namespace) -> int:
+    check_positive("--epochs", args.epochs)
     preset = get_preset(args.preset)
     data = preset_data(preset, args.data)
     settings = preset.teacher_training.with_overrides(epochs=args.epochs)
@@ -98,7 +103,7 @@ def run_import(args: argparse.Namespace) -> int:
     config = dataset_config(args.dataset)
     steps = args.steps or preset.teacher_steps
     ddim_timesteps(steps)  # a number of steps the schedule cannot run is refused before any file is read
-    model_config = {"input_feats": config.input_feats, "num_frames": 20, **preset.teacher}
+    model_config = {"input_feats": config.input_feats, "num_frames": N_PRE, **preset.teacher}
     state_dict = _state_dict_of(args.checkpoint)
     load_weights(TransFusionDenoiser(**model_config), state_dict, f"{args.checkpoint}")
     checkpoint = Checkpoint(

@@ -10,6 +10,7 @@ from matplotlib.figure import Figure
 from optuna.trial import TrialState
 
 from swiftdiff.errors import SwiftDiffError
+from swiftdiff.study.reading import is_multi_objective
 
 STARTUP_COLOUR, PROPOSED_COLOUR, FRONT_COLOUR = "#9a9a9a", "#1f5fa8", "#c0392b"
 
@@ -32,7 +33,7 @@ def study_progress(study: optuna.Study, case: str) -> StudyProgress:
         raise SwiftDiffError(f"study '{study.study_name}' has no completed trial to plot")
     values = np.array([t.values for t in complete], dtype=float)
     proposed_by = [str(t.user_attrs.get("proposed_by", "")) for t in complete]
-    if len(study.directions) > 1:
+    if is_multi_objective(study):
         best = {t.number for t in study.best_trials}
     else:
         best = {min(complete, key=lambda t: t.value).number}

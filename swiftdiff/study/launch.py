@@ -15,6 +15,7 @@ from tqdm import tqdm
 
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.study.coordinator import open_study, study_teacher
+from swiftdiff.study.reading import is_multi_objective
 from swiftdiff.study.stopping import StopSignal
 from swiftdiff.study.storage import STORAGE_ENV
 from swiftdiff.study.worker import FINISHED, finished_trials
@@ -85,7 +86,7 @@ def _update(bar: tqdm, study: optuna.Study) -> None:
     bar.update(sum(t.state in FINISHED for t in trials) - bar.n)
     complete = [t.values for t in trials if t.state == TrialState.COMPLETE]
     running = sum(t.state == TrialState.RUNNING for t in trials)
-    if len(study.directions) > 1:
+    if is_multi_objective(study):
         bar.set_postfix(front=len(study.best_trials) if complete else 0, running=running)
     else:
         bar.set_postfix(best=f"{min(complete)[0]:.4g}" if complete else "-", running=running)

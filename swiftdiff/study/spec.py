@@ -97,6 +97,13 @@ _POSITIVE = {"training", "validation", "timing", "budget", "heartbeat"}
 _NOT_POSITIVE = {"weight_decay", "dropout", "precision"}  # may be zero, or are not numbers
 
 
+def check_positive(where: str, value: float | None) -> None:
+    """The rule for sizes, counts and rates, for a spec's fields and the command line's overrides
+    alike (None: not given)."""
+    if value is not None and value <= 0:
+        raise SpecError(f"{where}: must be positive, got {value}")
+
+
 def _typed(where: str, value: object, kind: type) -> object:
     if kind is float and isinstance(value, int | float) and not isinstance(value, bool):
         return float(value)
@@ -122,8 +129,8 @@ def _section(source: str, name: str, raw: object, allow_none: bool = False) -> d
         out[key] = _typed(f"{where}.{key}", value, allowed[key])
         if key == "precision" and value not in PRECISIONS:
             raise SpecError(f"{where}.{key}: '{value}' is not one of {', '.join(PRECISIONS)}")
-        if name in _POSITIVE and key not in _NOT_POSITIVE and out[key] <= 0:
-            raise SpecError(f"{where}.{key}: must be positive, got {value}")
+        if name in _POSITIVE and key not in _NOT_POSITIVE:
+            check_positive(f"{where}.{key}", out[key])
     return out
 
 

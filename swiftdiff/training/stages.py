@@ -15,7 +15,7 @@ from torch.nn import functional
 
 from swiftdiff.checkpoint import Checkpoint, load_weights, read_torch_file
 from swiftdiff.data import MotionData
-from swiftdiff.dct import DCTBasis
+from swiftdiff.dct import N_PRE, DCTBasis
 from swiftdiff.diffusion import DiffusionSampler, MotionDiffusion
 from swiftdiff.models import TransFusionDenoiser
 from swiftdiff.presets import Preset, TrainSettings
@@ -127,7 +127,7 @@ def train_teacher(
     """Stage 0: TransFusion from scratch with eps-MSE, condition dropout, EMA and augmentation."""
     settings = settings or preset.teacher_training
     config = data.config
-    model_config = {"input_feats": config.input_feats, "num_frames": 20, **preset.teacher}
+    model_config = {"input_feats": config.input_feats, "num_frames": N_PRE, **preset.teacher}
     torch.manual_seed(seed)
     model = TransFusionDenoiser(**model_config).to(device)
     diffusion = MotionDiffusion(DCTBasis(config.t_his, config.t_pred, device=device))

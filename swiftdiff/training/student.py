@@ -8,6 +8,7 @@ import torch
 
 from swiftdiff.checkpoint import Checkpoint
 from swiftdiff.data import MotionData
+from swiftdiff.dct import N_PRE
 from swiftdiff.models import SwiftDiffDenoiser, parameter_count
 from swiftdiff.prediction import Predictor
 from swiftdiff.presets import TrainSettings
@@ -49,7 +50,7 @@ def train_student(
     scorer = scorer or StudentScorer(teacher, device)
     gate = scorer.gate
     model_config = {
-        "input_feats": data.config.input_feats, "num_frames": 20,
+        "input_feats": data.config.input_feats, "num_frames": N_PRE,
         "num_layers": num_layers, "latent_dim": latent_dim, "dropout": dropout,
     }  # fmt: skip
     torch.manual_seed(seed)
