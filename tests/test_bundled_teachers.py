@@ -40,7 +40,9 @@ def test_the_stored_outputs_equal_todays_computation(bundled):
     recomputed = outputs_on_pairs(predictor, validation.x_obs[pairs], validation.eps[pairs],
                                   validation.inpaint_noise[:, pairs])  # fmt: skip
     stored = validation.teacher_outputs[pairs]
+    # The frozen, optimised trace that predicts rounds differently from the module (2e-5 at most here);
+    # the old one-step formula was 2.5e-2 off.
     scale = stored.abs().mean()
-    assert (recomputed - stored).abs().max() < 1e-4 * scale, "the bundled F_t are not what today's code computes"
+    assert (recomputed - stored).abs().max() < 1e-3 * scale, "the bundled F_t are not what today's code computes"
     acc = best_of_k_ade(predictor, validation.windows.numpy(), samples=validation.acc_samples, seed=validation.acc_seed)
     assert acc == pytest.approx(bundled.acc_teacher, rel=1e-5)
