@@ -148,14 +148,15 @@ def worker_footprint(size: str) -> None:
     """Prints its own peak resident MB when done."""
     import torch
 
+    from swiftdiff.data import preset_data
     from swiftdiff.dct import N_PRE, DCTBasis
     from swiftdiff.diffusion import DiffusionSampler, MotionDiffusion
+    from swiftdiff.distill import distill_student
     from swiftdiff.models import SwiftDiffDenoiser, TransFusionDenoiser
-    from swiftdiff.presets import H36M, TINY, preset_data
+    from swiftdiff.presets import H36M, TINY
     from swiftdiff.scoring import StudentScorer
     from swiftdiff.teacher_cache import build_teacher
     from swiftdiff.training.stages import distillation_loss, run_training
-    from swiftdiff.training.student import train_student
 
     cpu = torch.device("cpu")
     data = preset_data(TINY, None)
@@ -164,7 +165,7 @@ def worker_footprint(size: str) -> None:
             teacher, _ = build_teacher(TINY, data, Path(home), device=cpu, progress=False)
             settings = TINY.stage2.with_overrides(epochs=1)
             scorer = StudentScorer(teacher, cpu, timing_samples=50, timing_runs=2)
-            train_student(teacher, data, settings, num_layers=4, latent_dim=256, device=cpu, progress=False,
+            distill_student(teacher, data, settings, num_layers=4, latent_dim=256, device=cpu, progress=False,
                           scorer=scorer)  # fmt: skip
         print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
         return

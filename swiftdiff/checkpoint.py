@@ -9,7 +9,7 @@ code. A plain state dict (the authors' released TransFusion files) is recognised
 import pickle
 import warnings
 import zipfile
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
@@ -17,7 +17,7 @@ from torch import nn
 
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import written_whole
-from swiftdiff.models import DENOISERS, build_denoiser
+from swiftdiff.models import CONFIGS, DENOISERS, ModelConfig, build_denoiser
 
 FORMAT = "swiftdiff-checkpoint"
 VERSION = 1
@@ -30,17 +30,21 @@ class CheckpointError(SwiftDiffError):
 
 @dataclass
 class Checkpoint:
-    kind: str  # a key of swiftdiff.models.DENOISERS
     role: str  # teacher (S-step sampling), one-step (stage 1) or student (stage 2)
-    model_config: dict  # the denoiser's constructor arguments
+    model_config: ModelConfig  # rebuilds the denoiser; its class names the kind
     dataset: str  # 'h36m' or 'amass': fixes t_his, t_pred and the joints
     teacher_steps: int  # S of the teacher this model is (or was distilled from)
     state_dict: dict[str, torch.Tensor]
     meta: dict = field(default_factory=dict)  # provenance: data fingerprint, settings, metrics
 
+    @property
+    def kind(self) -> str:
+        """A key of swiftdiff.models.DENOISERS."""
+        return next(kind for kind, config in CONFIGS.items() if isinstance(self.model_config, config))
+
     def build(self, device: torch.device | str = "cpu") -> nn.Module:
         """The denoiser with these weights, in eval mode."""
-        model = build_denoiser(self.kind, **self.model_config)
+        model = build_denoiser(self.model_config)
         load_weights(model, self.state_dict, f"{self.role} checkpoint")
         return model.to(device).eval()
 
@@ -76,7 +80,7 @@ def save_checkpoint(path: Path, checkpoint: Checkpoint) -> Path:
         "version": VERSION,
         "kind": checkpoint.kind,
         "role": checkpoint.role,
-        "model_config": dict(checkpoint.model_config),
+        "model_config": asdict(checkpoint.model_config),
         "dataset": checkpoint.dataset,
         "teacher_steps": checkpoint.teacher_steps,
         "state_dict": {key: value.detach().cpu() for key, value in checkpoint.state_dict.items()},
@@ -122,17 +126,16 @@ def load_checkpoint(path: Path) -> Checkpoint:
     state_dict = payload.get("state_dict")
     if not isinstance(state_dict, dict) or not all(isinstance(v, torch.Tensor) for v in state_dict.values()):
         raise CheckpointError(f"{path}: the checkpoint's weights are malformed")
-    checkpoint = Checkpoint(
-        kind=kind,
+    try:
+        model_config = CONFIGS[kind](**dict(payload.get("model_config") or {}))
+        build_denoiser(model_config)
+    except (TypeError, ValueError) as error:
+        raise CheckpointError(f"{path}: the model configuration is invalid ({error})") from None
+    return Checkpoint(
         role=role,
-        model_config=dict(payload.get("model_config") or {}),
+        model_config=model_config,
         dataset=str(payload.get("dataset")),
         teacher_steps=int(payload.get("teacher_steps") or 0),
         state_dict=state_dict,
         meta=dict(payload.get("meta") or {}),
     )
-    try:
-        build_denoiser(kind, **checkpoint.model_config)
-    except (TypeError, ValueError) as error:
-        raise CheckpointError(f"{path}: the model configuration is invalid ({error})") from None
-    return checkpoint

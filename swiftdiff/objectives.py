@@ -4,6 +4,8 @@ Shapes: F_t, F_s are (M, L, D), the teacher's and the student's outputs on the M
 validation pairs (x^O_m, eps_m); a norm is over all L x D elements of one pair.
 """
 
+from dataclasses import dataclass
+
 import torch
 
 
@@ -25,8 +27,15 @@ def relative_change(student: float, teacher: float) -> float:
     return (student - teacher) / teacher
 
 
-def balance(
-    ratio_err: float, ratio_acc: float, ratio_inf: float, a: float = 15.0, b: float = 15.0, c: float = 1.0
-) -> float:
-    """Eq. 14: a Ratio_err + b Ratio_acc + c Ratio_inf, with the paper's a = b = 15, c = 1."""
-    return a * ratio_err + b * ratio_acc + c * ratio_inf
+@dataclass(frozen=True)
+class Weights:
+    """a, b, c of eq. 14; the paper's by default."""
+
+    a: float = 15.0
+    b: float = 15.0
+    c: float = 1.0
+
+
+def balance(ratio_err: float, ratio_acc: float, ratio_inf: float, weights: Weights = Weights()) -> float:
+    """Eq. 14: a Ratio_err + b Ratio_acc + c Ratio_inf, with the paper's a = b = 15, c = 1 by default."""
+    return weights.a * ratio_err + weights.b * ratio_acc + weights.c * ratio_inf

@@ -25,8 +25,7 @@ from swiftdiff.errors import SwiftDiffError
 from swiftdiff.host_gate import OPEN, Gate
 from swiftdiff.metrics import MetricAverager
 from swiftdiff.models import SwiftDiffDenoiser
-from swiftdiff.models.packed import PackedSwiftDiff, packing_available
-from swiftdiff.presets import PRECISIONS
+from swiftdiff.models.packed import PRECISIONS, PackedSwiftDiff, packing_available
 
 
 class Predictor:

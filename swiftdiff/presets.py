@@ -3,16 +3,8 @@ that runs the whole pipeline on a 2-core CPU in minutes on the synthetic dataset
 
 import math
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
-from swiftdiff.data import MotionData, load_dataset
-from swiftdiff.data.h36m import H36M_FILE
-from swiftdiff.data.synthetic import write_synthetic
 from swiftdiff.errors import SwiftDiffError
-
-# How a trained network may run (swiftdiff/models/packed.py): float32 reproduces the module,
-# bfloat16 products are faster where the CPU has AMX or AVX-512 BF16.
-PRECISIONS = ("float32", "bfloat16")
 
 
 @dataclass(frozen=True)
@@ -120,14 +112,3 @@ def get_preset(name: str) -> Preset:
         return PRESETS[name]
     except KeyError:
         raise SwiftDiffError(f"unknown preset '{name}' (choose from: {', '.join(PRESETS)})") from None
-
-
-def preset_data(preset: Preset, path: Path | None) -> MotionData:
-    """The data a preset trains on: `path`, or the preset's synthetic dataset, generated if absent."""
-    if path is None and preset.synthetic_data is None:
-        raise SwiftDiffError(f"preset '{preset.name}' needs --data: the folder holding the {preset.dataset} files")
-    synthetic = Path(preset.synthetic_data) if preset.synthetic_data else None
-    path = path or synthetic
-    if path == synthetic and not (path / H36M_FILE).is_file():
-        write_synthetic(path, preset.dataset)
-    return load_dataset(preset.dataset, path)

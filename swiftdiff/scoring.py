@@ -12,16 +12,55 @@ Ratio_acc on `ESTIMATE_WINDOWS` evenly spaced validation windows (the teacher's 
 windows, with the same K and noise), Ratio_inf as timed. That is what a pruner sees.
 """
 
+from dataclasses import asdict, dataclass
+from typing import ClassVar
+
 import numpy as np
 import torch
 from torch import nn
 
 from swiftdiff.host_gate import OPEN, Gate
-from swiftdiff.objectives import balance, distillation_mse, error_ratio, relative_change
+from swiftdiff.objectives import Weights, balance, distillation_mse, error_ratio, relative_change
 from swiftdiff.prediction import Predictor, best_of_k_ade, outputs_on_pairs, time_against_teacher
 from swiftdiff.teacher_cache import CachedTeacher
 
 ESTIMATE_WINDOWS = 32
+
+
+@dataclass(frozen=True)
+class TrialTerms:
+    """Every quantity a student is scored by and how it was obtained; a trial records each as a
+    user attribute of the same name. Times in seconds, accuracies in metres."""
+
+    mse: float  # eq. 10
+    ratio_err: float  # eq. 11
+    ade_b: float  # Acc_s of eq. 12: best-of-K ADE on the validation windows
+    teacher_ade_b: float  # Acc_t
+    ratio_acc: float  # eq. 12
+    inference_time: float  # Time_s of eq. 13: the mean of the timed runs
+    inference_time_median: float
+    teacher_inference_time: float  # Time_t, timed back to back with Time_s
+    teacher_inference_time_median: float
+    ratio_inf: float  # eq. 13
+    params: int
+    epochs_run: int
+    final_loss: float  # eq. 3 over the last epoch
+
+    # What `best` and `status` show of a trial.
+    SUMMARY: ClassVar[tuple[str, ...]] = (
+        "mse", "ratio_err", "ratio_acc", "ratio_inf", "ade_b", "inference_time", "params", "epochs_run",
+    )  # fmt: skip
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+    def objective(self, case: str, weights: Weights) -> tuple[float, ...]:
+        """The study's values: eq. 10 (mse), eq. 14 (balance), or (Ratio_err, Time_s in ms) (pareto)."""
+        if case == "pareto":
+            return self.ratio_err, self.inference_time * 1e3
+        if case == "mse":
+            return (self.mse,)
+        return (balance(self.ratio_err, self.ratio_acc, self.ratio_inf, weights),)
 
 
 def estimate_windows(windows: torch.Tensor, count: int = ESTIMATE_WINDOWS) -> np.ndarray:
@@ -100,7 +139,7 @@ class StudentScorer:
         """Eq. 10-12 of a trained student, through its final form."""
         return self.validation_gap(predictor) | self.accuracy(predictor)
 
-    def estimate(self, model: nn.Module, *, case: str, weights: dict[str, float], timing: dict[str, float]) -> float:
+    def estimate(self, model: nn.Module, *, case: str, weights: Weights, timing: dict[str, float]) -> float:
         """The objective of `case` for a student still in training (its float32 module), with the
         acc term estimated on fewer windows."""
         training = model.training
@@ -112,4 +151,4 @@ class StudentScorer:
             ratio_acc = self.estimated_ratio_acc(predictor)
         finally:
             model.train(training)
-        return balance(gap["ratio_err"], ratio_acc, timing["ratio_inf"], weights["a"], weights["b"], weights["c"])
+        return balance(gap["ratio_err"], ratio_acc, timing["ratio_inf"], weights)

@@ -219,7 +219,7 @@ def check_teacher_checkpoint(teacher: Checkpoint, data: MotionData, source: str)
     if teacher.role != "teacher" or teacher.kind != "transfusion":
         what = f"a {teacher.role} {teacher.kind} checkpoint"
         raise CheckpointError(f"{source}: {what}, not an S-step TransFusion teacher")
-    if teacher.dataset != data.config.name or teacher.model_config.get("input_feats") != data.config.input_feats:
+    if teacher.dataset != data.config.name or teacher.model_config.input_feats != data.config.input_feats:
         raise CheckpointError(f"{source}: a teacher for {teacher.dataset}, but the data is {data.config.name}")
 
 
@@ -342,7 +342,7 @@ def build_teacher(
         "dataset": data.config.name,
         "data_fingerprint": data.fingerprint,
         "data_sources": [str(path) for path in data.sources],
-        "teacher": {"source": source, "digest": digest, "steps": teacher.teacher_steps, **teacher.model_config},
+        "teacher": {"source": source, "digest": digest, "steps": teacher.teacher_steps, **asdict(teacher.model_config)},
         "stage1": {**asdict(stage1), "seed": seed, "final_loss": one_step.meta.get("final_loss")},
         "validation": {**validation_config, "windows": len(validation.windows)},
         "acc_teacher": acc,

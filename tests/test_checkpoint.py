@@ -1,20 +1,21 @@
 import os
 import pickle
+from dataclasses import asdict, replace
 
 import pytest
 import torch
 
 from swiftdiff.checkpoint import Checkpoint, CheckpointError, load_checkpoint, save_checkpoint
-from swiftdiff.models import SwiftDiffDenoiser
+from swiftdiff.models import SwiftDiffConfig, SwiftDiffDenoiser
 
-CONFIG = {"input_feats": 48, "num_frames": 20, "num_layers": 2, "latent_dim": 32, "dropout": 0.0}
+CONFIG = SwiftDiffConfig(input_feats=48, num_frames=20, num_layers=2, latent_dim=32, dropout=0.0)
 
 
 def student() -> Checkpoint:
     torch.manual_seed(0)
-    model = SwiftDiffDenoiser(**CONFIG)
+    model = SwiftDiffDenoiser(**asdict(CONFIG))
     torch.nn.init.normal_(model.out.weight)  # zero-initialised: give it values a scramble would change
-    return Checkpoint("swiftdiff", "student", CONFIG, "h36m", 20, model.state_dict(), {"note": "test"})
+    return Checkpoint("student", CONFIG, "h36m", 20, model.state_dict(), {"note": "test"})
 
 
 def test_round_trip(tmp_path):
@@ -29,7 +30,7 @@ def test_round_trip(tmp_path):
         assert torch.equal(rebuilt[key], tensor), key
     x, cond = torch.randn(2, 20, 48), torch.randn(2, 20, 48)
     t = torch.full((2,), 951)
-    model = SwiftDiffDenoiser(**CONFIG)
+    model = SwiftDiffDenoiser(**asdict(CONFIG))
     model.load_state_dict(original.state_dict)
     assert torch.equal(loaded.build().eval()(x, t, cond), model.eval()(x, t, cond))
     assert [p.name for p in tmp_path.iterdir()] == ["a.pt"]  # no partial file left behind
@@ -62,7 +63,7 @@ def test_code_in_a_file_is_refused(tmp_path):
 
 def test_foreign_files(tmp_path):
     plain = tmp_path / "plain.pt"
-    torch.save(SwiftDiffDenoiser(**CONFIG).state_dict(), plain)
+    torch.save(SwiftDiffDenoiser(**asdict(CONFIG)).state_dict(), plain)
     assert "plain state dict" in error_of(plain) and "teacher import" in error_of(plain)
     other = tmp_path / "other.pt"
     torch.save({"epoch": 3}, other)
@@ -74,7 +75,7 @@ def test_foreign_files(tmp_path):
 
 def test_weights_that_do_not_fit(tmp_path):
     checkpoint = student()
-    checkpoint.model_config = {**CONFIG, "latent_dim": 64}
+    checkpoint.model_config = replace(CONFIG, latent_dim=64)
     path = save_checkpoint(tmp_path / "a.pt", checkpoint)
     with pytest.raises(CheckpointError, match="of another shape"):
         load_checkpoint(path).build()

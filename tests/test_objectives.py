@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from swiftdiff.objectives import balance, distillation_mse, error_ratio, relative_change
+from swiftdiff.objectives import Weights, balance, distillation_mse, error_ratio, relative_change
 
 # M = 2 pairs of 1 x 2 outputs.
 TEACHER = torch.tensor([[[3.0, 4.0]], [[0.0, 2.0]]])
@@ -27,4 +27,4 @@ def test_eq12_13_relative_change():
 
 def test_eq14_weighted_sum_with_the_paper_weights():
     assert balance(0.1, 0.02, -0.5) == pytest.approx(15 * 0.1 + 15 * 0.02 - 0.5)
-    assert math.isclose(balance(1.0, 1.0, 1.0, a=2, b=3, c=4), 9.0)
+    assert math.isclose(balance(1.0, 1.0, 1.0, Weights(a=2, b=3, c=4)), 9.0)

@@ -9,10 +9,10 @@ import torch
 
 from swiftdiff.data import load_dataset
 from swiftdiff.data.synthetic import write_synthetic
+from swiftdiff.distill import distill_student
 from swiftdiff.prediction import evaluate, last_pose_metrics
 from swiftdiff.presets import TINY
 from swiftdiff.teacher_cache import build_teacher
-from swiftdiff.training.student import train_student
 
 CPU = torch.device("cpu")
 
@@ -22,11 +22,11 @@ def test_tiny_chain_on_the_default_dataset(tmp_path):
     data = load_dataset("h36m", tmp_path / "data")
     teacher, hit = build_teacher(TINY, data, tmp_path / "home", device=CPU, progress=False)
     assert hit and teacher.manifest["teacher"]["source"].startswith("bundled:")
-    student = train_student(
+    student = distill_student(
         teacher, data, TINY.stage2, **TINY.student, device=CPU, progress=False, timing_samples=10, timing_runs=3
     )
-    assert all(math.isfinite(value) for value in student.terms.values())
-    assert student.terms["epochs_run"] == TINY.stage2.epochs and student.terms["teacher_ade_b"] == teacher.acc_teacher
+    assert all(math.isfinite(value) for value in student.terms.as_dict().values())
+    assert student.terms.epochs_run == TINY.stage2.epochs and student.terms.teacher_ade_b == teacher.acc_teacher
 
     ade = {
         "one-step teacher": evaluate(teacher.predictor(CPU), data, samples=TINY.eval_samples, progress=False)["ADE-B"],

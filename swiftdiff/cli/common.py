@@ -7,7 +7,8 @@ from pathlib import Path
 import torch
 
 from swiftdiff.device import resolve_device
-from swiftdiff.presets import PRECISIONS
+from swiftdiff.models.packed import PRECISIONS
+from swiftdiff.study.storage import DEFAULT_STORAGE, STORAGE_ENV, StorageSession, storage_url
 
 DEFAULT_HOME = "storage"
 
@@ -17,6 +18,15 @@ def add_home(parser: argparse.ArgumentParser) -> None:
         "--home", type=Path, default=Path(os.environ.get("SWIFTDIFF_HOME", DEFAULT_HOME)),
         help="folder of cached teachers, artifacts and reports (default: $SWIFTDIFF_HOME or storage)",
     )  # fmt: skip
+
+
+def add_storage(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--storage", help=f"database URL (default: ${STORAGE_ENV} or {DEFAULT_STORAGE})")
+
+
+def session_from(args: argparse.Namespace) -> StorageSession:
+    """The process's one storage session, on --storage, else $SWIFTDIFF_STORAGE, else the default."""
+    return StorageSession(storage_url(args.storage))
 
 
 def add_device(parser: argparse.ArgumentParser) -> None:

@@ -7,15 +7,15 @@ from pathlib import Path
 
 from swiftdiff.checkpoint import load_checkpoint, save_checkpoint
 from swiftdiff.cli.common import add_data, add_device, add_home, add_precision, add_quiet, device_from
-from swiftdiff.data import load_dataset
+from swiftdiff.data import load_dataset, preset_data
+from swiftdiff.distill import distill_student
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.prediction import Predictor, last_pose_metrics
-from swiftdiff.presets import PRESETS, get_preset, preset_data
+from swiftdiff.presets import PRESETS, get_preset
 from swiftdiff.report import format_text, model_row, write_tables
 from swiftdiff.scoring import StudentScorer
 from swiftdiff.study.spec import check_positive
 from swiftdiff.teacher_cache import open_teacher
-from swiftdiff.training.student import train_student
 
 ROLE_NAMES = {"teacher": "Teacher", "one-step": "One-step TransFusion", "student": "SwiftDiff"}
 
@@ -98,12 +98,12 @@ def run_distill(args: argparse.Namespace) -> int:
     settings = preset.stage2.with_overrides(lr=args.lr, epochs=args.epochs)
     device = device_from(args)
     scorer = StudentScorer(teacher, device, timing_samples=preset.eval_samples, precision=args.precision)
-    result = train_student(
+    result = distill_student(
         teacher, data, settings, num_layers=preset.student["num_layers"] if args.layers is None else args.layers,
         latent_dim=preset.student["latent_dim"] if args.dim is None else args.dim, dropout=preset.student["dropout"],
         device=device, seed=args.seed, progress=not args.quiet, scorer=scorer,
     )  # fmt: skip
     save_checkpoint(args.out, result.checkpoint)
-    print(json.dumps({name: round(value, 6) for name, value in result.terms.items()}, indent=2))
+    print(json.dumps({name: round(value, 6) for name, value in result.terms.as_dict().items()}, indent=2))
     print(f"wrote {args.out}")
     return 0

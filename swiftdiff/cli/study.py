@@ -2,49 +2,37 @@
 
 import argparse
 import json
-import tempfile
 from pathlib import Path
 
 import torch
 
-from swiftdiff.checkpoint import load_checkpoint
-from swiftdiff.cli.common import add_device, add_home, add_quiet, device_from
-from swiftdiff.cli.plot import draw_predictions, draw_progress, swiftdiff_studies
+from swiftdiff.cli.common import add_device, add_home, add_quiet, add_storage, device_from, session_from
 from swiftdiff.device import resolve_device
-from swiftdiff.errors import SwiftDiffError
-from swiftdiff.prediction import Predictor
-from swiftdiff.report import align, format_text, model_row, write_tables
-from swiftdiff.study.coordinator import create_study, open_study, spec_data, study_teacher
+from swiftdiff.report import align, format_text
+from swiftdiff.study.coordinator import OpenStudy, create_study, open_study
 from swiftdiff.study.launch import launch
 from swiftdiff.study.reading import (
     best_trial,
     chosen_trial,
     export_trial,
     format_values,
-    has_completed,
     is_multi_objective,
     objective_values,
     pareto_front,
-    reported_trials,
     status,
     trial_summary,
 )
-from swiftdiff.study.spec import CASES, load_spec, spec_from_dict
-from swiftdiff.study.storage import mask, open_storage, storage_url
-from swiftdiff.study.worker import artifact_store, run_worker
+from swiftdiff.study.report import StudyReport, write_report
+from swiftdiff.study.spec import CASES, PARAMETERS, load_spec
+from swiftdiff.study.storage import STORAGE_ENV, artifact_store
+from swiftdiff.study.worker import run_worker
 
 DEFAULT_SPEC = Path("studies/demo.yaml")
 
 
-def _storage(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--storage", help="database URL (default: $SWIFTDIFF_STORAGE or sqlite:///storage/swiftdiff.db)"
-    )
-
-
 def _study(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--study", required=True, help="the study's name")
-    _storage(parser)
+    add_storage(parser)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -58,7 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     create.add_argument("--study", help="study name (default: the spec's name, suffixed by the case if it differs)")
     create.add_argument("--resume", action="store_true", help="reopen the study if it exists")
     create.add_argument("--no-build", action="store_true", help="do not build the teacher; fail if it is not cached")
-    _storage(create)
+    add_storage(create)
     for add in (add_home, add_device, add_quiet):
         add(create)
     create.set_defaults(action=run_create)
@@ -98,7 +86,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     export.set_defaults(action=run_export)
 
     dash = subparsers.add_parser("dashboard", help="optuna-dashboard on the project's storage and artifact store")
-    _storage(dash)
+    add_storage(dash)
     dash.add_argument("--host", default="127.0.0.1", help="address to bind (default: 127.0.0.1, this machine only)")
     dash.add_argument("--port", type=int, default=8080)
     add_home(dash)
@@ -107,7 +95,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rep = subparsers.add_parser(
         "report", help="the paper's table and figures: the one-step teacher vs each study's best (pareto: its front)"
     )
-    _storage(rep)
+    add_storage(rep)
     rep.add_argument("--study", action="append", help="studies to include (default: every swiftdiff study there)")
     rep.add_argument("--samples", type=int, default=50, help="K predictions per observation (default: 50)")
     rep.add_argument("--out-dir", type=Path, help="where report.csv and report.md go (default: HOME/reports)")
@@ -118,7 +106,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     demo = subparsers.add_parser(
         "demo", help="everything on the synthetic dataset: teacher, a balance study, best, report"
     )
-    _storage(demo)
+    add_storage(demo)
     demo.add_argument("--spec", type=Path, default=DEFAULT_SPEC, help=f"study spec (default: {DEFAULT_SPEC})")
     for add in (add_home, add_quiet):
         add(demo)
@@ -133,38 +121,42 @@ def run_create(args: argparse.Namespace) -> int:
     spec = load_spec(args.spec)
     case = args.case or spec.case
     name = args.study or (spec.name if case == spec.case else f"{spec.name}-{case}")
-    url = storage_url(args.storage)
+    session = session_from(args)
     _, existed = create_study(
-        spec, case=case, storage_url=url, name=name, resume=args.resume, home=args.home,
+        spec, case=case, session=session, name=name, resume=args.resume, home=args.home,
         device=device_from(args), build=not args.no_build, progress=not args.quiet,
     )  # fmt: skip
-    print(f"{'reopened' if existed else 'created'} study '{name}' ({case}) in {mask(url)}")
-    print(f"next: swiftdiff-study launch --study {name} -n {spec.budget['parallel']}"
-          + (f" --storage {mask(url)}" if args.storage else ""))  # fmt: skip
+    print(f"{'reopened' if existed else 'created'} study '{name}' ({case}) in {session.masked}")
+    launch_command = f"swiftdiff-study launch --study {name} -n {spec.budget.parallel}"
+    if not args.storage:
+        print(f"next: {launch_command}")
+    elif session.parsed.password is None:
+        print(f"next: {launch_command} --storage '{args.storage}'")
+    else:  # a password is never printed: the command reads the URL from the environment
+        print(f"next: export {STORAGE_ENV}='<the URL you gave, password included>'; {launch_command}")
     return 0
 
 
 def run_worker_command(args: argparse.Namespace) -> int:
     ran = run_worker(
-        args.study, storage_url(args.storage), home=args.home, device=device_from(args), threads=args.threads
+        args.study, session_from(args), home=args.home, device=device_from(args), threads=args.threads
     )
     print(f"worker done: {ran} trial(s) run here; the study's budget is reached")
     return 0
 
 
 def run_launch(args: argparse.Namespace) -> int:
-    url = storage_url(args.storage)
-    _, spec, _ = open_study(args.study, url)
+    opened = open_study(args.study, session_from(args))
     devices = args.devices.split(",") if args.devices else _default_devices()
     for device in devices:
         resolve_device(device)
-    n = spec.budget["parallel"] if args.n is None else args.n
-    return launch(args.study, url, n=n, devices=devices, home=args.home, progress=not args.quiet)
+    n = opened.spec.budget.parallel if args.n is None else args.n
+    return launch(opened, n=n, devices=devices, home=args.home, progress=not args.quiet)
 
 
 def run_status(args: argparse.Namespace) -> int:
-    study, spec, _ = open_study(args.study, storage_url(args.storage))
-    report = status(study, spec.trials)
+    opened = open_study(args.study, session_from(args))
+    report = status(opened.study, opened.spec.trials)
     if args.json:
         print(json.dumps(report, indent=2, default=str))
         return 0
@@ -183,20 +175,24 @@ def run_status(args: argparse.Namespace) -> int:
 
 
 def run_best(args: argparse.Namespace) -> int:
-    study, _, record = open_study(args.study, storage_url(args.storage))
+    return _print_best(open_study(args.study, session_from(args)), args.format)
+
+
+def _print_best(opened: OpenStudy, output: str) -> int:
+    study, record = opened.study, opened.record
     if is_multi_objective(study):
-        return _print_front(study, record["case"], args.format)
+        return _print_front(study, record["case"], output)
     summary = trial_summary(study, best_trial(study)) | {"case": record["case"]}
-    if args.format == "json":
+    if output == "json":
         print(json.dumps(summary, indent=2))
         return 0
-    print(f"best trial {summary['number']} of '{args.study}' ({summary['case']}): {summary['value']:.6g}")
+    print(f"best trial {summary['number']} of '{study.study_name}' ({summary['case']}): {summary['value']:.6g}")
     for name, value in {**summary["params"], **summary["terms"]}.items():
         print(f"  {name:<16} {value:.6g}" if isinstance(value, float) else f"  {name:<16} {value}")
     return 0
 
 
-FRONT_COLUMNS = ("lr", "num_layers", "latent_dim", "ade_b", "params")
+FRONT_COLUMNS = (*PARAMETERS, "ade_b", "params")
 
 
 def _print_front(study, case: str, output: str) -> int:
@@ -217,7 +213,7 @@ def _print_front(study, case: str, output: str) -> int:
 
 
 def run_export(args: argparse.Namespace) -> int:
-    study, _, _ = open_study(args.study, storage_url(args.storage))
+    study = open_study(args.study, session_from(args)).study
     trial = chosen_trial(study, args.trial)
     out = export_trial(study, trial, args.home, args.out)
     print(f"wrote {out}: trial {trial.number} ({format_values(objective_values(study, trial))}, {trial.params})")
@@ -225,65 +221,50 @@ def run_export(args: argparse.Namespace) -> int:
 
 
 def run_report(args: argparse.Namespace) -> int:
-    url = storage_url(args.storage)
-    results, teacher_rows, drawn = [], {}, []
-    device = device_from(args)
     out_dir = args.out_dir or args.home / "reports"
-    studies = swiftdiff_studies(url, args.study)
-    if not args.study:  # named studies must have a completed trial; of the rest, those that have one
-        studies = [(study, record) for study, record in studies if has_completed(study)]
-    for study, record in studies:
-        teacher = study_teacher(record, args.home)
-        spec = spec_from_dict(record["spec"])
-        data = spec_data(spec)
-        if teacher.key not in teacher_rows:
-            predictor = teacher.predictor(device)
-            teacher_rows[teacher.key] = _row(f"One-step TransFusion ({teacher.key[:8]})", predictor, data, args)
-            results.append(teacher_rows[teacher.key])
-        trials = reported_trials(study)
-        for trial in trials:
-            with tempfile.TemporaryDirectory() as folder:
-                path = export_trial(study, trial, args.home, Path(folder) / "chosen.pt")
-                predictor = Predictor.from_checkpoint(load_checkpoint(path), device, spec.timing["precision"])
-            label = f"trial {trial.number}, " if is_multi_objective(study) else ""
-            results.append(_row(f"SwiftDiff, {record['case']} ({label}{study.study_name})", predictor, data, args))
-        drawn += draw_predictions(study, record, trials[0], args.home, out_dir, device=device, progress=not args.quiet)
-    if not results:
-        raise SwiftDiffError(f"no swiftdiff study with a completed trial in {mask(url)}")
-    drawn = draw_progress(studies, out_dir) + drawn
-    print(format_text(results))
-    figures = [path for path in drawn if path.suffix == ".png"]
-    csv_path, md_path = write_tables(results, out_dir, stem="report", figures=figures)
-    print(f"wrote {csv_path} and {md_path}, with {len(figures)} figures ({', '.join(p.name for p in figures)})")
+    report = write_report(
+        session_from(args), args.study, home=args.home, out_dir=out_dir, device=device_from(args),
+        samples=args.samples, progress=not args.quiet,
+    )  # fmt: skip
+    _print_report(report)
     return 0
 
 
-def _row(name: str, predictor: Predictor, data, args: argparse.Namespace) -> dict:
-    return model_row(name, predictor, data, samples=args.samples, progress=not args.quiet)
+def _print_report(report: StudyReport) -> None:
+    print(format_text(report.results))
+    csv_path, md_path = report.tables
+    names = ", ".join(path.name for path in report.figures)
+    print(f"wrote {csv_path} and {md_path}, with {len(report.figures)} figures ({names})")
 
 
 def run_demo(args: argparse.Namespace) -> int:
     """The embedded default, re-runnable: a finished demo study is reopened and only reported."""
     spec = load_spec(args.spec)
-    url = storage_url(args.storage)
+    session = session_from(args)
     device = resolve_device("cpu")
     create_study(
-        spec, case=spec.case, storage_url=url, name=spec.name, resume=True, home=args.home,
+        spec, case=spec.case, session=session, name=spec.name, resume=True, home=args.home,
         device=device, progress=not args.quiet,
     )  # fmt: skip
-    print(f"study '{spec.name}' ({spec.case}): {spec.trials} trials, {spec.budget['parallel']} workers, in {mask(url)}")
-    launch(spec.name, url, n=spec.budget["parallel"], devices=["cpu"], home=args.home, progress=not args.quiet)
-    run_best(argparse.Namespace(study=spec.name, storage=url, format="table"))
-    return run_report(argparse.Namespace(
-        storage=url, study=[spec.name], samples=50, out_dir=args.home / "reports" / "demo", home=args.home,
-        device="cpu", quiet=args.quiet,
-    ))  # fmt: skip
+    print(f"study '{spec.name}' ({spec.case}): {spec.trials} trials, {spec.budget.parallel} workers, "
+          f"in {session.masked}")  # fmt: skip
+    opened = open_study(spec.name, session)
+    launch(opened, n=spec.budget.parallel, devices=["cpu"], home=args.home, progress=not args.quiet)
+    _print_best(opened, "table")
+    report = write_report(
+        session, [spec.name], home=args.home, out_dir=args.home / "reports" / "demo", device=device,
+        progress=not args.quiet,
+    )  # fmt: skip
+    _print_report(report)
+    return 0
 
 
 def run_dashboard(args: argparse.Namespace) -> int:
     import optuna_dashboard
 
-    storage = open_storage(storage_url(args.storage))
-    print(f"optuna-dashboard on http://{args.host}:{args.port}/ (storage {mask(storage_url(args.storage))})")
-    optuna_dashboard.run_server(storage, host=args.host, port=args.port, artifact_store=artifact_store(args.home))
+    session = session_from(args)
+    print(f"optuna-dashboard on http://{args.host}:{args.port}/ (storage {session.masked})")
+    optuna_dashboard.run_server(
+        session.storage, host=args.host, port=args.port, artifact_store=artifact_store(args.home)
+    )
     return 0

@@ -8,11 +8,11 @@ import torch
 
 from swiftdiff.checkpoint import Checkpoint, CheckpointError, load_weights, read_torch_file, save_checkpoint
 from swiftdiff.cli.common import add_data, add_device, add_home, add_quiet, device_from
-from swiftdiff.data import dataset_config
+from swiftdiff.data import dataset_config, preset_data
 from swiftdiff.dct import N_PRE
 from swiftdiff.diffusion import ddim_timesteps
-from swiftdiff.models import TransFusionDenoiser
-from swiftdiff.presets import PRESETS, get_preset, preset_data
+from swiftdiff.models import TransFusionConfig, build_denoiser
+from swiftdiff.presets import PRESETS, get_preset
 from swiftdiff.study.spec import check_positive
 from swiftdiff.teacher_cache import build_teacher, list_teachers, open_teacher, teacher_folder
 from swiftdiff.training.stages import train_teacher
@@ -103,11 +103,11 @@ def run_import(args: argparse.Namespace) -> int:
     config = dataset_config(args.dataset)
     steps = args.steps or preset.teacher_steps
     ddim_timesteps(steps)  # a number of steps the schedule cannot run is refused before any file is read
-    model_config = {"input_feats": config.input_feats, "num_frames": N_PRE, **preset.teacher}
+    model_config = TransFusionConfig(input_feats=config.input_feats, num_frames=N_PRE, **preset.teacher)
     state_dict = _state_dict_of(args.checkpoint)
-    load_weights(TransFusionDenoiser(**model_config), state_dict, f"{args.checkpoint}")
+    load_weights(build_denoiser(model_config), state_dict, f"{args.checkpoint}")
     checkpoint = Checkpoint(
-        kind="transfusion", role="teacher", model_config=model_config, dataset=args.dataset,
+        role="teacher", model_config=model_config, dataset=args.dataset,
         teacher_steps=steps, state_dict=state_dict,
         meta={"imported_from": str(args.checkpoint)},
     )  # fmt: skip

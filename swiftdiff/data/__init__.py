@@ -7,7 +7,9 @@ from swiftdiff.data.amass import AMASS_TEST_FILE, AMASS_TRAIN_FILE, load_amass
 from swiftdiff.data.config import AMASS_CONFIG, DATASETS, H36M_CONFIG, DatasetConfig, dataset_config
 from swiftdiff.data.h36m import H36M_FILE, load_h36m
 from swiftdiff.data.motion import MotionData, MotionSequence, MultimodalGT, multimodal_ground_truth
-from swiftdiff.errors import DataError
+from swiftdiff.data.synthetic import write_synthetic
+from swiftdiff.errors import DataError, SwiftDiffError
+from swiftdiff.presets import Preset
 
 __all__ = [
     "AMASS_CONFIG",
@@ -20,6 +22,7 @@ __all__ = [
     "dataset_config",
     "load_dataset",
     "multimodal_ground_truth",
+    "preset_data",
 ]
 
 
@@ -35,3 +38,14 @@ def load_dataset(name: str, path: str | Path, val_fraction: float = 0.1) -> Moti
     if not path.is_dir():
         raise DataError(f"{path}: AMASS needs the folder holding {AMASS_TRAIN_FILE} and {AMASS_TEST_FILE}")
     return load_amass(path, val_fraction)
+
+
+def preset_data(preset: Preset, path: Path | None) -> MotionData:
+    """The data a preset trains on: `path`, or the preset's synthetic dataset, generated if absent."""
+    if path is None and preset.synthetic_data is None:
+        raise SwiftDiffError(f"preset '{preset.name}' needs --data: the folder holding the {preset.dataset} files")
+    synthetic = Path(preset.synthetic_data) if preset.synthetic_data else None
+    path = path or synthetic
+    if path == synthetic and not (path / H36M_FILE).is_file():
+        write_synthetic(path, preset.dataset)
+    return load_dataset(preset.dataset, path)

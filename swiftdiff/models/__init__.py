@@ -1,17 +1,33 @@
-"""The two denoisers: TransFusion (teacher and one-step TransFusion) and the SwiftDiff MLP."""
+"""The two denoisers: TransFusion (teacher and one-step TransFusion) and the SwiftDiff MLP, each
+with the frozen configuration a checkpoint stores."""
+
+from dataclasses import asdict
 
 from torch import nn
 
-from swiftdiff.models.swiftdiff import SwiftDiffDenoiser
-from swiftdiff.models.transfusion import TransFusionDenoiser
+from swiftdiff.models.swiftdiff import SwiftDiffConfig, SwiftDiffDenoiser
+from swiftdiff.models.transfusion import TransFusionConfig, TransFusionDenoiser
 
-__all__ = ["DENOISERS", "SwiftDiffDenoiser", "TransFusionDenoiser", "build_denoiser", "parameter_count"]
+__all__ = [
+    "CONFIGS",
+    "DENOISERS",
+    "ModelConfig",
+    "SwiftDiffConfig",
+    "SwiftDiffDenoiser",
+    "TransFusionConfig",
+    "TransFusionDenoiser",
+    "build_denoiser",
+    "parameter_count",
+]
 
 DENOISERS = {"transfusion": TransFusionDenoiser, "swiftdiff": SwiftDiffDenoiser}
+CONFIGS = {"transfusion": TransFusionConfig, "swiftdiff": SwiftDiffConfig}
+ModelConfig = TransFusionConfig | SwiftDiffConfig
 
 
-def build_denoiser(kind: str, **kwargs: object) -> nn.Module:
-    return DENOISERS[kind](**kwargs)
+def build_denoiser(config: ModelConfig) -> nn.Module:
+    kind = next(kind for kind, config_class in CONFIGS.items() if isinstance(config, config_class))
+    return DENOISERS[kind](**asdict(config))
 
 
 def parameter_count(model: nn.Module) -> int:

@@ -24,7 +24,10 @@ from torch import nn
 from torch.nn import functional
 
 from swiftdiff.models.swiftdiff import MixerBlock, SwiftDiffDenoiser
-from swiftdiff.presets import PRECISIONS
+
+# How a trained network may run: float32 reproduces the module, bfloat16 products are faster where
+# the CPU has AMX or AVX-512 BF16.
+PRECISIONS = ("float32", "bfloat16")
 
 
 def packing_available(precision: str) -> bool:

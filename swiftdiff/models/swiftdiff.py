@@ -11,6 +11,8 @@ State-dict keys and shapes equal the reference implementation's
 (see shared/spec/swiftdiff_state_dict.tsv).
 """
 
+from dataclasses import dataclass
+
 import torch
 from torch import nn
 from torch.nn import functional
@@ -47,6 +49,17 @@ class MixerBlock(nn.Module):
         return x + self.se(y)
 
 
+@dataclass(frozen=True)
+class SwiftDiffConfig:
+    """What a checkpoint stores to rebuild a SwiftDiff MLP."""
+
+    input_feats: int  # 3J
+    num_frames: int = 20  # the reference's name for L, the number of DCT coefficients (not frames)
+    latent_dim: int = 768
+    num_layers: int = 12
+    dropout: float = 0.0
+
+
 class SwiftDiffDenoiser(nn.Module):
     def __init__(
         self,
@@ -60,6 +73,7 @@ class SwiftDiffDenoiser(nn.Module):
         super().__init__()
         if num_frames + 1 != NUM_TOKENS:
             raise ValueError(f"the denoiser works on {NUM_TOKENS - 1} coefficients, got num_frames={num_frames}")
+        self.config = SwiftDiffConfig(input_feats, num_frames, latent_dim, num_layers, dropout)
         self.input_feats, self.num_frames, self.latent_dim = input_feats, num_frames, latent_dim
         self.joint_embed = nn.Linear(input_feats, latent_dim)
         self.cond_embed = nn.Linear(input_feats * num_frames, latent_dim)

@@ -12,6 +12,7 @@ with strict=True (see shared/spec/transfusion_state_dict.tsv).
 """
 
 import math
+from dataclasses import dataclass
 
 import torch
 from torch import nn
@@ -79,6 +80,19 @@ class TransformerBlock(nn.Module):
         return self.ffn(self.sa_block(x))
 
 
+@dataclass(frozen=True)
+class TransFusionConfig:
+    """What a checkpoint stores to rebuild a TransFusion denoiser."""
+
+    input_feats: int  # 3J
+    num_frames: int = 20  # the reference's name for L, the number of DCT coefficients (not frames)
+    latent_dim: int = 512
+    num_layers: int = 9
+    num_heads: int = 8
+    ff_size: int = 1024
+    dropout: float = 0.2
+
+
 class TransFusionDenoiser(nn.Module):
     def __init__(
         self,
@@ -94,6 +108,7 @@ class TransFusionDenoiser(nn.Module):
         super().__init__()
         if num_frames + 1 != NUM_TOKENS:
             raise ValueError(f"the denoiser works on {NUM_TOKENS - 1} coefficients, got num_frames={num_frames}")
+        self.config = TransFusionConfig(input_feats, num_frames, latent_dim, num_layers, num_heads, ff_size, dropout)
         self.input_feats, self.num_frames, self.latent_dim = input_feats, num_frames, latent_dim
         self.sequence_embedding = nn.Parameter(torch.randn(num_frames + 2, latent_dim))
         self.joint_embed = nn.Linear(input_feats, latent_dim)

@@ -4,7 +4,7 @@ as a user attribute, so a worker needs nothing but the study's name and the stor
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -13,11 +13,11 @@ import torch
 from optuna.trial import FrozenTrial, TrialState
 
 from swiftdiff import __version__
-from swiftdiff.data import MotionData
+from swiftdiff.data import MotionData, preset_data
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.presets import Preset, get_preset, preset_data
+from swiftdiff.presets import Preset, get_preset
 from swiftdiff.study.spec import StudySpec, spec_from_dict
-from swiftdiff.study.storage import mask, open_storage, stored_study_names
+from swiftdiff.study.storage import StorageSession
 from swiftdiff.teacher_cache import CachedTeacher, TeacherCacheError, build_teacher, find_teacher, open_teacher
 
 RECORD = "swiftdiff"  # the study user attribute holding everything a worker needs
@@ -71,20 +71,19 @@ def make_sampler(spec: StudySpec) -> optuna.samplers.BaseSampler:
     q-batch form over the running trials), or for comparison TPE or random search with the same
     number of startup trials; seeded per trial."""
     sampler = spec.sampler
-    startup = sampler["n_startup_trials"]
-    if sampler["type"] == "TPESampler":
+    startup = sampler.n_startup_trials
+    if sampler.type == "TPESampler":
         return TrialSeededSampler(
             lambda seed: optuna.samplers.TPESampler(seed=seed, n_startup_trials=startup, constant_liar=True),
-            sampler["seed"],
+            sampler.seed,
         )
-    if sampler["type"] == "RandomSampler":
-        return TrialSeededSampler(lambda seed: optuna.samplers.RandomSampler(seed=seed), sampler["seed"])
-    deterministic = sampler["deterministic_objective"]
+    if sampler.type == "RandomSampler":
+        return TrialSeededSampler(lambda seed: optuna.samplers.RandomSampler(seed=seed), sampler.seed)
     return TrialSeededSampler(
         lambda seed: optuna.samplers.GPSampler(
-            seed=seed, n_startup_trials=startup, deterministic_objective=deterministic
+            seed=seed, n_startup_trials=startup, deterministic_objective=sampler.deterministic_objective
         ),
-        sampler["seed"],
+        sampler.seed,
     )
 
 
@@ -107,8 +106,8 @@ def teacher_preset(spec: StudySpec) -> Preset:
     preset = get_preset(spec.preset)
     return replace(
         preset,
-        validation_pairs=spec.validation.get("pairs", preset.validation_pairs),
-        acc_samples=spec.validation.get("acc_samples", preset.acc_samples),
+        validation_pairs=preset.validation_pairs if spec.validation.pairs is None else spec.validation.pairs,
+        acc_samples=preset.acc_samples if spec.validation.acc_samples is None else spec.validation.acc_samples,
     )
 
 
@@ -119,15 +118,15 @@ def spec_data(spec: StudySpec) -> MotionData:
 def build_command(spec: StudySpec) -> str:
     """The command that builds the spec's teacher; `create` without --no-build where the spec's
     validation settings are not the preset's (`teacher build` takes the preset's)."""
-    if spec.validation:
+    if spec.validation.given:
         return "swiftdiff-study create without --no-build"
     parts = ["swiftdiff-study", "teacher", "build", "--preset", spec.preset]
     if spec.data:
         parts += ["--data", spec.data]
-    if spec.teacher.get("checkpoint"):
-        parts += ["--teacher", str(spec.teacher["checkpoint"])]
-    if spec.teacher["seed"]:
-        parts += ["--seed", str(spec.teacher["seed"])]
+    if spec.teacher.checkpoint:
+        parts += ["--teacher", str(spec.teacher.checkpoint)]
+    if spec.teacher.seed:
+        parts += ["--seed", str(spec.teacher.seed)]
     return " ".join(parts)
 
 
@@ -136,8 +135,8 @@ def ensure_teacher(
 ) -> CachedTeacher:
     """The spec's cached teacher: built (stages 0-1 as needed), or with build=False the one a build
     would have made, or an error saying what the cached ones differ in and how to build it."""
-    checkpoint = spec.teacher.get("checkpoint")
-    preset, seed = teacher_preset(spec), spec.teacher["seed"]
+    checkpoint = spec.teacher.checkpoint
+    preset, seed = teacher_preset(spec), spec.teacher.seed
     teacher_checkpoint = Path(checkpoint) if checkpoint else None
     if not build:
         try:
@@ -154,7 +153,7 @@ def create_study(
     spec: StudySpec,
     *,
     case: str,
-    storage_url: str,
+    session: StorageSession,
     name: str,
     resume: bool,
     home: Path,
@@ -165,58 +164,62 @@ def create_study(
     """Create the study (or reopen it with resume=True). Everything that can fail is checked before
     the storage is written to. Returns the study and whether it already existed."""
     spec = spec.with_case(case)
-    if name in stored_study_names(storage_url):
+    if name in session.study_names():
         if not resume:
-            raise StudyError(f"study '{name}' already exists in {mask(storage_url)}; add --resume to reopen it")
-        return open_study(name, storage_url)[0], True
+            raise StudyError(f"study '{name}' already exists in {session.masked}; add --resume to reopen it")
+        return open_study(name, session).study, True
     data = spec_data(spec)
     teacher = ensure_teacher(spec, data, home, device=device, build=build, progress=progress)
-    storage = open_storage(storage_url)  # the first write: everything that can fail has been checked
-    study = optuna.create_study(
-        storage=storage, study_name=name, directions=["minimize"] * len(spec.objectives),
-        sampler=make_sampler(spec), pruner=make_pruner(spec),
-    )  # fmt: skip
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        study.set_metric_names(list(spec.objectives))
-    study.set_user_attr(RECORD, {
+    with session.failures("create a study in"):  # the first write: everything that can fail has been checked
+        study = optuna.create_study(
+            storage=session.storage, study_name=name, directions=["minimize"] * len(spec.objectives),
+            sampler=make_sampler(spec), pruner=make_pruner(spec),
+        )  # fmt: skip
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            study.set_metric_names(list(spec.objectives))
+    session.set_user_attr(study, RECORD, {
         "version": __version__,
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "case": case,
         "spec": spec.to_dict(),
-        "sampler": {"name": spec.sampler["type"], **spec.sampler},
+        "sampler": {"name": spec.sampler.type, **asdict(spec.sampler)},
         "teacher_key": teacher.key,
         "data_fingerprint": data.fingerprint,
     })  # fmt: skip
     return study, False
 
 
-def study_record(study: optuna.Study) -> dict:
-    record = study.user_attrs.get(RECORD)
-    if not isinstance(record, dict):
-        raise StudyError(f"study '{study.study_name}' was not created by swiftdiff-study create")
-    return record
+@dataclass(frozen=True)
+class OpenStudy:
+    """A loaded study with its record and the spec parsed from it, and the session it came through."""
+
+    study: optuna.Study
+    spec: StudySpec
+    record: dict
+    session: StorageSession
 
 
-def open_study(name: str, storage_url: str, *, heartbeat: bool = False) -> tuple[optuna.Study, StudySpec, dict]:
-    """Load a study with the sampler and pruner its record describes; heartbeat=True turns on
-    Optuna's RDB heartbeat and the retry of trials whose worker died (workers need it)."""
-    names = stored_study_names(storage_url)
+def open_study(name: str, session: StorageSession, *, heartbeat: bool = False) -> OpenStudy:
+    """Load a study with the sampler and pruner its record describes, through `session`'s one
+    storage; heartbeat=True turns on Optuna's RDB heartbeat and the retry of trials whose worker
+    died, with the spec's settings (workers need it)."""
+    names = session.study_names()
     if name not in names:
         known = ", ".join(names) or "none"
-        raise StudyError(f"no study named '{name}' in {mask(storage_url)} (studies there: {known})")
-    plain = open_storage(storage_url)
-    record = study_record(optuna.load_study(study_name=name, storage=plain))
+        raise StudyError(f"no study named '{name}' in {session.masked} (studies there: {known})")
+    with session.failures("read"):
+        record = session.storage.get_study_user_attrs(session.storage.get_study_id_from_name(name)).get(RECORD)
+    if not isinstance(record, dict):
+        raise StudyError(f"study '{name}' was not created by swiftdiff-study create")
     spec = spec_from_dict(record["spec"])
-    storage = plain
     if heartbeat:
-        beat = spec.heartbeat
-        storage = open_storage(
-            storage_url, heartbeat_interval=beat["interval"], grace_period=beat["grace_period"],
-            max_retry=beat["max_retry"],
-        )  # fmt: skip
-    study = optuna.load_study(study_name=name, storage=storage, sampler=make_sampler(spec), pruner=make_pruner(spec))
-    return study, spec, record
+        session.enable_heartbeat(**asdict(spec.heartbeat))
+    with session.failures("load a study from"):
+        study = optuna.load_study(
+            study_name=name, storage=session.storage, sampler=make_sampler(spec), pruner=make_pruner(spec)
+        )
+    return OpenStudy(study=study, spec=spec, record=record, session=session)
 
 
 def study_teacher(record: dict, home: Path) -> CachedTeacher:

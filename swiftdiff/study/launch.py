@@ -14,7 +14,7 @@ from optuna.trial import TrialState
 from tqdm import tqdm
 
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.study.coordinator import open_study, study_teacher
+from swiftdiff.study.coordinator import OpenStudy, study_teacher
 from swiftdiff.study.reading import is_multi_objective
 from swiftdiff.study.stopping import StopSignal
 from swiftdiff.study.storage import STORAGE_ENV
@@ -47,9 +47,9 @@ def worker_command(
     return command, env
 
 
-def launch(name: str, storage_url: str, *, n: int, devices: list[str], home: Path, progress: bool = True) -> int:
-    study, spec, record = open_study(name, storage_url)
-    study_teacher(record, home)  # fail here, not in every worker, when the teacher is missing
+def launch(opened: OpenStudy, *, n: int, devices: list[str], home: Path, progress: bool = True) -> int:
+    study, spec, name, storage_url = opened.study, opened.spec, opened.study.study_name, opened.session.url
+    study_teacher(opened.record, home)  # fail here, not in every worker, when the teacher is missing
     plan = worker_plan(n, devices, os.cpu_count() or 1)
     logs = home / "logs" / name
     logs.mkdir(parents=True, exist_ok=True)

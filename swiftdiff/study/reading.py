@@ -10,9 +10,10 @@ from optuna.trial import FrozenTrial, TrialState
 from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import written_whole
-from swiftdiff.study.worker import artifact_store
+from swiftdiff.scoring import TrialTerms
+from swiftdiff.study.storage import artifact_store
 
-TERMS = ("mse", "ratio_err", "ratio_acc", "ratio_inf", "ade_b", "inference_time", "params", "epochs_run", "device")
+TERMS = (*TrialTerms.SUMMARY, "device")
 
 
 def status(study: optuna.Study, budget: int) -> dict:

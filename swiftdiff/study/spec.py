@@ -2,13 +2,16 @@
 weights, the validation size, the budget and the sampler. Validated on load; every problem is one
 line naming the file and the field."""
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from pathlib import Path
+from typing import get_type_hints
 
 import yaml
 
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.presets import PRECISIONS, PRESETS
+from swiftdiff.models.packed import PRECISIONS
+from swiftdiff.objectives import Weights
+from swiftdiff.presets import PRESETS
 
 # What each case asks Optuna to minimise: one value, or for pareto two (the trade-off is the user's).
 OBJECTIVES = {"mse": ("mse",), "balance": ("balance",), "pareto": ("ratio_err", "inference_time_ms")}
@@ -30,22 +33,84 @@ class Parameter:
 
 
 @dataclass(frozen=True)
+class Training:
+    """Stage-2 settings replacing the preset's (None: the preset's)."""
+
+    epochs: int | None = None
+    batch_size: int | None = None
+    windows_per_epoch: int | None = None
+    weight_decay: float | None = None
+    dropout: float | None = None
+
+    def overrides(self) -> dict[str, float]:
+        """The `TrainSettings` fields given (dropout is the model's, not the schedule's)."""
+        return {key: value for key, value in asdict(self).items() if value is not None and key != "dropout"}
+
+
+@dataclass(frozen=True)
+class Validation:
+    """M and K of eq. 10-12 replacing the preset's (None: the preset's); part of the teacher's key."""
+
+    pairs: int | None = None
+    acc_samples: int | None = None
+
+    @property
+    def given(self) -> bool:
+        return self.pairs is not None or self.acc_samples is not None
+
+
+@dataclass(frozen=True)
+class Timing:
+    samples: int = 50  # K of the timed predictions
+    runs: int = 10  # timed runs after warm-up, averaged into Time of eq. 13
+    precision: str = "float32"
+
+
+@dataclass(frozen=True)
+class Budget:
+    trials: int
+    parallel: int
+    max_failed: int | None = None  # None: as many as the budget
+
+
+@dataclass(frozen=True)
+class SamplerSettings:
+    type: str = "GPSampler"
+    n_startup_trials: int = 10
+    seed: int = 0
+    deterministic_objective: bool = False
+
+
+@dataclass(frozen=True)
+class TeacherSettings:
+    checkpoint: str | None = None  # an S-step teacher checkpoint to start from; None: stage 0 trains one
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Heartbeat:
+    interval: int = 30
+    grace_period: int = 90
+    max_retry: int = 2
+
+
+@dataclass(frozen=True)
 class StudySpec:
     name: str
     dataset: str
     preset: str
     data: str | None
     case: str
-    weights: dict[str, float]
+    weights: Weights
     search_space: dict[str, Parameter]
-    training: dict[str, float]
-    validation: dict[str, int]
-    timing: dict[str, int | str]
-    budget: dict[str, int]
-    sampler: dict[str, object]
+    training: Training
+    validation: Validation
+    timing: Timing
+    budget: Budget
+    sampler: SamplerSettings
     pruner: dict[str, object] | None
-    teacher: dict[str, object]
-    heartbeat: dict[str, int]
+    teacher: TeacherSettings
+    heartbeat: Heartbeat
     source: str = field(default="", compare=False)
 
     @property
@@ -63,36 +128,21 @@ class StudySpec:
 
     @property
     def trials(self) -> int:
-        return self.budget["trials"]
+        return self.budget.trials
 
     @property
     def max_failed(self) -> int:
         """Failed trials (training diverged or ran out of memory) after which the workers stop
         rather than search on: by default as many as the budget."""
-        return self.budget.get("max_failed", self.trials)
+        return self.trials if self.budget.max_failed is None else self.budget.max_failed
 
 
-_DEFAULTS = {
-    "weights": {"a": 15.0, "b": 15.0, "c": 1.0},
-    "training": {},
-    "validation": {},
-    "timing": {"samples": 50, "runs": 10, "precision": "float32"},
-    "sampler": {"type": "GPSampler", "n_startup_trials": 10, "seed": 0, "deterministic_objective": False},
-    "pruner": None,
-    "teacher": {"checkpoint": None, "seed": 0},
-    "heartbeat": {"interval": 30, "grace_period": 90, "max_retry": 2},
-}
+SECTIONS = {
+    "weights": Weights, "training": Training, "validation": Validation, "timing": Timing, "budget": Budget,
+    "sampler": SamplerSettings, "teacher": TeacherSettings, "heartbeat": Heartbeat,
+}  # fmt: skip
 _REQUIRED = ("name", "dataset", "preset", "case", "search_space", "budget")
-_SECTION_KEYS = {
-    "weights": {"a": float, "b": float, "c": float},
-    "training": {"epochs": int, "batch_size": int, "windows_per_epoch": int, "weight_decay": float, "dropout": float},
-    "validation": {"pairs": int, "acc_samples": int},
-    "timing": {"samples": int, "runs": int, "precision": str},
-    "budget": {"trials": int, "parallel": int, "max_failed": int},
-    "sampler": {"type": str, "n_startup_trials": int, "seed": int, "deterministic_objective": bool},
-    "teacher": {"checkpoint": str, "seed": int},
-    "heartbeat": {"interval": int, "grace_period": int, "max_retry": int},
-}
+_OPTIONAL = (*(name for name in SECTIONS if name != "budget"), "pruner", "data")
 _POSITIVE = {"training", "validation", "timing", "budget", "heartbeat"}
 _NOT_POSITIVE = {"weight_decay", "dropout", "precision"}  # may be zero, or are not numbers
 
@@ -112,26 +162,36 @@ def _typed(where: str, value: object, kind: type) -> object:
     raise SpecError(f"{where}: expected {kind.__name__}, got {type(value).__name__} ({value!r})")
 
 
-def _section(source: str, name: str, raw: object, allow_none: bool = False) -> dict:
+def _section(source: str, name: str, raw: object) -> object:
+    """The section `name` of a spec as its dataclass: the fields given, typed and checked, the
+    others at their defaults."""
     where = f"{source}: {name}"
-    if raw is None and allow_none:
-        return {}
     if not isinstance(raw, dict):
         raise SpecError(f"{where}: expected a mapping, got {type(raw).__name__}")
-    allowed = _SECTION_KEYS[name]
-    out = dict(_DEFAULTS.get(name) or {})
+    section = SECTIONS[name]
+    hints = get_type_hints(section)
+    kinds = {f.name: _field_kind(hints[f.name]) for f in fields(section)}
+    values = {}
     for key, value in raw.items():
-        if key not in allowed:
-            raise SpecError(f"{where}.{key}: unknown field (allowed: {', '.join(allowed)})")
-        if value is None and name == "teacher":
-            out[key] = None
+        if key not in kinds:
+            raise SpecError(f"{where}.{key}: unknown field (allowed: {', '.join(kinds)})")
+        if value is None and type(None) in getattr(hints[key], "__args__", ()):
+            values[key] = None
             continue
-        out[key] = _typed(f"{where}.{key}", value, allowed[key])
+        values[key] = _typed(f"{where}.{key}", value, kinds[key])
         if key == "precision" and value not in PRECISIONS:
             raise SpecError(f"{where}.{key}: '{value}' is not one of {', '.join(PRECISIONS)}")
         if name in _POSITIVE and key not in _NOT_POSITIVE:
-            check_positive(f"{where}.{key}", out[key])
-    return out
+            check_positive(f"{where}.{key}", values[key])
+    missing = [f.name for f in fields(section) if f.default is MISSING and f.name not in values]
+    if missing:
+        raise SpecError(f"{where}.{missing[0]}: missing")
+    return section(**values)
+
+
+def _field_kind(hint: object) -> type:
+    """int for `int` and `int | None`."""
+    return next(arg for arg in getattr(hint, "__args__", (hint,)) if arg is not type(None))
 
 
 def _parameter(source: str, name: str, raw: object) -> Parameter:
@@ -172,7 +232,7 @@ def check_case(source: str, case: str, pruner: dict | None) -> None:
 def parse_spec(raw: object, source: str = "spec") -> StudySpec:
     if not isinstance(raw, dict):
         raise SpecError(f"{source}: expected a mapping of fields, got {type(raw).__name__}")
-    allowed = set(_REQUIRED) | set(_DEFAULTS) | {"data"}
+    allowed = set(_REQUIRED) | set(_OPTIONAL)
     for key in raw:
         if key not in allowed:
             raise SpecError(f"{source}: {key}: unknown field (allowed: {', '.join(sorted(allowed))})")
@@ -194,17 +254,14 @@ def parse_spec(raw: object, source: str = "spec") -> StudySpec:
         found = ", ".join(space) if isinstance(space, dict) else type(space).__name__
         raise SpecError(f"{source}: search_space: needs exactly {', '.join(PARAMETERS)} (found: {found})")
     sampler = _section(source, "sampler", raw.get("sampler", {}))
-    if sampler["type"] not in SAMPLERS:
-        raise SpecError(f"{source}: sampler.type: '{sampler['type']}' is not one of {', '.join(SAMPLERS)}")
+    if sampler.type not in SAMPLERS:
+        raise SpecError(f"{source}: sampler.type: '{sampler.type}' is not one of {', '.join(SAMPLERS)}")
     pruner = raw.get("pruner")
     if pruner is not None and (not isinstance(pruner, dict) or not isinstance(pruner.get("type"), str)):
         raise SpecError(f"{source}: pruner: expected a mapping with a type (an optuna.pruners class name)")
     check_case(source, case, pruner)
     data = raw.get("data")
     budget = _section(source, "budget", raw["budget"])
-    for key in ("trials", "parallel"):
-        if key not in budget:
-            raise SpecError(f"{source}: budget.{key}: missing")
     return StudySpec(
         name=name, dataset=dataset, preset=preset,
         data=None if data is None else _typed(f"{source}: data", data, str),

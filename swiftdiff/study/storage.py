@@ -9,6 +9,8 @@ from Optuna. Database errors become `StorageError` with the URL's password maske
 import os
 import sqlite3
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import optuna
@@ -59,46 +61,100 @@ def _storage_error(url: str, error: Exception) -> StorageError:
     return StorageError(f"cannot open storage {mask(url)}: {reason}")
 
 
-def stored_study_names(url: str) -> list[str]:
-    """The names of the studies at `url`, read without creating anything there: no SQLite file,
-    no tables in a server database."""
-    parsed = _parse(url)
-    if parsed.get_backend_name() == "sqlite" and not (parsed.database and Path(parsed.database).is_file()):
-        return []
-    try:
-        engine = sqlalchemy.create_engine(parsed)
+class StorageSession:
+    """One process's way into a study database: the URL parsed once, one `RDBStorage` opened on
+    first use, and the project's writes (study and trial attributes, artifacts) going through it,
+    their failures turned into `StorageError`."""
+
+    def __init__(self, url: str) -> None:
+        self.url = url
+        self.parsed = _parse(url)
+        self.masked = mask(url)
+        self._storage: optuna.storages.RDBStorage | None = None
+
+    @property
+    def storage(self) -> optuna.storages.RDBStorage:
+        """The RDB storage, opened (and its tables created) once."""
+        if self._storage is None:
+            self._storage = _open_rdb(self.url, self.parsed)
+        return self._storage
+
+    def study_names(self) -> list[str]:
+        """The names of the studies stored there, read without creating anything: no SQLite file,
+        no tables in a server database."""
+        if self._storage is None and not self._has_tables():
+            return []
+        with self.failures("read the studies of"):
+            summaries = optuna.get_all_study_summaries(self.storage, include_best_trial=False)
+        return [summary.study_name for summary in summaries]
+
+    def _has_tables(self) -> bool:
+        sqlite = self.parsed.get_backend_name() == "sqlite"
+        if sqlite and not (self.parsed.database and Path(self.parsed.database).is_file()):
+            return False
         try:
-            if not sqlalchemy.inspect(engine).has_table("studies"):
-                return []
-        finally:
-            engine.dispose()
-    except (sqlalchemy.exc.SQLAlchemyError, ImportError) as error:
-        raise _storage_error(url, error) from None
-    summaries = optuna.get_all_study_summaries(open_storage(url), include_best_trial=False)
-    return [summary.study_name for summary in summaries]
+            engine = sqlalchemy.create_engine(self.parsed)
+            try:
+                return sqlalchemy.inspect(engine).has_table("studies")
+            finally:
+                engine.dispose()
+        except (sqlalchemy.exc.SQLAlchemyError, ImportError) as error:
+            raise _storage_error(self.url, error) from None
+
+    def enable_heartbeat(self, *, interval: int, grace_period: int, max_retry: int) -> None:
+        """Optuna's RDB heartbeat for the trials this process runs, and the retry of trials whose
+        worker died (`RetryHeartbeatStaleTrialCallback`); set before the process runs a trial."""
+        storage = self.storage
+        with warnings.catch_warnings():  # heartbeats and their retry callback are marked experimental
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            retry = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry)
+        storage.heartbeat_interval, storage.grace_period = interval, grace_period
+        storage.heartbeat_stale_trial_callback = storage.failed_trial_callback = retry
+
+    @contextmanager
+    def failures(self, doing: str) -> Iterator[None]:
+        """Database errors inside become one `StorageError` naming what was being done."""
+        try:
+            yield
+        except (sqlalchemy.exc.SQLAlchemyError, ImportError) as error:
+            reason = str(error).splitlines()[0][:200]
+            raise StorageError(f"cannot {doing} storage {self.masked}: {reason}") from None
+
+    def set_user_attr(self, target: optuna.Study | optuna.Trial, key: str, value: object) -> None:
+        with self.failures(f"write {key} to"):
+            target.set_user_attr(key, value)
+
+    def upload_artifact(self, trial: optuna.Trial, path: Path, home: Path) -> str:
+        """Store `path` as an artifact of `trial` in HOME/artifacts; returns its id."""
+        with self.failures("record an artifact in"):
+            try:
+                return optuna.artifacts.upload_artifact(
+                    artifact_store=artifact_store(home), file_path=str(path), study_or_trial=trial
+                )
+            except OSError as error:
+                raise StorageError(f"cannot store {path.name} in {home / 'artifacts'}: {error}") from None
 
 
-def open_storage(
-    url: str,
-    *,
-    heartbeat_interval: int | None = None,
-    grace_period: int | None = None,
-    max_retry: int | None = None,
-) -> optuna.storages.RDBStorage:
-    """Open (and create the tables of) the study database at `url`."""
-    parsed = _parse(url)
+def artifact_store(home: Path) -> optuna.artifacts.FileSystemArtifactStore:
+    """The store of trial checkpoints, HOME/artifacts, shared by workers, export and the dashboard."""
+    folder = home / "artifacts"
+    folder.mkdir(parents=True, exist_ok=True)
+    return optuna.artifacts.FileSystemArtifactStore(str(folder))
+
+
+def _open_rdb(url: str, parsed: sqlalchemy.engine.URL) -> optuna.storages.RDBStorage:
     if parsed.get_backend_name() == "sqlite":
         _prepare_sqlite(parsed)
         engine_kwargs = {"connect_args": {"timeout": SQLITE_BUSY_TIMEOUT_S}}
     else:
         engine_kwargs = {"pool_pre_ping": True}
     try:
-        with warnings.catch_warnings():  # heartbeats and their retry callback are marked experimental
-            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-            retry = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry) if heartbeat_interval else None
-            return optuna.storages.RDBStorage(
-                url, engine_kwargs=engine_kwargs, heartbeat_interval=heartbeat_interval,
-                grace_period=grace_period, heartbeat_stale_trial_callback=retry,
-            )  # fmt: skip
+        return optuna.storages.RDBStorage(url, engine_kwargs=engine_kwargs)
     except (sqlalchemy.exc.SQLAlchemyError, ImportError, ValueError) as error:
         raise _storage_error(url, error) from None
+
+
+def open_storage(url: str) -> optuna.storages.RDBStorage:
+    """Open (and create the tables of) the study database at `url`: for tests and tools that want
+    the plain RDB storage."""
+    return StorageSession(url).storage

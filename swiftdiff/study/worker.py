@@ -21,27 +21,21 @@ import torch
 from optuna.trial import TrialState
 
 from swiftdiff.checkpoint import save_checkpoint
+from swiftdiff.distill import distill_student
 from swiftdiff.host_gate import host_gate
-from swiftdiff.objectives import balance
 from swiftdiff.prediction import check_precision
 from swiftdiff.presets import get_preset
 from swiftdiff.scoring import StudentScorer
-from swiftdiff.study.coordinator import StudyError, open_study, spec_data, study_teacher, trial_seed
-from swiftdiff.study.spec import StudySpec
+from swiftdiff.study.coordinator import OpenStudy, StudyError, open_study, spec_data, study_teacher, trial_seed
+from swiftdiff.study.spec import PARAMETERS, StudySpec
 from swiftdiff.study.stopping import StopSignal, StopWhenAsked
+from swiftdiff.study.storage import StorageSession
 from swiftdiff.teacher_cache import CachedTeacher
 from swiftdiff.training.loop import Callback, DivergedError, TrainingRun
-from swiftdiff.training.student import train_student
 
 FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
 LIVE = (TrialState.RUNNING, TrialState.WAITING, *FINISHED)
 WAIT_POLL_S = 1.0
-
-
-def artifact_store(home: Path) -> optuna.artifacts.FileSystemArtifactStore:
-    folder = home / "artifacts"
-    folder.mkdir(parents=True, exist_ok=True)
-    return optuna.artifacts.FileSystemArtifactStore(str(folder))
 
 
 def finished_trials(study: optuna.Study) -> int:
@@ -66,19 +60,18 @@ class ReportObjective(Callback):
 
 
 class Objective:
-    def __init__(
-        self, study: optuna.Study, spec: StudySpec, teacher: CachedTeacher, home: Path, device: torch.device,
-        stop: StopSignal,
-    ) -> None:  # fmt: skip
-        self.study, self.spec, self.teacher, self.device, self.stop = study, spec, teacher, device, stop
-        check_precision(spec.timing["precision"], device)
+    def __init__(self, opened: OpenStudy, teacher: CachedTeacher, home: Path, device: torch.device,
+                 stop: StopSignal) -> None:  # fmt: skip
+        self.study, self.spec, self.session = opened.study, opened.spec, opened.session
+        self.teacher, self.home, self.device, self.stop = teacher, home, device, stop
+        spec = self.spec
+        check_precision(spec.timing.precision, device)
         self.data = spec_data(spec)
         teacher.check_data(self.data)
-        self.store = artifact_store(home)
         self.gate = host_gate(home)
         self.scorer = StudentScorer(
-            teacher, device, timing_samples=spec.timing["samples"], timing_runs=spec.timing["runs"],
-            precision=spec.timing["precision"], gate=self.gate,
+            teacher, device, timing_samples=spec.timing.samples, timing_runs=spec.timing.runs,
+            precision=spec.timing.precision, gate=self.gate,
         )  # fmt: skip
         self.worker = f"{socket.gethostname()}:{os.getpid()}"
 
@@ -87,41 +80,36 @@ class Objective:
         return len(earlier) >= self.spec.trials
 
     def _suggest(self, trial: optuna.Trial) -> dict[str, float]:
-        space = self.spec.search_space
-        lr = space["lr"]
-        params = {"lr": trial.suggest_float("lr", lr.low, lr.high, log=lr.log)}
-        for name in ("num_layers", "latent_dim"):
-            p = space[name]
-            params[name] = trial.suggest_int(name, int(p.low), int(p.high), step=p.step or 1, log=p.log)
+        params = {}
+        for name, kind in PARAMETERS.items():
+            p = self.spec.search_space[name]
+            if kind is float:
+                params[name] = trial.suggest_float(name, p.low, p.high, log=p.log)
+            else:
+                params[name] = trial.suggest_int(name, int(p.low), int(p.high), step=p.step or 1, log=p.log)
         return params
 
     def _no_value(self) -> tuple[float, ...]:
         """What a trial that trained nothing returns: NaN for each objective, which fails it."""
         return (math.nan,) * len(self.spec.objectives)
 
-    def _values(self, terms: dict[str, float]) -> tuple[float, ...]:
-        weights = self.spec.weights
-        if self.spec.case == "pareto":
-            return terms["ratio_err"], terms["inference_time"] * 1e3
-        if self.spec.case == "mse":
-            return (terms["mse"],)
-        return (balance(terms["ratio_err"], terms["ratio_acc"], terms["ratio_inf"], weights["a"], weights["b"],
-                        weights["c"]),)  # fmt: skip
+    def _record(self, trial: optuna.Trial, **attributes: object) -> None:
+        for key, value in attributes.items():
+            self.session.set_user_attr(trial, key, value)
 
     def __call__(self, trial: optuna.Trial) -> tuple[float, ...]:
         if self._surplus(trial):
-            trial.set_user_attr("surplus", "the budget was already filled by earlier trials")
+            self._record(trial, surplus="the budget was already filled by earlier trials")
             return self._no_value()
         params = self._suggest(trial)
-        sampler = self.spec.sampler["type"]
+        sampler = self.spec.sampler.type
         startup = sampler == "GPSampler" and not trial.relative_params
-        trial.set_user_attr("proposed_by", "random (startup)" if startup else sampler)
-        trial.set_user_attr("device", str(self.device))
-        trial.set_user_attr("worker", self.worker)
+        self._record(trial, proposed_by="random (startup)" if startup else sampler, device=str(self.device),
+                     worker=self.worker)  # fmt: skip
         preset = get_preset(self.spec.preset)
-        training = dict(self.spec.training)
-        dropout = training.pop("dropout", preset.student["dropout"])
-        settings = preset.stage2.with_overrides(lr=params["lr"], **training)
+        training = self.spec.training
+        dropout = preset.student["dropout"] if training.dropout is None else training.dropout
+        settings = preset.stage2.with_overrides(lr=params["lr"], **training.overrides())
 
         def callbacks(timing: dict[str, float]) -> list[Callback]:
             hooks: list[Callback] = [StopWhenAsked(self.stop)]
@@ -131,24 +119,21 @@ class Objective:
             return hooks
 
         try:
-            result = train_student(
+            result = distill_student(
                 self.teacher, self.data, settings, num_layers=params["num_layers"], latent_dim=params["latent_dim"],
-                dropout=dropout, device=self.device, seed=trial_seed(self.spec.sampler["seed"], trial.number),
+                dropout=dropout, device=self.device, seed=trial_seed(self.spec.sampler.seed, trial.number),
                 callbacks=callbacks, progress=False, scorer=self.scorer,
             )  # fmt: skip
         except (DivergedError, torch.cuda.OutOfMemoryError) as error:
-            trial.set_user_attr("failure", str(error).splitlines()[0])
+            self._record(trial, failure=str(error).splitlines()[0])
             return self._no_value()
         terms = result.terms
-        for name, term in terms.items():
-            trial.set_user_attr(name, term)
+        self._record(trial, **terms.as_dict())
         with tempfile.TemporaryDirectory() as folder, self.gate.computing():
             path = save_checkpoint(Path(folder) / f"trial-{trial.number}.pt", result.checkpoint)
-            artifact_id = optuna.artifacts.upload_artifact(
-                artifact_store=self.store, file_path=str(path), study_or_trial=trial
-            )
-        trial.set_user_attr("artifact_id", artifact_id)
-        return self._values(terms)
+            artifact_id = self.session.upload_artifact(trial, path, self.home)
+        self._record(trial, artifact_id=artifact_id)
+        return terms.objective(self.spec.case, self.spec.weights)
 
 
 def next_step(study: optuna.Study, budget: int) -> str:
@@ -173,17 +158,20 @@ def check_failures(study: optuna.Study, spec: StudySpec) -> None:
         )
 
 
-def run_worker(name: str, storage_url: str, *, home: Path, device: torch.device, threads: int | None = None) -> int:
+def run_worker(
+    name: str, session: StorageSession, *, home: Path, device: torch.device, threads: int | None = None
+) -> int:
     """Run trials until the budget is reached; returns the number of trials this worker ran.
     SIGTERM or Ctrl-C ends the running trial as failed (never left RUNNING) and stops the worker."""
     if threads:
         torch.set_num_threads(threads)
-    study, spec, record = open_study(name, storage_url, heartbeat=True)
-    teacher = study_teacher(record, home)
-    poll = min(WAIT_POLL_S, spec.heartbeat["interval"])  # the last trials finish elsewhere: notice soon
+    opened = open_study(name, session, heartbeat=True)
+    study, spec = opened.study, opened.spec
+    teacher = study_teacher(opened.record, home)
+    poll = min(WAIT_POLL_S, spec.heartbeat.interval)  # the last trials finish elsewhere: notice soon
     ran = 0
     with StopSignal() as stop:
-        objective = Objective(study, spec, teacher, home, device, stop)
+        objective = Objective(opened, teacher, home, device, stop)
         while (step := next_step(study, spec.trials)) != "done":
             stop.check()
             if step == "wait":

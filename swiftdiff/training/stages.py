@@ -17,7 +17,7 @@ from swiftdiff.checkpoint import Checkpoint, load_weights, read_torch_file
 from swiftdiff.data import MotionData
 from swiftdiff.dct import N_PRE, DCTBasis
 from swiftdiff.diffusion import DiffusionSampler, MotionDiffusion
-from swiftdiff.models import TransFusionDenoiser
+from swiftdiff.models import TransFusionConfig, build_denoiser
 from swiftdiff.presets import Preset, TrainSettings
 from swiftdiff.training.loop import Callback, ProgressBar, ResumeCheckpoint, TrainingRun
 
@@ -127,9 +127,9 @@ def train_teacher(
     """Stage 0: TransFusion from scratch with eps-MSE, condition dropout, EMA and augmentation."""
     settings = settings or preset.teacher_training
     config = data.config
-    model_config = {"input_feats": config.input_feats, "num_frames": N_PRE, **preset.teacher}
+    model_config = TransFusionConfig(input_feats=config.input_feats, num_frames=N_PRE, **preset.teacher)
     torch.manual_seed(seed)
-    model = TransFusionDenoiser(**model_config).to(device)
+    model = build_denoiser(model_config).to(device)
     diffusion = MotionDiffusion(DCTBasis(config.t_his, config.t_pred, device=device))
     run = run_training(
         model, settings, teacher_loss(model, diffusion, data, settings, preset.cond_drop),
@@ -137,7 +137,7 @@ def train_teacher(
         resume_path=resume_path, signature=signature, progress=progress,
     )  # fmt: skip
     return Checkpoint(
-        kind="transfusion", role="teacher", model_config=model_config, dataset=config.name,
+        role="teacher", model_config=model_config, dataset=config.name,
         teacher_steps=preset.teacher_steps, state_dict=run.final_model.state_dict(),
         meta=_provenance(data, run),
     )  # fmt: skip
@@ -168,7 +168,7 @@ def distill_one_step(
         resume_path=resume_path, signature=signature, progress=progress,
     )  # fmt: skip
     return Checkpoint(
-        kind="transfusion", role="one-step", model_config=dict(teacher.model_config), dataset=teacher.dataset,
+        role="one-step", model_config=teacher.model_config, dataset=teacher.dataset,
         teacher_steps=teacher.teacher_steps, state_dict=run.final_model.state_dict(),
         meta=_provenance(data, run),
     )  # fmt: skip

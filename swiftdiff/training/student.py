@@ -1,76 +1,36 @@
-"""Stage 2 as a library function: distil a SwiftDiff MLP against a cached one-step teacher and
-measure what the search scores it by (eq. 10-13, swiftdiff/scoring.py)."""
+"""Stage 2: a randomly initialised SwiftDiff MLP trained on eq. 3 against a frozen one-step
+predictor (the cached teacher's, in the pipeline). Scoring it is swiftdiff/scoring.py's work, and
+the whole stage as the search runs it (time, train, score, checkpoint) is swiftdiff/distill.py's."""
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from contextlib import AbstractContextManager, nullcontext
 
-import torch
+from torch import nn
 
-from swiftdiff.checkpoint import Checkpoint
 from swiftdiff.data import MotionData
-from swiftdiff.dct import N_PRE
-from swiftdiff.models import SwiftDiffDenoiser, parameter_count
 from swiftdiff.prediction import Predictor
 from swiftdiff.presets import TrainSettings
-from swiftdiff.scoring import StudentScorer
-from swiftdiff.teacher_cache import CachedTeacher
-from swiftdiff.training.loop import Callback
+from swiftdiff.training.loop import Callback, TrainState
 from swiftdiff.training.stages import distillation_loss, run_training
-
-# Callbacks made once the student is built and timed: they may use its Ratio_inf (an estimate of
-# the objective for a pruner needs it).
-CallbackFactory = Callable[[dict[str, float]], Sequence[Callback]]
-
-
-@dataclass
-class StudentResult:
-    checkpoint: Checkpoint
-    predictor: Predictor
-    terms: dict[str, float]  # every quantity of eq. 10-13, and how it was obtained
 
 
 def train_student(
-    teacher: CachedTeacher,
+    student: nn.Module,
+    one_step: Predictor,
     data: MotionData,
     settings: TrainSettings,
     *,
-    num_layers: int,
-    latent_dim: int,
-    dropout: float = 0.0,
-    device: torch.device,
     seed: int = 0,
-    callbacks: Sequence[Callback] | CallbackFactory = (),
+    description: str = "stage 2: SwiftDiff",
+    callbacks: Sequence[Callback] = (),
     progress: bool = True,
-    scorer: StudentScorer | None = None,
-) -> StudentResult:
-    """Time a randomly initialised SwiftDiff MLP against the one-step teacher, train it on eq. 3
-    against that frozen teacher, then measure it (every term through its timed form). A NaN or
-    infinite loss raises `DivergedError`; a callback may raise to prune."""
-    teacher.check_data(data)
-    scorer = scorer or StudentScorer(teacher, device)
-    gate = scorer.gate
-    model_config = {
-        "input_feats": data.config.input_feats, "num_frames": N_PRE,
-        "num_layers": num_layers, "latent_dim": latent_dim, "dropout": dropout,
-    }  # fmt: skip
-    torch.manual_seed(seed)
-    student = SwiftDiffDenoiser(**model_config).to(device)
-    timing = scorer.time(student)
-    one_step = scorer.one_step
+    step_context: Callable[[], AbstractContextManager] = nullcontext,
+) -> TrainState:
+    """Fit `student` in place, sharing x^O, eps and the inpainting noise with `one_step` (eq. 3). A
+    NaN or infinite loss raises `DivergedError`; a callback may raise to prune."""
     loss = distillation_loss(one_step.model, one_step.sampler, student, one_step.sampler, data, settings)
     run = run_training(
-        student, settings, loss, seed=seed, description=f"stage 2: SwiftDiff {num_layers}x{latent_dim}",
-        callbacks=callbacks(timing) if callable(callbacks) else callbacks, progress=progress,
-        step_context=gate.computing,
+        student, settings, loss, seed=seed, description=description,
+        callbacks=callbacks, progress=progress, step_context=step_context,
     )  # fmt: skip
-    predictor = scorer.final_predictor(student)
-    terms = scorer.terms(predictor) | timing
-    terms |= {"params": parameter_count(student), "epochs_run": run.state.epoch, "final_loss": run.state.epoch_loss}
-    checkpoint = Checkpoint(
-        kind="swiftdiff", role="student", model_config=model_config, dataset=data.config.name,
-        teacher_steps=teacher.checkpoint.teacher_steps, state_dict=student.state_dict(),
-        meta={"teacher_key": teacher.key, "data_fingerprint": data.fingerprint,
-              "data_sources": [str(path) for path in data.sources], "lr": settings.lr,
-              "epochs": settings.epochs, "seed": seed, "precision": scorer.precision, "terms": terms},
-    )  # fmt: skip
-    return StudentResult(checkpoint=checkpoint, predictor=predictor, terms=terms)
+    return run.state

@@ -47,3 +47,10 @@ def test_a_workers_url_travels_in_its_environment(tmp_path):
 
 def test_the_dashboard_binds_loopback_by_default():
     assert build_parser().parse_args(["dashboard"]).host == "127.0.0.1"
+
+
+def test_the_next_hint_is_a_command_to_paste(micro_spec, home, tmp_path, capsys):
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    code, out, _ = cli(capsys, "create", "--spec", str(micro_spec()), "--no-build", "--quiet", "--storage", url,
+                       "--home", str(home))  # fmt: skip
+    assert code == 0 and f"next: swiftdiff-study launch --study svc -n 2 --storage '{url}'" in out

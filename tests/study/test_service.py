@@ -9,6 +9,7 @@ from optuna.trial import TrialState
 
 from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.models.packed import packing_available
+from swiftdiff.objectives import Weights
 from swiftdiff.study.storage import open_storage
 from tests.study.conftest import write_spec
 from tests.test_cli import assert_user_error, run
@@ -120,8 +121,8 @@ def test_spec_files_in_studies_load():
         384,
         896,
     )
-    assert h36m.trials == 40 and h36m.budget["parallel"] == 5 and h36m.weights == {"a": 15.0, "b": 15.0, "c": 1.0}
-    assert specs["demo"].sampler["n_startup_trials"] < specs["demo"].trials / 2
+    assert h36m.trials == 40 and h36m.budget.parallel == 5 and h36m.weights == Weights(a=15.0, b=15.0, c=1.0)
+    assert specs["demo"].sampler.n_startup_trials < specs["demo"].trials / 2
 
 
 def test_report_compares_the_teacher_with_the_best_student(finished, tmp_path):

@@ -7,13 +7,13 @@ import pytest
 import torch
 
 from swiftdiff.diffusion import DiffusionSampler
+from swiftdiff.distill import distill_student
 from swiftdiff.models.packed import packing_available
 from swiftdiff.objectives import error_ratio
 from swiftdiff.prediction import Predictor, evaluate, outputs_on_pairs
 from swiftdiff.scoring import StudentScorer
 from swiftdiff.teacher_cache import build_teacher
 from swiftdiff.training.loop import DivergedError
-from swiftdiff.training.student import train_student
 
 CPU = torch.device("cpu")
 TERMS = {"mse", "ratio_err", "ade_b", "teacher_ade_b", "ratio_acc", "inference_time", "inference_time_median",
@@ -40,13 +40,13 @@ def test_parameter_count_by_hand_matches_the_paper():
 
 
 def test_stage2_returns_the_student_and_every_term(teacher, micro_data, micro_preset):
-    result = train_student(
+    result = distill_student(
         teacher, micro_data, micro_preset.stage2, num_layers=2, latent_dim=16, device=CPU, progress=False,
         scorer=StudentScorer(teacher, CPU, timing_samples=4, timing_runs=3),
     )  # fmt: skip
     terms = result.terms
-    assert set(terms) == TERMS and all(math.isfinite(v) for v in terms.values())
-    assert terms["params"] == swiftdiff_params(48, 2, 16)
+    assert set(terms.as_dict()) == TERMS and all(math.isfinite(v) for v in terms.as_dict().values())
+    assert terms.params == swiftdiff_params(48, 2, 16)
     assert result.checkpoint.role == "student" and result.checkpoint.meta["teacher_key"] == teacher.key
 
     # Acc of eq. 12 is ADE-B on the validation windows with the cached K and seed: measured here by
@@ -59,10 +59,10 @@ def test_stage2_returns_the_student_and_every_term(teacher, micro_data, micro_pr
                         progress=False)["ADE-B"]  # fmt: skip
 
     student_acc, teacher_acc = ade_b(result.predictor), ade_b(teacher.predictor(CPU))
-    assert terms["ade_b"] == pytest.approx(student_acc, rel=1e-6)
-    assert terms["teacher_ade_b"] == pytest.approx(teacher_acc, rel=1e-6)
-    assert terms["ratio_acc"] == pytest.approx(student_acc / teacher_acc - 1, abs=1e-6)
-    assert terms["inference_time_median"] > 0 and terms["teacher_inference_time_median"] > 0
+    assert terms.ade_b == pytest.approx(student_acc, rel=1e-6)
+    assert terms.teacher_ade_b == pytest.approx(teacher_acc, rel=1e-6)
+    assert terms.ratio_acc == pytest.approx(student_acc / teacher_acc - 1, abs=1e-6)
+    assert terms.inference_time_median > 0 and terms.teacher_inference_time_median > 0
 
 
 class RecordingGate:
@@ -102,7 +102,7 @@ def test_every_evaluation_runs_inside_the_gate_and_timing_comes_first(teacher, m
 
     monkeypatch.setattr(DiffusionSampler, "sample", sample)
     scorer = StudentScorer(teacher, CPU, timing_samples=4, timing_runs=3, gate=gate)
-    train_student(teacher, micro_data, micro_preset.stage2, num_layers=1, latent_dim=16, device=CPU, progress=False,
+    distill_student(teacher, micro_data, micro_preset.stage2, num_layers=1, latent_dim=16, device=CPU, progress=False,
                   scorer=scorer)  # fmt: skip
     # Teacher and student are timed back to back in one exclusive hold (3 warm-up and 3 timed
     # predictions each), before the student trains; everything after computes under shared holds.
@@ -114,7 +114,7 @@ def test_every_evaluation_runs_inside_the_gate_and_timing_comes_first(teacher, m
 
 @pytest.mark.skipif(not packing_available("bfloat16"), reason="this CPU has no bfloat16 packed path")
 def test_bfloat16_trial_measures_every_term_in_bfloat16(teacher, micro_data, micro_preset):
-    result = train_student(
+    result = distill_student(
         teacher, micro_data, micro_preset.stage2, num_layers=2, latent_dim=32, device=CPU, progress=False,
         scorer=StudentScorer(teacher, CPU, timing_samples=4, timing_runs=2, precision="bfloat16"),
     )  # fmt: skip
@@ -123,8 +123,8 @@ def test_bfloat16_trial_measures_every_term_in_bfloat16(teacher, micro_data, mic
     module_outputs = outputs_on_pairs(float32, validation.x_obs, validation.eps, validation.inpaint_noise)
     packed_outputs = outputs_on_pairs(result.predictor, validation.x_obs, validation.eps, validation.inpaint_noise)
     assert not torch.equal(module_outputs, packed_outputs)
-    assert result.terms["ratio_err"] == pytest.approx(error_ratio(validation.teacher_outputs, packed_outputs))
-    assert result.terms["ratio_err"] != pytest.approx(error_ratio(validation.teacher_outputs, module_outputs), rel=1e-9)
+    assert result.terms.ratio_err == pytest.approx(error_ratio(validation.teacher_outputs, packed_outputs))
+    assert result.terms.ratio_err != pytest.approx(error_ratio(validation.teacher_outputs, module_outputs), rel=1e-9)
 
 
 def test_the_pruner_sees_the_objective_itself(teacher, micro_data, micro_preset):
@@ -141,19 +141,19 @@ def test_the_pruner_sees_the_objective_itself(teacher, micro_data, micro_preset)
     trial = optuna.create_study().ask()
     scorer = StudentScorer(teacher, CPU, timing_samples=4, timing_runs=2)
     settings = replace(micro_preset.stage2, epochs=2)
-    result = train_student(
+    result = distill_student(
         teacher, micro_data, settings, num_layers=1, latent_dim=16, device=CPU, progress=False, scorer=scorer,
         callbacks=lambda timing: [ReportObjective(trial, scorer, spec, timing, every=1)],
     )  # fmt: skip
     values = trial.storage.get_trial(trial._trial_id).intermediate_values
     assert sorted(values) == [1, 2]
     terms = result.terms
-    final = balance(terms["ratio_err"], terms["ratio_acc"], terms["ratio_inf"])
+    final = balance(terms.ratio_err, terms.ratio_acc, terms.ratio_inf)
     assert values[2] == pytest.approx(final, rel=1e-4)
-    assert values[2] != pytest.approx(15 * terms["ratio_err"], rel=1e-3)
+    assert values[2] != pytest.approx(15 * terms.ratio_err, rel=1e-3)
 
 
 def test_divergence_stops_the_run(teacher, micro_data, micro_preset):
     exploding = replace(micro_preset.stage2, lr=1e12, epochs=3, warmup_fraction=0.0)
     with pytest.raises(DivergedError, match="training diverged"):
-        train_student(teacher, micro_data, exploding, num_layers=1, latent_dim=16, device=CPU, progress=False)
+        distill_student(teacher, micro_data, exploding, num_layers=1, latent_dim=16, device=CPU, progress=False)

@@ -1,0 +1,77 @@
+"""Stage 2 as the search runs it: a SwiftDiff MLP timed against the cached one-step teacher, trained
+against it (swiftdiff/training/student.py), scored (swiftdiff/scoring.py) and wrapped as a
+checkpoint. Used by every trial, `swiftdiff-study distill` and the tiny chain alike."""
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import torch
+
+from swiftdiff.checkpoint import Checkpoint
+from swiftdiff.data import MotionData
+from swiftdiff.dct import N_PRE
+from swiftdiff.models import SwiftDiffConfig, build_denoiser, parameter_count
+from swiftdiff.prediction import Predictor
+from swiftdiff.presets import TrainSettings
+from swiftdiff.scoring import StudentScorer, TrialTerms
+from swiftdiff.teacher_cache import CachedTeacher
+from swiftdiff.training.loop import Callback
+from swiftdiff.training.student import train_student
+
+# Callbacks made once the student is built and timed: they may use its Ratio_inf (an estimate of
+# the objective for a pruner needs it).
+CallbackFactory = Callable[[dict[str, float]], Sequence[Callback]]
+
+
+@dataclass
+class StudentResult:
+    checkpoint: Checkpoint
+    predictor: Predictor
+    terms: TrialTerms
+
+
+def distill_student(
+    teacher: CachedTeacher,
+    data: MotionData,
+    settings: TrainSettings,
+    *,
+    num_layers: int,
+    latent_dim: int,
+    dropout: float = 0.0,
+    device: torch.device,
+    seed: int = 0,
+    callbacks: Sequence[Callback] | CallbackFactory = (),
+    progress: bool = True,
+    scorer: StudentScorer | None = None,
+) -> StudentResult:
+    """Time a randomly initialised SwiftDiff MLP against the one-step teacher, train it on eq. 3
+    against that frozen teacher, then measure it (every term through its timed form). A NaN or
+    infinite loss raises `DivergedError`; a callback may raise to prune."""
+    teacher.check_data(data)
+    scorer = scorer or StudentScorer(teacher, device)
+    model_config = SwiftDiffConfig(
+        input_feats=data.config.input_feats, num_frames=N_PRE, num_layers=num_layers, latent_dim=latent_dim,
+        dropout=dropout,
+    )  # fmt: skip
+    torch.manual_seed(seed)
+    student = build_denoiser(model_config).to(device)
+    timing = scorer.time(student)
+    state = train_student(
+        student, scorer.one_step, data, settings, seed=seed,
+        description=f"stage 2: SwiftDiff {num_layers}x{latent_dim}",
+        callbacks=callbacks(timing) if callable(callbacks) else callbacks, progress=progress,
+        step_context=scorer.gate.computing,
+    )  # fmt: skip
+    predictor = scorer.final_predictor(student)
+    terms = TrialTerms(
+        **scorer.terms(predictor), **timing, params=parameter_count(student), epochs_run=state.epoch,
+        final_loss=state.epoch_loss,
+    )  # fmt: skip
+    checkpoint = Checkpoint(
+        role="student", model_config=model_config, dataset=data.config.name,
+        teacher_steps=teacher.checkpoint.teacher_steps, state_dict=student.state_dict(),
+        meta={"teacher_key": teacher.key, "data_fingerprint": data.fingerprint,
+              "data_sources": [str(path) for path in data.sources], "lr": settings.lr,
+              "epochs": settings.epochs, "seed": seed, "precision": scorer.precision, "terms": terms.as_dict()},
+    )  # fmt: skip
+    return StudentResult(checkpoint=checkpoint, predictor=predictor, terms=terms)

@@ -1,0 +1,127 @@
+"""The report of studies: the paper's table for the one-step teacher and each study's best (a
+pareto study: its front), the search's progress (Fig. 3) and predicted motion (Fig. 4), as
+`swiftdiff-study report`, `plot` and the demo make them."""
+
+import re
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import optuna
+import torch
+
+from swiftdiff.checkpoint import load_checkpoint
+from swiftdiff.errors import SwiftDiffError
+from swiftdiff.figures import save_figure
+from swiftdiff.figures.predictions import most_multimodal_window, prediction_grid, sample_futures, write_gif
+from swiftdiff.figures.progress import progress_figure, study_progress
+from swiftdiff.prediction import Predictor
+from swiftdiff.report import model_row, write_tables
+from swiftdiff.study.coordinator import StudyError, open_study, spec_data, study_teacher
+from swiftdiff.study.reading import export_trial, has_completed, is_multi_objective, reported_trials
+from swiftdiff.study.spec import spec_from_dict
+from swiftdiff.study.storage import StorageSession
+
+
+def safe_name(name: str) -> str:
+    return re.sub(r"[^\w.-]", "_", name)
+
+
+def swiftdiff_studies(session: StorageSession, names: list[str] | None) -> list[tuple[optuna.Study, dict]]:
+    """The named studies, or every study of the storage that swiftdiff made."""
+    found = []
+    for name in names or session.study_names():
+        try:
+            opened = open_study(name, session)
+        except StudyError:
+            if names:
+                raise
+            continue  # a study some other tool made in the same database
+        found.append((opened.study, opened.record))
+    return found
+
+
+def draw_progress(studies: list[tuple[optuna.Study, dict]], out_dir: Path) -> list[Path]:
+    done = [(study, record) for study, record in studies if has_completed(study)]
+    if not done:
+        raise SwiftDiffError("no swiftdiff study with a completed trial to plot")
+    return save_figure(progress_figure([study_progress(study, record["case"]) for study, record in done]),
+                       out_dir / "progress")  # fmt: skip
+
+
+def draw_predictions(
+    study: optuna.Study, record: dict, trial: optuna.trial.FrozenTrial, home: Path, out_dir: Path, *,
+    device: torch.device, window: int | None = None, samples: int = 3, seed: int = 0, gif: bool = False,
+    progress: bool = True,
+) -> list[Path]:  # fmt: skip
+    """The teacher (S steps, where its checkpoint can be found), the one-step TransFusion and the
+    trial's SwiftDiff on one test window."""
+    if samples < 1:
+        raise SwiftDiffError(f"--samples must be at least 1, got {samples}")
+    teacher = study_teacher(record, home)
+    data = spec_data(spec_from_dict(record["spec"]))
+    teacher.check_data(data)
+    windows = data.windows("test")
+    index = most_multimodal_window(data.multimodal_gt("test").sizes()) if window is None else window
+    if not 0 <= index < len(windows):
+        raise SwiftDiffError(f"--window {index} is out of range: the test split has {len(windows)} windows")
+    predictors = {}
+    multi_step = teacher.multi_step_checkpoint()
+    if multi_step is not None:
+        name = f"TransFusion ({multi_step.num_sampling_steps} steps)"
+        predictors[name] = Predictor.from_checkpoint(multi_step, device)
+    predictors["one-step TransFusion"] = teacher.predictor(device)
+    with tempfile.TemporaryDirectory() as folder:
+        path = export_trial(study, trial, home, Path(folder) / "chosen.pt")
+        student = load_checkpoint(path)
+    shape = f"{student.model_config.num_layers}x{student.model_config.latent_dim}"
+    predictors[f"SwiftDiff {shape} (trial {trial.number})"] = Predictor.from_checkpoint(student, device)
+    models = sample_futures(predictors, windows[index], data.config, samples=samples, seed=seed)
+    stem = out_dir / f"predictions-{safe_name(study.study_name)}"
+    title = f"{study.study_name} ({record['case']}): {data.config.name} test window {index}"
+    paths = save_figure(prediction_grid(windows[index], data.config, models, title=title), stem)
+    if gif:
+        paths.append(write_gif(windows[index], data.config, models, stem.with_suffix(".gif"), progress=progress))
+    return paths
+
+
+@dataclass(frozen=True)
+class StudyReport:
+    results: list[dict]  # the table's rows
+    tables: tuple[Path, Path]  # report.csv, report.md
+    figures: list[Path]
+
+
+def write_report(
+    session: StorageSession, names: list[str] | None, *, home: Path, out_dir: Path, device: torch.device,
+    samples: int = 50, progress: bool = True,
+) -> StudyReport:  # fmt: skip
+    """The named studies (default: every swiftdiff study with a completed trial) evaluated on their
+    test windows with K = `samples`, beside their one-step teachers, with the figures."""
+    studies = swiftdiff_studies(session, names)
+    if not names:  # named studies must have a completed trial; of the rest, those that have one
+        studies = [(study, record) for study, record in studies if has_completed(study)]
+    results, teacher_rows, drawn = [], {}, []
+    for study, record in studies:
+        teacher = study_teacher(record, home)
+        spec = spec_from_dict(record["spec"])
+        data = spec_data(spec)
+        if teacher.key not in teacher_rows:
+            name = f"One-step TransFusion ({teacher.key[:8]})"
+            teacher_rows[teacher.key] = model_row(name, teacher.predictor(device), data, samples=samples,
+                                                  progress=progress)  # fmt: skip
+            results.append(teacher_rows[teacher.key])
+        trials = reported_trials(study)
+        for trial in trials:
+            with tempfile.TemporaryDirectory() as folder:
+                path = export_trial(study, trial, home, Path(folder) / "chosen.pt")
+                predictor = Predictor.from_checkpoint(load_checkpoint(path), device, spec.timing.precision)
+            label = f"trial {trial.number}, " if is_multi_objective(study) else ""
+            name = f"SwiftDiff, {record['case']} ({label}{study.study_name})"
+            results.append(model_row(name, predictor, data, samples=samples, progress=progress))
+        drawn += draw_predictions(study, record, trials[0], home, out_dir, device=device, progress=progress)
+    if not results:
+        raise SwiftDiffError(f"no swiftdiff study with a completed trial in {session.masked}")
+    figures = [path for path in draw_progress(studies, out_dir) + drawn if path.suffix == ".png"]
+    return StudyReport(results=results, tables=write_tables(results, out_dir, stem="report", figures=figures),
+                       figures=figures)  # fmt: skip
