@@ -12,6 +12,7 @@ from swiftdiff.data.synthetic import write_synthetic
 from swiftdiff.distill import distill_student
 from swiftdiff.prediction import evaluate, last_pose_metrics
 from swiftdiff.presets import TINY
+from swiftdiff.scoring import StudentScorer
 from swiftdiff.teacher_cache import build_teacher
 
 CPU = torch.device("cpu")
@@ -23,7 +24,8 @@ def test_tiny_chain_on_the_default_dataset(tmp_path):
     teacher, hit = build_teacher(TINY, data, tmp_path / "home", device=CPU, progress=False)
     assert hit and teacher.manifest["teacher"]["source"].startswith("bundled:")
     student = distill_student(
-        teacher, data, TINY.stage2, **TINY.student, device=CPU, progress=False, timing_samples=10, timing_runs=3
+        teacher, data, TINY.stage2, **TINY.student, device=CPU, progress=False,
+        scorer=StudentScorer(teacher, CPU, timing_samples=10, timing_runs=3),
     )
     assert all(math.isfinite(value) for value in student.terms.as_dict().values())
     assert student.terms.epochs_run == TINY.stage2.epochs and student.terms.teacher_ade_b == teacher.acc_teacher

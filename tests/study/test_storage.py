@@ -66,6 +66,7 @@ def test_one_session_opens_one_storage_and_turns_heartbeats_on(storage_url, monk
     assert session.study_names() == ["svc"] and len(built) == 1
     assert getattr(opened.study._storage, "_backend", None) is session.storage  # optuna caches over it
     assert opened.spec.to_dict() == spec.to_dict()
-    assert session.storage.is_heartbeat_enabled() and session.storage.heartbeat_interval == 2
-    assert session.storage.grace_period == 6
+    assert session.storage.get_heartbeat_interval() == 2 and session.storage.grace_period == 6
+    retry = session.storage.get_heartbeat_stale_trial_callback()
+    assert isinstance(retry, optuna.storages.RetryHeartbeatStaleTrialCallback)
     assert optuna.load_study(study_name="svc", storage=open_storage(storage_url)).user_attrs["note"]
