@@ -6,6 +6,8 @@ import sys
 
 import pytest
 
+pytestmark = pytest.mark.slow  # the benchmarks run as subprocesses, training and spawning workers
+
 
 @pytest.mark.parametrize("name", ["latency", "service", "search"])
 def test_benchmark_smoke(name, tmp_path):

@@ -61,15 +61,25 @@ def test_synth_amass(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["data_3d_amass.npz", "data_3d_amass_test.npz"]
 
 
-def test_bad_input_is_one_line_and_exit_2(tmp_path):
-    assert_user_error(run("data", "info", str(tmp_path / "missing")), "not found", "missing")
+def assert_one_line_error(capsys, args: list[str], *fragments: str) -> None:
+    """The command run in this process: exit code 2 and one line naming what is wrong."""
+    code = main(args)
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(lines) == 1, lines
+    for fragment in fragments:
+        assert fragment in lines[0]
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
+    assert_one_line_error(capsys, ["data", "info", str(tmp_path / "missing")], "not found", "missing")
     wrong = tmp_path / "wrong.npz"
     np.savez(wrong, positions_3d={"S1": {"Walking": np.zeros((300, 17, 3))}})
-    assert_user_error(run("data", "info", str(wrong)), str(wrong), "expected (frames, 32, 3)")
-    assert_user_error(run("data", "synth", "--out", str(tmp_path / "o"), "--seconds", "0.5"), "126 frames")
+    assert_one_line_error(capsys, ["data", "info", str(wrong)], str(wrong), "expected (frames, 32, 3)")
+    assert_one_line_error(capsys, ["data", "synth", "--out", str(tmp_path / "o"), "--seconds", "0.5"], "126 frames")
     assert not (tmp_path / "o").exists()
-    usage = run("data", "synth")  # argparse: --out is required
-    assert usage.returncode == 2 and "--out" in usage.stderr
+    with pytest.raises(SystemExit) as exited:  # argparse: --out is required
+        main(["data", "synth"])
+    assert exited.value.code == 2 and "--out" in capsys.readouterr().err
 
 
 SHARED_OPTIONS = {"-h", "--help", "--storage", "--home", "--device", "--quiet"}  # described once, above the block

@@ -12,6 +12,8 @@ from swiftdiff.models import TransFusionDenoiser
 from swiftdiff.models.packed import packing_available
 from tests.test_cli import assert_user_error, run
 
+pytestmark = pytest.mark.slow  # trains teachers and students through subprocesses
+
 
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory):

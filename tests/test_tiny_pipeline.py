@@ -5,6 +5,7 @@ than holding the last observed pose."""
 
 import math
 
+import pytest
 import torch
 
 from swiftdiff.data import load_dataset
@@ -14,6 +15,8 @@ from swiftdiff.prediction import evaluate, last_pose_metrics
 from swiftdiff.presets import TINY
 from swiftdiff.scoring import StudentScorer
 from swiftdiff.teacher_cache import build_teacher
+
+pytestmark = pytest.mark.slow  # trains the tiny preset's student for minutes
 
 CPU = torch.device("cpu")
 

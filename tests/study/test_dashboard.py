@@ -17,6 +17,8 @@ import pytest
 from swiftdiff.cli import main
 from tests.study.conftest import wait_for, write_spec
 
+pytestmark = pytest.mark.slow  # starts servers and drives a browser
+
 CHROMIUM = "/usr/bin/chromium"
 
 

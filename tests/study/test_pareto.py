@@ -10,6 +10,8 @@ from swiftdiff.checkpoint import load_checkpoint
 from tests.study.conftest import cli, load, write_spec
 from tests.test_cli import assert_user_error, run
 
+pytestmark = pytest.mark.slow  # launches workers
+
 
 def dominates(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
     return all(x <= y for x, y in zip(a, b, strict=True)) and a != b

@@ -12,6 +12,7 @@ from swiftdiff.study.storage import STORAGE_ENV
 from tests.study.conftest import PASSWORD, cli, load
 
 
+@pytest.mark.slow  # launches a worker
 @pytest.mark.parametrize("storage_url", ["postgresql"], indirect=True)
 def test_the_password_never_shows(storage_url, micro_spec, home, tmp_path, capsys):
     assert PASSWORD in storage_url

@@ -14,6 +14,8 @@ from swiftdiff.study.storage import open_storage
 from tests.study.conftest import write_spec
 from tests.test_cli import assert_user_error, run
 
+pytestmark = pytest.mark.slow  # launches workers
+
 BUDGET, STARTUP = 6, 2  # as write_spec writes them
 
 

@@ -11,6 +11,8 @@ from optuna.trial import TrialState
 from swiftdiff.checkpoint import load_checkpoint
 from tests.study.conftest import cli, load
 
+pytestmark = pytest.mark.slow  # launches workers on every backend
+
 BUDGET = 4
 
 

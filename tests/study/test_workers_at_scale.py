@@ -13,6 +13,8 @@ from optuna.trial import TrialState
 
 from tests.study.conftest import SLOW_TRAINING, cli, load, swiftdiff_process, wait_for
 
+pytestmark = pytest.mark.slow  # launches workers
+
 COMPLETE, RUNNING, WAITING, FAIL = TrialState.COMPLETE, TrialState.RUNNING, TrialState.WAITING, TrialState.FAIL
 
 
