@@ -1,9 +1,11 @@
-"""The one storage boundary: every study and trial write goes through the `RDBStorage` opened here.
+"""The one storage boundary: a process opens one `StorageSession` on a URL, and every study and
+trial write goes through its one `RDBStorage`.
 
 SQLite gets a busy timeout and write-ahead logging (so several workers on one file wait instead
 of failing with "database is locked"); server databases get pool pre-ping (so a connection the
 server dropped is replaced, not reused). Heartbeats and the retry of trials whose worker died come
-from Optuna. Database errors become `StorageError` with the URL's password masked.
+from Optuna, turned on for a worker's session once its study's spec is read. Database errors
+become `StorageError` with the URL's password masked.
 """
 
 import os
@@ -53,7 +55,7 @@ def _parse(url: str) -> sqlalchemy.engine.URL:
     try:
         return make_url(url)
     except sqlalchemy.exc.ArgumentError:
-        raise StorageError(f"not a database URL: {mask(url)} (e.g. sqlite:///storage/swiftdiff.db)") from None
+        raise StorageError(f"not a database URL: {mask(url)} (e.g. {DEFAULT_STORAGE})") from None
 
 
 def _storage_error(url: str, error: Exception) -> StorageError:
