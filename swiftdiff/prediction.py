@@ -107,11 +107,17 @@ class Predictor:
     @torch.inference_mode()
     def predict(self, x_obs: torch.Tensor, samples: int, generator: torch.Generator) -> torch.Tensor:
         """(V, t_his, D) -> (V, K, t_pred, D); the noise comes from `generator`, drawn on the CPU."""
-        views = x_obs.shape[0]
+        eps = torch.randn(self.coefficient_shape(x_obs.shape[0] * samples), generator=generator)
+        noise = self.sampler.draw_inpaint_noise(eps.shape, generator, torch.device("cpu"))
+        return self.futures(x_obs, eps, noise)
+
+    @torch.inference_mode()
+    def futures(self, x_obs: torch.Tensor, eps: torch.Tensor, inpaint_noise: torch.Tensor) -> torch.Tensor:
+        """(V, t_his, D) with eps (V*K, L, D) and inpaint_noise (S, V*K, L, D), row v*K + k serving
+        sample k of observation v, -> (V, K, t_pred, D)."""
+        views, samples = x_obs.shape[0], eps.shape[0] // x_obs.shape[0]
         cond = self.basis.condition(x_obs.to(self.device)).repeat_interleave(samples, dim=0)  # (V*K, L, D)
-        eps = torch.randn(self.coefficient_shape(views * samples), generator=generator).to(self.device)
-        noise = self.sampler.draw_inpaint_noise(eps.shape, generator, self.device)
-        y = self.sampler.sample(self.network, cond, eps, noise)
+        y = self.sampler.sample(self.network, cond, eps.to(self.device), inpaint_noise.to(self.device))
         motion = self.basis.inverse(y)  # (V*K, N, D)
         return motion[:, self.config.t_his :].reshape(views, samples, self.config.t_pred, -1)
 

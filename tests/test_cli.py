@@ -23,8 +23,8 @@ def assert_user_error(result: subprocess.CompletedProcess, *fragments: str) -> N
         assert fragment in lines[0]
 
 
-COMMANDS = ("data", "teacher", "evaluate", "distill", "create", "worker", "launch", "status", "best", "export",
-            "dashboard", "report", "demo", "plot")  # fmt: skip
+COMMANDS = ("data", "teacher", "evaluate", "distill", "predict", "create", "worker", "launch", "status", "best",
+            "export", "dashboard", "report", "demo", "plot")  # fmt: skip
 
 
 def test_help_lists_every_command_with_its_summary():

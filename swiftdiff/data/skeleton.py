@@ -25,6 +25,12 @@ class Skeleton:
 # The 17 joints DLow keeps of the 32 in `data_3d_h36m.npz`, in the order it keeps them.
 H36M_KEPT_JOINTS = (0, 1, 2, 3, 6, 7, 8, 12, 13, 14, 15, 17, 18, 19, 25, 26, 27)
 H36M_FILE_JOINTS = 32
+# Each of the 15 joints DLow drops, with the kept joint nearest to it (toes and foot sites by the
+# ankles, the hand sites by the wrists, the collars by the thorax, the lower spine by the pelvis),
+# as the synthetic dataset writes them: a predicted future carries a dropped joint along with it.
+H36M_DROPPED_ANCHORS = {
+    4: 3, 5: 3, 9: 8, 10: 8, 11: 0, 16: 13, 20: 19, 21: 19, 22: 19, 23: 19, 24: 13, 28: 27, 29: 27, 30: 27, 31: 27,
+}  # fmt: skip
 
 H36M = Skeleton(
     name="h36m",

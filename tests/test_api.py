@@ -1,0 +1,176 @@
+"""swiftdiff.load_predictor and `swiftdiff-study predict`: positions in, futures out, on the bundled
+tiny teachers and on small students of both datasets."""
+
+import numpy as np
+import pytest
+import torch
+
+import swiftdiff
+from swiftdiff.checkpoint import Checkpoint, save_checkpoint
+from swiftdiff.cli import main
+from swiftdiff.data import load_dataset
+from swiftdiff.data.h36m import H36M_FILE, read_h36m_file
+from swiftdiff.data.skeleton import H36M_KEPT_JOINTS
+from swiftdiff.errors import SwiftDiffError
+from swiftdiff.models import SwiftDiffConfig, SwiftDiffDenoiser
+from swiftdiff.teacher_cache import BUNDLED_TEACHERS
+
+ONE_STEP = next(BUNDLED_TEACHERS.glob("*/one_step.pt"))
+S_STEP = next(BUNDLED_TEACHERS.glob("*.pt"))
+
+
+@pytest.fixture(scope="module")
+def sequence(synthetic_h36m) -> np.ndarray:
+    """A test subject's sequence of the default synthetic dataset, DLow's 32 joints, world frame."""
+    content = read_h36m_file(synthetic_h36m / H36M_FILE)
+    return next(iter(content["S9"].values()))
+
+
+@pytest.fixture(scope="module")
+def one_step():
+    return swiftdiff.load_predictor(ONE_STEP)
+
+
+def student_checkpoint(tmp_path, dataset: str, feats: int):
+    torch.manual_seed(0)
+    model = SwiftDiffDenoiser(input_feats=feats, num_layers=1, latent_dim=16)
+    torch.nn.init.normal_(model.out.weight, std=0.1)
+    config = SwiftDiffConfig(input_feats=feats, num_layers=1, latent_dim=16)
+    return save_checkpoint(tmp_path / f"{dataset}.pt", Checkpoint("student", config, dataset, 20, model.state_dict()))
+
+
+def test_what_a_predictor_says_about_itself(one_step):
+    assert (one_step.t_his, one_step.t_pred, one_step.fps, one_step.joints) == (25, 100, 50, (32, 17))
+    assert one_step.sampling_steps == 1 and one_step.noise_shapes(2, 3) == ((2, 3, 20, 48), (1, 2, 3, 20, 48))
+    teacher = swiftdiff.load_predictor(S_STEP)
+    assert teacher.sampling_steps == 20 and teacher.noise_shapes(1, 1)[1] == (20, 1, 1, 20, 48)
+
+
+def test_futures_are_the_models_root_relative_output_placed_at_the_last_root(one_step, sequence):
+    history = sequence[100:125]  # (25, 32, 3)
+    eps_shape, noise_shape = one_step.noise_shapes(1, 4)
+    generator = torch.Generator().manual_seed(3)
+    eps, noise = torch.randn(eps_shape, generator=generator), torch.randn(noise_shape, generator=generator)
+    futures = one_step.predict(history, samples=4, eps=eps[0].numpy(), inpaint_noise=noise[:, 0].numpy())
+    assert futures.shape == (4, 100, 32, 3)
+    # By hand: the loader's features of the 17 kept joints, the network through the internal path.
+    kept = history[:, list(H36M_KEPT_JOINTS)]
+    features = torch.from_numpy((kept[:, 1:] - kept[:, :1]).reshape(1, 25, 48))
+    relative = one_step._predictor.futures(features, eps.reshape(4, 20, 48), noise.reshape(1, 4, 20, 48))
+    root = history[-1, 0]
+    expected = relative.numpy().reshape(4, 100, 16, 3) + root
+    np.testing.assert_allclose(futures[:, :, list(H36M_KEPT_JOINTS[1:])], expected, atol=1e-5)
+    np.testing.assert_allclose(futures[:, :, 0], np.broadcast_to(root, (4, 100, 3)), atol=1e-6)
+    # DLow's dropped joints keep their last offset from their anchor: the synthetic data writes
+    # the hand sites 20-23 at the left wrist (19), so they stay on it.
+    for joint in (20, 21, 22, 23):
+        np.testing.assert_allclose(futures[:, :, joint], futures[:, :, 19], atol=1e-6)
+    offset = history[-1, 4] - history[-1, 3]
+    np.testing.assert_allclose(futures[:, :, 4] - futures[:, :, 3], np.broadcast_to(offset, (4, 100, 3)), atol=1e-5)
+    # The 17 kept joints alone give the same futures for them.
+    kept_only = one_step.predict(kept, samples=4, eps=eps[0].numpy(), inpaint_noise=noise[:, 0].numpy())
+    np.testing.assert_allclose(kept_only, futures[:, :, list(H36M_KEPT_JOINTS)], atol=1e-6)
+
+
+def test_the_future_is_a_plausible_continuation(one_step, synthetic_h36m):
+    """On every third test window, the best of 50 futures is as much closer to the truth than holding the
+    last pose as `evaluate` measures on all of them (ADE-B 0.423 against 0.526 m)."""
+    data = load_dataset("h36m", synthetic_h36m)
+    windows = data.windows("test")[::3]  # (W, 125, 48), root-relative
+    root = np.zeros((*windows.shape[:2], 1, 3), dtype=np.float32)
+    history = np.concatenate([root, windows.reshape(*windows.shape[:2], 16, 3)], axis=2)  # (W, 125, 17, 3)
+    futures = one_step.predict(history[:, :25], samples=50, seed=0)  # (W, 50, 100, 17, 3)
+    truth = history[:, None, 25:]
+    best = np.linalg.norm((futures - truth).reshape(*futures.shape[:3], -1), axis=-1).mean(-1).min(1).mean()
+    still = np.linalg.norm((history[:, None, 24:25] - truth).reshape(len(windows), 1, 100, -1), axis=-1).mean()
+    assert best < 0.85 * still
+
+
+def test_noise_makes_it_reproducible_and_seeds_repeatable(one_step, sequence):
+    history = np.stack([sequence[0:25], sequence[50:75]])  # (2, 25, 32, 3)
+    first, again = one_step.predict(history, samples=3, seed=1), one_step.predict(history, samples=3, seed=1)
+    assert first.shape == (2, 3, 100, 32, 3) and np.array_equal(first, again)
+    assert not np.allclose(first, one_step.predict(history, samples=3, seed=2))
+    assert not np.allclose(first, one_step.predict(history, samples=3))  # no seed: fresh noise
+    eps = np.random.default_rng(0).normal(size=one_step.noise_shapes(2, 3)[0]).astype(np.float32)
+    # With eps given, the inpainting noise still comes from the seed.
+    with_eps = one_step.predict(history, 3, seed=5, eps=eps)
+    assert not np.array_equal(with_eps, one_step.predict(history, 3, seed=9, eps=eps))
+    noise = np.zeros(one_step.noise_shapes(2, 3)[1], dtype=np.float32)
+    fixed = one_step.predict(history, 3, seed=5, eps=eps, inpaint_noise=noise)
+    assert np.array_equal(fixed, one_step.predict(history, 3, seed=9, eps=eps, inpaint_noise=noise))
+
+
+def test_an_amass_student_keeps_the_belfusion_layout(tmp_path):
+    predictor = swiftdiff.load_predictor(student_checkpoint(tmp_path, "amass", 63))
+    assert (predictor.t_his, predictor.t_pred, predictor.fps, predictor.joints) == (30, 120, 60, (22,))
+    rng = np.random.default_rng(0)
+    history = rng.normal(size=(30, 22, 3)).astype(np.float32)  # joint 0 the root trajectory, the rest relative
+    eps_shape, noise_shape = predictor.noise_shapes(1, 2)
+    eps, noise = rng.normal(size=eps_shape[1:]).astype(np.float32), rng.normal(size=(1, 2, 20, 63)).astype(np.float32)
+    futures = predictor.predict(history, samples=2, eps=eps, inpaint_noise=noise)
+    features = torch.from_numpy(history[None, :, 1:].reshape(1, 30, 63))
+    relative = predictor._predictor.futures(features, torch.from_numpy(eps), torch.from_numpy(noise))
+    np.testing.assert_allclose(futures[:, :, 1:], relative.numpy().reshape(2, 120, 21, 3), atol=1e-5)
+    np.testing.assert_allclose(futures[:, :, 0], np.broadcast_to(history[-1, 0], (2, 120, 3)), atol=1e-6)
+    assert noise_shape == (1, 1, 2, 20, 63)
+
+
+@pytest.mark.parametrize(
+    ("history", "arguments", "message"),
+    [
+        (np.zeros((25, 32)), {}, "history must be (t_his, J, 3) or (B, t_his, J, 3) with t_his = 25"),
+        (np.zeros((24, 32, 3)), {}, "with t_his = 25, got shape (24, 32, 3)"),
+        (np.zeros((25, 22, 3)), {}, "history has 22 joints; a h36m model takes 32 or 17"),
+        (np.full((25, 17, 3), np.nan), {}, "NaN or infinite"),
+        (np.zeros((25, 17, 3)), {"samples": 0}, "samples must be at least 1"),
+        (np.zeros((25, 17, 3)), {"samples": 2, "eps": np.zeros((3, 20, 48))}, "eps must have shape (2, 20, 48)"),
+        (np.zeros((2, 25, 17, 3)), {"inpaint_noise": np.zeros((1, 1, 20, 48))}, "inpaint_noise must have shape"),
+    ],
+)
+def test_bad_input_is_one_line(one_step, history, arguments, message):
+    with pytest.raises(SwiftDiffError) as caught:
+        one_step.predict(history, **arguments)
+    assert message in str(caught.value) and "\n" not in str(caught.value)
+
+
+def test_predict_on_the_command_line(one_step, sequence, tmp_path, capsys):
+    clip = tmp_path / "clip.npy"
+    np.save(clip, sequence[:40])  # more frames than the history: the last 25 are used
+    out = tmp_path / "futures.npz"
+    args = ["predict", "--checkpoint", str(ONE_STEP), "--input", str(clip), "--samples", "3", "--seed", "4"]
+    assert main([*args, "--out", str(out)]) == 0 and "futures (3, 100, 32, 3)" in capsys.readouterr().out
+    with np.load(out) as written:
+        assert written["futures"].shape == (3, 100, 32, 3) and int(written["t_pred"]) == 100
+        assert str(written["dataset"]) == "h36m" and int(written["seed"]) == 4
+        np.testing.assert_array_equal(written["history"], sequence[15:40])
+        np.testing.assert_array_equal(written["futures"], one_step.predict(sequence[15:40], samples=3, seed=4))
+    assert [path.name for path in tmp_path.iterdir() if path.name.startswith(".")] == []
+
+
+@pytest.mark.parametrize(
+    ("make_input", "out_name", "message"),
+    [
+        (lambda folder: folder / "missing.npy", "f.npz", "input not found"),
+        (lambda folder: _write(folder / "clip.bvh", b"HIERARCHY\n"), "f.npz", "BVH clips are not read yet"),
+        (lambda folder: _write(folder / "text.npy", b"not an array"), "f.npz", "not a readable .npy or .npz"),
+        (lambda folder: _save(folder / "short.npy", np.zeros((10, 32, 3))), "f.npz", "T >= 25 frames"),
+        (lambda folder: _save(folder / "ok.npy", np.zeros((25, 32, 3))), "f.txt", "--out must be a .npz"),
+    ],
+)
+def test_predict_refuses_bad_input_in_one_line(tmp_path, capsys, make_input, out_name, message):
+    source = make_input(tmp_path)
+    code = main(["predict", "--checkpoint", str(ONE_STEP), "--input", str(source), "--out", str(tmp_path / out_name)])
+    error = capsys.readouterr().err.strip()
+    assert code == 2 and len(error.splitlines()) == 1 and message in error, error
+    assert not (tmp_path / out_name).exists()
+
+
+def _write(path, content: bytes):
+    path.write_bytes(content)
+    return path
+
+
+def _save(path, array):
+    np.save(path, array)
+    return path
