@@ -7,50 +7,76 @@ Shapes: B observations, K samples, J joints of the layout, S the sampler's steps
 one-step model), L = 20 DCT coefficients, D = 3 x (the joints a model sees).
 """
 
+import contextlib
+import io
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 
-from swiftdiff.checkpoint import load_checkpoint
+from swiftdiff.checkpoint import Checkpoint, load_checkpoint
 from swiftdiff.data import DatasetConfig, dataset_config
 from swiftdiff.data.skeleton import H36M_DROPPED_ANCHORS, H36M_FILE_JOINTS, H36M_KEPT_JOINTS
 from swiftdiff.device import resolve_device
 from swiftdiff.errors import SwiftDiffError
+from swiftdiff.files import written_whole
 from swiftdiff.prediction import Predictor
 
 
 @dataclass(frozen=True)
 class JointLayout:
-    """How positions of one layout become a model's features and its futures positions again."""
+    """How positions of one layout become a model's features, and its futures positions again."""
 
     name: str
     num_joints: int
     kept: tuple[int, ...]  # the joints the model sees, root first
-    relative: bool  # True: the file stores the non-root joints relative to the root already
+    relative: bool  # True: the layout stores the non-root joints relative to the root already
     anchors: dict[int, int]  # a joint the model does not see -> the kept joint it moves with
 
-    def features(self, history: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(B, t_his, J, 3) -> the model's (B, t_his, D) and the last observed root (B, 3)."""
+    def features(self, history: torch.Tensor) -> torch.Tensor:
+        """(B, t_his, J, 3) -> the model's (B, t_his, D)."""
         kept = history[:, :, list(self.kept)]
         pose = kept[:, :, 1:] if self.relative else kept[:, :, 1:] - kept[:, :, :1]
-        return pose.reshape(*pose.shape[:2], -1), history[:, -1, self.kept[0]]
+        return pose.flatten(2)
 
-    def positions(self, futures: np.ndarray, history: np.ndarray) -> np.ndarray:
-        """(B, K, T, D) root-relative futures -> (B, K, T, J, 3) in the layout, the root held at
-        its last observed position and each unseen joint at its last observed offset from its anchor."""
-        batch, samples, frames = futures.shape[:3]
-        pose = futures.reshape(batch, samples, frames, -1, 3)
-        root = history[:, -1, self.kept[0]][:, None, None, None]  # (B, 1, 1, 1, 3)
-        out = np.zeros((batch, samples, frames, self.num_joints, 3), dtype=np.float32)
-        out[..., self.kept[0], :] = root[..., 0, :]
-        out[..., list(self.kept[1:]), :] = pose if self.relative else pose + root
-        last = history[:, -1]  # (B, J, 3)
+    def positions(self, futures: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
+        """(B, K, T, D) root-relative futures -> (B, K, T, J, 3) in the layout: the root held at its
+        last observed position, each unseen joint at its last observed offset from its anchor."""
+        pose = futures.unflatten(-1, (-1, 3))  # (B, K, T, J_kept - 1, 3)
+        last = history[:, -1][:, None, None]  # (B, 1, 1, J, 3)
+        root = last[..., self.kept[0], :]
+        joints: dict[int, torch.Tensor] = {self.kept[0]: root.expand_as(pose[..., 0, :])}
+        for index, joint in enumerate(self.kept[1:]):
+            joints[joint] = pose[..., index, :] if self.relative else pose[..., index, :] + root
         for joint, anchor in self.anchors.items():
-            offset = (last[:, joint] - last[:, anchor])[:, None, None]
-            out[..., joint, :] = out[..., anchor, :] + offset
-        return out
+            joints[joint] = joints[anchor] + (last[..., joint, :] - last[..., anchor, :])
+        return torch.stack([joints[joint] for joint in range(self.num_joints)], dim=-2)
+
+
+class PredictionGraph(nn.Module):
+    """The whole prediction as one function of tensors, for one joint layout: features from the
+    joints, the DCT condition, the sampler's steps through `network`, the inverse DCT, joints back.
+    `MotionPredictor.predict` runs it with the network's fastest form; the ONNX export traces it
+    with the plain module.
+
+        history (B, t_his, J, 3), eps (B, K, L, D), inpaint_noise (S, B, K, L, D) -> (B, K, t_pred, J, 3)
+    """
+
+    def __init__(self, predictor: Predictor, layout: JointLayout, network: Callable[..., torch.Tensor]) -> None:
+        super().__init__()
+        self.predictor, self.layout, self.network = predictor, layout, network
+
+    def forward(self, history: torch.Tensor, eps: torch.Tensor, inpaint_noise: torch.Tensor) -> torch.Tensor:
+        basis, t_his = self.predictor.basis, self.predictor.config.t_his
+        cond = basis.condition(self.layout.features(history))  # (B, L, D)
+        cond = (cond.unsqueeze(1) + torch.zeros_like(eps)).flatten(0, 1)  # (B*K, L, D), row b*K + k
+        y = self.predictor.sampler.sample(self.network, cond, eps.flatten(0, 1), inpaint_noise.flatten(1, 2))
+        futures = basis.inverse(y)[:, t_his:]  # (B*K, t_pred, D)
+        return self.layout.positions(futures.unflatten(0, (eps.shape[0], eps.shape[1])), history)
 
 
 H36M_LAYOUTS = (
@@ -146,12 +172,11 @@ class MotionPredictor:
             generator.manual_seed(seed)
         eps = self._noise("eps", eps, eps_shape, single, generator)
         noise = self._noise("inpaint_noise", inpaint_noise, noise_shape, single, generator)
-        features, _ = layout.features(batch_history)
-        futures = self._predictor.futures(
-            torch.from_numpy(features), eps.reshape(batch * samples, *eps_shape[2:]),
-            noise.reshape(self.sampling_steps, batch * samples, *eps_shape[2:]),
-        ).cpu().numpy()  # fmt: skip
-        positions = layout.positions(futures, batch_history)
+        device = self._predictor.device
+        graph = PredictionGraph(self._predictor, layout, self._predictor.network)
+        with torch.inference_mode():
+            positions = graph(torch.from_numpy(batch_history).to(device), eps.to(device), noise.to(device))
+        positions = positions.cpu().numpy()
         return positions[0] if single else positions
 
     @staticmethod
@@ -176,3 +201,46 @@ def load_predictor(path: str | Path, device: str = "cpu", precision: str = "floa
     checkpoint = load_checkpoint(Path(path))
     predictor = Predictor.from_checkpoint(checkpoint, resolve_device(device), precision)
     return MotionPredictor(predictor, checkpoint.dataset)
+
+
+ONNX_OPSET = 20  # what torch 2.13's exporter emits for this graph, and ONNX Runtime 1.32 runs
+ONNX_EXAMPLE = (2, 3)  # B and K of the traced example; both stay dynamic in the graph
+
+
+def export_onnx(checkpoint: Checkpoint, out: Path, *, joints: int | None = None) -> Path:
+    """One ONNX graph of the whole one-step prediction, inputs `history` (B, t_his, J, 3), `eps`
+    (B, K, 20, D) and `inpaint_noise` (1, B, K, 20, D), output `futures` (B, K, t_pred, J, 3), with B
+    and K dynamic; `joints` picks the layout (default: H36M's 32, AMASS's 22)."""
+    if checkpoint.num_sampling_steps != 1:
+        raise SwiftDiffError(
+            f"ONNX export is for one-step models (students, one-step teachers); this is a "
+            f"{checkpoint.num_sampling_steps}-step teacher"
+        )
+    try:
+        import onnxscript  # noqa: F401  (the exporter needs it; imported here to name the missing extra)
+    except ImportError:
+        raise SwiftDiffError("ONNX export needs the onnx extra: pip install 'swiftdiff[onnx]'") from None
+    predictor = Predictor.from_checkpoint(checkpoint, torch.device("cpu"))
+    layouts = {layout.num_joints: layout for layout in LAYOUTS[checkpoint.dataset]}
+    joints = joints or max(layouts)
+    if joints not in layouts:
+        raise SwiftDiffError(f"a {checkpoint.dataset} model has no {joints}-joint layout (choose {sorted(layouts)})")
+    graph = PredictionGraph(predictor, layouts[joints], predictor.model).eval()
+    batch, samples = ONNX_EXAMPLE
+    eps_shape = (batch, samples, *predictor.coefficient_shape(1)[1:])
+    example = (
+        torch.zeros(batch, predictor.config.t_his, joints, 3), torch.zeros(eps_shape), torch.zeros(1, *eps_shape)
+    )
+    dims = {"batch": torch.export.Dim("batch"), "samples": torch.export.Dim("samples")}
+    dynamic = {
+        "history": {0: dims["batch"]},
+        "eps": {0: dims["batch"], 1: dims["samples"]},
+        "inpaint_noise": {1: dims["batch"], 2: dims["samples"]},
+    }
+    with written_whole(out) as partial, warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
+        warnings.simplefilter("ignore")  # the exporter's notes on its own internals
+        torch.onnx.export(
+            graph, example, str(partial), input_names=["history", "eps", "inpaint_noise"], output_names=["futures"],
+            dynamic_shapes=dynamic, opset_version=ONNX_OPSET, dynamo=True, external_data=False,
+        )  # fmt: skip
+    return out

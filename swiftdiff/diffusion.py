@@ -74,6 +74,8 @@ class MotionDiffusion:
         self.basis = basis
         self.num_train_steps = num_train_steps
         self.alphas_cumprod = torch.cumprod(1.0 - cosine_betas(num_train_steps), dim=0)  # float64, (T,)
+        # The same as Python floats for the steps' scalars: constants, also to a graph export.
+        self._abar = self.alphas_cumprod.tolist()
 
     def to(self, device: torch.device | str) -> "MotionDiffusion":
         return MotionDiffusion(self.basis.to(device), self.num_train_steps)
@@ -81,19 +83,19 @@ class MotionDiffusion:
     def add_noise(self, y0: torch.Tensor, t: torch.Tensor | int, noise: torch.Tensor) -> torch.Tensor:
         """q(y_t | y_0): sqrt(abar_t) y0 + sqrt(1 - abar_t) noise, for one t or one per batch row."""
         if isinstance(t, int):
-            abar = float(self.alphas_cumprod[t])
+            abar = self._abar[t]
             return math.sqrt(abar) * y0 + math.sqrt(1 - abar) * noise
         abar = self.alphas_cumprod[t.cpu()].to(y0.device, y0.dtype).reshape(-1, 1, 1)
         return abar.sqrt() * y0 + (1 - abar).sqrt() * noise
 
     def predict_x0(self, eps_hat: torch.Tensor, x: torch.Tensor, t: int) -> torch.Tensor:
         """x0_hat = (x_t - sqrt(1 - abar_t) eps_hat) / sqrt(abar_t)."""
-        abar = float(self.alphas_cumprod[t])
+        abar = self._abar[t]
         return (x - math.sqrt(1 - abar) * eps_hat) / math.sqrt(abar)
 
     def ddim_update(self, eps_hat: torch.Tensor, x: torch.Tensor, t: int, prev_t: int) -> torch.Tensor:
         """Deterministic DDIM (eta = 0) from t to prev_t."""
-        abar_prev = float(self.alphas_cumprod[prev_t])
+        abar_prev = self._abar[prev_t]
         return math.sqrt(abar_prev) * self.predict_x0(eps_hat, x, t) + math.sqrt(1 - abar_prev) * eps_hat
 
     def inpaint(self, x: torch.Tensor, cond: torch.Tensor, prev_t: int, noise: torch.Tensor) -> torch.Tensor:

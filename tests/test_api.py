@@ -174,3 +174,35 @@ def _write(path, content: bytes):
 def _save(path, array):
     np.save(path, array)
     return path
+
+
+def test_the_onnx_graph_predicts_what_the_python_api_does(one_step, sequence, tmp_path, capsys):
+    """One graph from joints to joints, B and K dynamic: ONNX Runtime on other B and K than the
+    traced example, with the same noise, gives the Python API's futures within 1e-4 m."""
+    import onnxruntime
+
+    out = tmp_path / "one_step.onnx"
+    assert main(["export", "--checkpoint", str(ONE_STEP), "--out", str(out)]) == 0
+    assert "ONNX opset 20" in capsys.readouterr().out
+    session = onnxruntime.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    assert [i.name for i in session.get_inputs()] == ["history", "eps", "inpaint_noise"]
+    history = np.stack([sequence[i : i + 25] for i in (0, 60, 120, 180, 240)]).astype(np.float32)  # B = 5
+    eps_shape, noise_shape = one_step.noise_shapes(5, 7)  # K = 7
+    rng = np.random.default_rng(1)
+    eps, noise = rng.normal(size=eps_shape).astype(np.float32), rng.normal(size=noise_shape).astype(np.float32)
+    (futures,) = session.run(None, {"history": history, "eps": eps, "inpaint_noise": noise})
+    expected = one_step.predict(history, samples=7, eps=eps, inpaint_noise=noise)
+    assert futures.shape == (5, 7, 100, 32, 3) and np.abs(futures - expected).max() < 1e-4
+
+
+def test_onnx_export_refuses_what_it_cannot_export(tmp_path, capsys):
+    cases = [
+        (["--checkpoint", str(S_STEP), "--out", str(tmp_path / "t.onnx")], "one-step models"),
+        (["--checkpoint", str(ONE_STEP), "--out", str(tmp_path / "t.pt")], "give an --out ending in .onnx"),
+        (["--checkpoint", str(ONE_STEP), "--joints", "22", "--out", str(tmp_path / "t.onnx")], "no 22-joint layout"),
+    ]
+    for arguments, message in cases:
+        code = main(["export", *arguments])
+        error = capsys.readouterr().err.strip()
+        assert code == 2 and len(error.splitlines()) == 1 and message in error, error
+    assert list(tmp_path.iterdir()) == []

@@ -2,12 +2,16 @@
 
 import argparse
 import json
+import tempfile
 from pathlib import Path
 
 import torch
 
+from swiftdiff.api import ONNX_OPSET, export_onnx
+from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.cli.common import add_device, add_home, add_quiet, add_storage, device_from, session_from
 from swiftdiff.device import resolve_device
+from swiftdiff.errors import SwiftDiffError
 from swiftdiff.report import align, format_text
 from swiftdiff.study.coordinator import OpenStudy, create_study, open_study
 from swiftdiff.study.launch import launch
@@ -78,10 +82,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     best.add_argument("--format", choices=("table", "json"), default="table")
     best.set_defaults(action=run_best)
 
-    export = subparsers.add_parser("export", help="write the best (or a chosen) trial's model as a checkpoint")
-    _study(export)
+    export = subparsers.add_parser(
+        "export", help="write the best (or a chosen) trial's model as a checkpoint, or as ONNX (--out X.onnx)"
+    )
+    source = export.add_mutually_exclusive_group(required=True)
+    source.add_argument("--study", help="the study whose trial to export")
+    source.add_argument("--checkpoint", type=Path, help="a checkpoint to export as ONNX instead of a study's trial")
     export.add_argument("--trial", type=int, help="trial number (default: the best)")
-    export.add_argument("--out", type=Path, required=True)
+    export.add_argument("--out", type=Path, required=True, help="a checkpoint file, or an .onnx graph")
+    export.add_argument("--joints", type=int, help="ONNX: the joint layout (default: H36M's 32, AMASS's 22)")
+    add_storage(export)
     add_home(export)
     export.set_defaults(action=run_export)
 
@@ -213,10 +223,24 @@ def _print_front(study, case: str, output: str) -> int:
 
 
 def run_export(args: argparse.Namespace) -> int:
+    onnx = args.out.suffix == ".onnx"
+    if args.checkpoint is not None:
+        if not onnx:
+            raise SwiftDiffError(f"--checkpoint is exported as ONNX: give an --out ending in .onnx, not {args.out}")
+        out = export_onnx(load_checkpoint(args.checkpoint), args.out, joints=args.joints)
+        print(f"wrote {out}: ONNX opset {ONNX_OPSET} of {args.checkpoint}")
+        return 0
     study = open_study(args.study, session_from(args)).study
     trial = chosen_trial(study, args.trial)
-    out = export_trial(study, trial, args.home, args.out)
-    print(f"wrote {out}: trial {trial.number} ({format_values(objective_values(study, trial))}, {trial.params})")
+    what = f"trial {trial.number} ({format_values(objective_values(study, trial))}, {trial.params})"
+    if not onnx:
+        out = export_trial(study, trial, args.home, args.out)
+        print(f"wrote {out}: {what}")
+        return 0
+    with tempfile.TemporaryDirectory() as folder:
+        checkpoint = load_checkpoint(export_trial(study, trial, args.home, Path(folder) / "trial.pt"))
+    out = export_onnx(checkpoint, args.out, joints=args.joints)
+    print(f"wrote {out}: ONNX opset {ONNX_OPSET} of {what}")
     return 0
 
 
