@@ -2,7 +2,8 @@
 100-step TransFusion, the S-step teacher, the one-step TransFusion, SwiftDiff and
 SwiftDiff-balance, for one observation and K samples, through the same `Predictor.predict` that
 `evaluate` and the search time; SwiftDiff-balance also as the plain module (what packing gains)
-and in bfloat16. Each time is shown beside its speed-up over the teacher and its floor: the
+and in bfloat16, and as the whole one-step ONNX graph (joints in, joints out) in ONNX Runtime
+with 1 and 2 threads, where the onnx extra is installed. Each time is shown beside its speed-up over the teacher and its floor: the
 model's floating-point operations over this machine's matrix-multiply rate in the row's precision,
 measured in the same run.
 
@@ -10,15 +11,20 @@ measured in the same run.
 """
 
 import argparse
+import statistics
 import sys
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
+from swiftdiff.api import LAYOUTS, export_onnx
+from swiftdiff.checkpoint import Checkpoint
 from swiftdiff.data import AMASS_CONFIG, H36M_CONFIG, DatasetConfig
 from swiftdiff.dct import N_PRE
 from swiftdiff.device import resolve_device
@@ -122,6 +128,47 @@ def timed(predictor: Predictor, samples: int, runs: int, budget_s: float) -> tup
     return time_predictions(predictor, samples=samples, runs=runs, warmup=warmup).median, runs
 
 
+def onnx_sessions(predictor: Predictor, dataset: str, teacher_steps: int, folder: Path) -> dict[int, object]:
+    """The balance student exported as the whole one-step ONNX graph (swiftdiff.api), in ONNX
+    Runtime sessions of 1 and 2 threads; empty without the onnx extra or off the CPU."""
+    try:
+        import onnxruntime
+    except ImportError:
+        return {}
+    if predictor.device.type != "cpu":
+        return {}
+    model = predictor.model
+    checkpoint = Checkpoint("student", model.config, dataset, teacher_steps, model.state_dict())
+    path = export_onnx(checkpoint, folder / f"{dataset}.onnx")
+    sessions = {}
+    for threads in (1, 2):
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads, options.inter_op_num_threads = threads, 1
+        sessions[threads] = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    return sessions
+
+
+def timed_onnx(session, predictor: Predictor, joints: int, samples: int, runs: int, budget_s: float) -> float:
+    """Median seconds of one `session.run` for one observation and K samples (joints in and out)."""
+    eps_shape = (1, samples, *predictor.coefficient_shape(1)[1:])
+    feeds = {
+        "history": np.zeros((1, predictor.config.t_his, joints, 3), np.float32),
+        "eps": np.random.default_rng(0).normal(size=eps_shape).astype(np.float32),
+        "inpaint_noise": np.zeros((1, *eps_shape), np.float32),
+    }
+    start = time.perf_counter()
+    session.run(None, feeds)
+    runs = max(3, min(runs, int(budget_s / max(time.perf_counter() - start, 1e-9))))
+    for _ in range(3):
+        session.run(None, feeds)
+    timings = []
+    for _ in range(runs):
+        start = time.perf_counter()
+        session.run(None, feeds)
+        timings.append(time.perf_counter() - start)
+    return statistics.median(timings)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--smoke", action="store_true", help="tiny models and few runs: checks the script works")
@@ -146,20 +193,33 @@ def main(argv: list[str] | None = None) -> int:
 
     header = ["dataset", "model", "K", "time (ms)", "teacher / time", "floor (ms)", "time / floor"]
     rows, measured = [], {}
+    folder = tempfile.TemporaryDirectory()
     for dataset in args.datasets:
         config, teacher_steps, models = cases(dataset, args.smoke, device)
+        balance = models[4]
+        balance_predictor = build(balance, config, teacher_steps, device)
+        sessions = onnx_sessions(balance_predictor, dataset, teacher_steps, Path(folder.name))
+        joints = max(layout.num_joints for layout in LAYOUTS[dataset])
         for samples in args.samples:
+            names = [case.name for case in models]
             for case in models:
                 predictor = build(case, config, teacher_steps, device)
                 seconds, used = timed(predictor, samples, runs, budget)
                 floor = flops(predictor, samples) / rates[case.precision]
                 measured[dataset, case.name, samples] = (seconds, floor)
                 print(f"{dataset} {case.name} K={samples}: {seconds * 1e3:.2f} ms ({used} runs)", flush=True)
+            for threads, session in sessions.items():
+                name = f"{balance.name}, ONNX Runtime, {threads} thread{'s' if threads > 1 else ''}"
+                seconds = timed_onnx(session, balance_predictor, joints, samples, runs, budget)
+                measured[dataset, name, samples] = (seconds, measured[dataset, balance.name, samples][1])
+                names.append(name)
+                print(f"{dataset} {name} K={samples}: {seconds * 1e3:.2f} ms", flush=True)
             teacher = measured[dataset, models[1].name, samples][0]
-            for case in models:
-                seconds, floor = measured[dataset, case.name, samples]
-                rows.append([dataset, case.name, str(samples), f"{seconds * 1e3:.2f}", f"{teacher / seconds:.2f}x",
+            for name in names:
+                seconds, floor = measured[dataset, name, samples]
+                rows.append([dataset, name, str(samples), f"{seconds * 1e3:.2f}", f"{teacher / seconds:.2f}x",
                              f"{floor * 1e3:.3f}", f"{seconds / floor:.2f}"])  # fmt: skip
+    folder.cleanup()
     table = markdown_table(header, rows)
     verdicts = targets(measured, args.samples, cases("h36m", args.smoke, device)[2]) if "h36m" in args.datasets else []
     print("\n" + table + "\n" + "\n".join(verdicts))

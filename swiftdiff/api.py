@@ -9,6 +9,7 @@ one-step model), L = 20 DCT coefficients, D = 3 x (the joints a model sees).
 
 import contextlib
 import io
+import logging
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -237,10 +238,14 @@ def export_onnx(checkpoint: Checkpoint, out: Path, *, joints: int | None = None)
         "eps": {0: dims["batch"], 1: dims["samples"]},
         "inpaint_noise": {1: dims["batch"], 2: dims["samples"]},
     }
+    exporter_log = logging.getLogger("torch.onnx")
+    level = exporter_log.level
     with written_whole(out) as partial, warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
-        warnings.simplefilter("ignore")  # the exporter's notes on its own internals
+        warnings.simplefilter("ignore")  # the exporter's notes on its own internals, here and in its log
+        exporter_log.setLevel(logging.ERROR)
         torch.onnx.export(
             graph, example, str(partial), input_names=["history", "eps", "inpaint_noise"], output_names=["futures"],
             dynamic_shapes=dynamic, opset_version=ONNX_OPSET, dynamo=True, external_data=False,
         )  # fmt: skip
+        exporter_log.setLevel(level)
     return out
