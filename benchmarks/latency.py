@@ -3,9 +3,9 @@
 SwiftDiff-balance, for one observation and K samples, through the same `Predictor.predict` that
 `evaluate` and the search time; SwiftDiff-balance also as the plain module (what packing gains)
 and in bfloat16, and as the whole one-step ONNX graph (joints in, joints out) in ONNX Runtime
-with 1 and 2 threads, where the onnx extra is installed. Each time is shown beside its speed-up over the teacher and its floor: the
-model's floating-point operations over this machine's matrix-multiply rate in the row's precision,
-measured in the same run.
+with 1 and 2 threads, where the onnx extra is installed. Each time is shown beside its speed-up
+over the teacher and its floor: the model's floating-point operations over this machine's
+matrix-multiply rate in the row's precision, measured in the same run.
 
     python -m benchmarks.latency [--smoke] [--device cpu|cuda] [--threads N] [--samples 1 10 50]
 """
