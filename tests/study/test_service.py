@@ -11,7 +11,7 @@ from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.models.packed import packing_available
 from swiftdiff.objectives import Weights
 from swiftdiff.study.storage import open_storage
-from tests.study.conftest import write_spec
+from tests.study.conftest import cli, load, write_spec
 from tests.test_cli import assert_user_error, run
 
 pytestmark = pytest.mark.slow  # launches workers
@@ -174,3 +174,16 @@ def test_a_bfloat16_study_times_and_measures_its_students_in_bfloat16(tmp_path, 
     assert run("export", "--study", "svc", "--out", str(out), *common).returncode == 0
     student = load_checkpoint(out)
     assert student.meta["precision"] == "bfloat16" and student.meta["terms"]["inference_time"] > 0
+
+
+def test_the_demo_runs_and_a_second_run_only_reports(micro_spec, home, tmp_path, capsys):
+    spec = micro_spec(name="demo", budget={"trials": 3, "parallel": 2})
+    url = f"sqlite:///{tmp_path / 'demo.db'}"
+    args = ["demo", "--spec", str(spec), "--home", str(home), "--storage", url, "--quiet"]
+    assert cli(capsys, *args)[0] == 0
+    report = home / "reports" / "demo"
+    assert {"report.csv", "report.md", "progress.png", "predictions-demo.png"} <= {p.name for p in report.iterdir()}
+    first = load(url, "demo").trials
+    assert len([t for t in first if t.state == TrialState.COMPLETE]) == 3
+    code, out, _ = cli(capsys, *args)  # the finished study is reopened, reported, and not run again
+    assert code == 0 and "best trial" in out and len(load(url, "demo").trials) == len(first)
