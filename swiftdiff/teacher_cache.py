@@ -15,7 +15,8 @@ that trains nothing, and a change of any input builds anew. The versions stand f
 change that alters what a stage produces from the same inputs bumps its version, and every entry
 made before, bundled or not, becomes a miss (tests/test_bundled_teachers.py recomputes the bundled
 outputs with today's code, so a change that forgets the bump fails there). A folder appears only
-when complete (it is built under a temporary name and renamed). Loading it needs neither the S-step teacher nor stage 0.
+when complete (it is built under a temporary name and renamed). Loading it needs neither the S-step
+teacher nor stage 0.
 
 The package ships the results of the tiny preset on the default synthetic dataset under
 `swiftdiff/assets/teachers/` (the stage-0 checkpoint as `<stage-0 key>.pt`, the cached one-step
@@ -180,14 +181,14 @@ def find_teacher(
         "validation pairs": preset.validation_pairs,
         "validation acc_samples": preset.acc_samples,
         "seed": seed,
-        "teacher": "stage 0",
+        "teacher": f"stage 0 {stage0_key(preset, data, settings=preset.teacher_training, seed=seed)}",
     }
     if teacher_checkpoint is not None:
         wanted["teacher"] = weights_digest(load_checkpoint(teacher_checkpoint).state_dict)
 
     def cached(manifest: dict) -> dict:
         stage1 = {name: value for name, value in manifest["stage1"].items() if name not in ("seed", "final_loss")}
-        source = manifest["teacher"]["source"]
+        kind, _, key = manifest["teacher"]["source"].partition(":")
         return {
             "algorithm": manifest.get("algorithm", {}).get("one_step", 1),
             "preset": manifest["preset"],
@@ -195,7 +196,7 @@ def find_teacher(
             "validation pairs": manifest["validation"]["pairs"],
             "validation acc_samples": manifest["validation"]["acc_samples"],
             "seed": manifest["validation"]["seed"],
-            "teacher": manifest["teacher"]["digest"] if source.startswith("checkpoint:") else "stage 0",
+            "teacher": manifest["teacher"]["digest"] if kind == "checkpoint" else f"stage 0 {key}",
         }
 
     differences = []

@@ -133,6 +133,9 @@ def test_find_teacher_matches_every_input_or_says_what_differs(built, micro_data
     save_checkpoint(imported, teacher.multi_step_checkpoint())
     with pytest.raises(TeacherCacheError, match="teacher stage 0"):
         find_teacher(home, micro_preset, micro_data, teacher_checkpoint=imported)
+    longer_stage0 = replace(micro_preset, teacher_training=replace(micro_preset.teacher_training, epochs=3))
+    with pytest.raises(TeacherCacheError, match="differs in teacher stage 0"):
+        find_teacher(home, longer_stage0, micro_data)  # a teacher trained longer is another teacher
 
 
 def test_open_by_key_prefix(built):
