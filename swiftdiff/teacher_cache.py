@@ -263,11 +263,6 @@ def _validation_set(
     one_step: Predictor, data: MotionData, *, pairs: int, acc_samples: int, seed: int
 ) -> tuple[ValidationSet, float]:
     windows = torch.from_numpy(data.windows("val"))
-    if len(windows) == 0:
-        raise TeacherCacheError(
-            f"the data has no validation windows ({data.sources[0]}): its training sequences are too short "
-            "to hold out a window; use longer sequences or a larger validation fraction"
-        )
     generator = torch.Generator().manual_seed(seed)
     x_obs = windows[torch.arange(pairs) % len(windows), : data.config.t_his]
     eps = torch.randn(one_step.coefficient_shape(pairs), generator=generator)
@@ -296,6 +291,7 @@ def build_teacher(
     Returns the cached teacher and whether it was already there."""
     if preset.dataset != data.config.name:
         raise SwiftDiffError(f"preset '{preset.name}' is for {preset.dataset}, but the data is {data.config.name}")
+    data.check_trainable()  # before stage 0 or 1 spends any time
     stage1 = stage1_settings or preset.stage1
     if teacher_checkpoint is not None:
         teacher = load_checkpoint(teacher_checkpoint)

@@ -2,10 +2,12 @@
 
 import argparse
 import os
+import sys
 from pathlib import Path
 
 import torch
 
+from swiftdiff.data import DEFAULT_VAL_FRACTION, MotionData
 from swiftdiff.device import resolve_device
 from swiftdiff.models.packed import PRECISIONS
 from swiftdiff.study.storage import DEFAULT_STORAGE, STORAGE_ENV, StorageSession, storage_url
@@ -46,6 +48,19 @@ def add_data(parser: argparse.ArgumentParser) -> None:
         "--data", type=Path, default=None,
         help="dataset folder (or H36M .npz); the tiny preset generates the synthetic dataset when omitted",
     )  # fmt: skip
+
+
+def add_val_fraction(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--val-fraction", type=float, default=DEFAULT_VAL_FRACTION,
+        help="share of each training sequence's end (or, for short clips, of whole sequences) held out "
+        f"for validation (default: {DEFAULT_VAL_FRACTION})",
+    )  # fmt: skip
+
+
+def print_notices(data: MotionData) -> None:
+    for notice in data.notices():
+        print(f"notice: {notice}", file=sys.stderr)
 
 
 def add_quiet(parser: argparse.ArgumentParser) -> None:

@@ -1,10 +1,14 @@
-"""`swiftdiff-study data ...`: generate the synthetic dataset, summarise any dataset."""
+"""`swiftdiff-study data ...`: generate the synthetic dataset, import BVH motion capture, summarise
+any dataset."""
 
 import argparse
 import json
 from pathlib import Path
 
+from swiftdiff.cli.common import add_quiet, add_val_fraction, print_notices
 from swiftdiff.data import DATASETS, MotionData, load_dataset
+from swiftdiff.data.importer import LAYOUTS, UNITS, UP_CHOICES, ImportSettings, import_mocap
+from swiftdiff.data.rigs import load_rig
 from swiftdiff.data.synthetic import FORMATS, write_synthetic
 
 
@@ -24,7 +28,25 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     info.add_argument("path", type=Path, help="the dataset folder (or, for H36M, the .npz file)")
     info.add_argument("--dataset", choices=sorted(DATASETS), default="h36m", help="layout (default: h36m)")
     info.add_argument("--json", action="store_true", help="print the summary as JSON")
+    add_val_fraction(info)
     info.set_defaults(action=run_info)
+
+    imp = commands.add_parser("import", help="convert a folder of BVH clips into a benchmark layout")
+    imp.add_argument("src", type=Path, help="folder of .bvh files; its subfolders are the subjects")
+    imp.add_argument("--out", type=Path, required=True, help="new folder to write the layout's files and manifest into")
+    imp.add_argument("--layout", choices=LAYOUTS, required=True, help="h36m (17 joints, 50 Hz) or amass (22, 60 Hz)")
+    imp.add_argument(
+        "--test-subjects", nargs="+", metavar="NAME",
+        help="subjects held out for test (default: a deterministic fifth of them, at least one)",
+    )  # fmt: skip
+    imp.add_argument("--rig", type=Path, help="YAML mapping of roles to the rig's joints (default: a built-in rig)")
+    imp.add_argument(
+        "--units", default="auto",
+        help=f"the files' length unit: auto (from the legs), {', '.join(UNITS)}, or metres per unit (default: auto)",
+    )  # fmt: skip
+    imp.add_argument("--up", choices=UP_CHOICES, default="auto", help="the files' up axis (default: auto)")
+    add_quiet(imp)
+    imp.set_defaults(action=run_import)
 
 
 def describe(data: MotionData) -> dict[str, object]:
@@ -48,6 +70,10 @@ def _print_summary(summary: dict[str, object]) -> None:
     mm = summary["multimodal_gt_test"]
     share = 100 * mm["windows_with_more_than_one"]
     print(f"multimodal   {mm['mean_members']} futures per test window on average; {share:.1f}% have more than one")
+    skipped = {split: count for split, count in summary["skipped_short"].items() if count}
+    if skipped:
+        print(f"skipped      {', '.join(f'{count} {split}' for split, count in skipped.items())} "
+              "sequence(s) shorter than a window")  # fmt: skip
 
 
 def run_synth(args: argparse.Namespace) -> int:
@@ -59,9 +85,29 @@ def run_synth(args: argparse.Namespace) -> int:
 
 
 def run_info(args: argparse.Namespace) -> int:
-    summary = describe(load_dataset(args.dataset, args.path))
+    data = load_dataset(args.dataset, args.path, args.val_fraction)
+    print_notices(data)
+    summary = describe(data)
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
         _print_summary(summary)
+    return 0
+
+
+def run_import(args: argparse.Namespace) -> int:
+    settings = ImportSettings(
+        layout=args.layout, units=args.units, up=args.up, rig=load_rig(args.rig) if args.rig else None,
+        test_subjects=tuple(args.test_subjects) if args.test_subjects else None,
+    )  # fmt: skip
+    manifest = import_mocap(args.src, args.out, settings, progress=not args.quiet)
+    for record in manifest["files"]:
+        print(f"{record['file']:<28} {record['subject']:<10} {record['split']:<5} rig {record['rig']:<8} "
+              f"{record['units']}, up {record['up']}, {record['rate']:g} Hz x {record['frames']} -> "
+              f"{manifest['rate']} Hz x {record['frames_out']}")  # fmt: skip
+    split = manifest["split"]
+    print(f"wrote {args.out}: train subjects {', '.join(split['train'])}; test subjects {', '.join(split['test'])}")
+    data = load_dataset(args.layout, args.out)
+    print_notices(data)
+    _print_summary(describe(data))
     return 0

@@ -9,7 +9,15 @@ import torch
 
 from swiftdiff.api import ONNX_OPSET, export_onnx
 from swiftdiff.checkpoint import load_checkpoint
-from swiftdiff.cli.common import add_device, add_home, add_quiet, add_storage, device_from, session_from
+from swiftdiff.cli.common import (
+    add_device,
+    add_home,
+    add_quiet,
+    add_storage,
+    device_from,
+    print_notices,
+    session_from,
+)
 from swiftdiff.device import resolve_device
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.report import align, format_text
@@ -134,7 +142,7 @@ def run_create(args: argparse.Namespace) -> int:
     session = session_from(args)
     _, existed = create_study(
         spec, case=case, session=session, name=name, resume=args.resume, home=args.home,
-        device=device_from(args), build=not args.no_build, progress=not args.quiet,
+        device=device_from(args), build=not args.no_build, progress=not args.quiet, on_data=print_notices,
     )  # fmt: skip
     print(f"{'reopened' if existed else 'created'} study '{name}' ({case}) in {session.masked}")
     launch_command = f"swiftdiff-study launch --study {name} -n {spec.budget.parallel}"

@@ -7,7 +7,7 @@ from pathlib import Path
 import torch
 
 from swiftdiff.checkpoint import Checkpoint, CheckpointError, load_weights, read_torch_file, save_checkpoint
-from swiftdiff.cli.common import add_data, add_device, add_home, add_quiet, device_from
+from swiftdiff.cli.common import add_data, add_device, add_home, add_quiet, add_val_fraction, device_from, print_notices
 from swiftdiff.data import dataset_config, preset_data
 from swiftdiff.dct import N_PRE
 from swiftdiff.diffusion import ddim_timesteps
@@ -30,7 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     build.add_argument("--teacher-epochs", type=int, help="override the preset's stage-0 epochs")
     build.add_argument("--stage1-epochs", type=int, help="override the preset's stage-1 epochs")
     build.add_argument("--seed", type=int, default=0)
-    for add in (add_data, add_home, add_device, add_quiet):
+    for add in (add_data, add_val_fraction, add_home, add_device, add_quiet):
         add(build)
     build.set_defaults(action=run_build)
 
@@ -39,7 +39,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--out", type=Path, required=True, help="checkpoint file to write")
     train.add_argument("--epochs", type=int, help="override the preset's epochs")
     train.add_argument("--seed", type=int, default=0)
-    for add in (add_data, add_device, add_quiet):
+    for add in (add_data, add_val_fraction, add_device, add_quiet):
         add(train)
     train.set_defaults(action=run_train)
 
@@ -61,7 +61,8 @@ def run_build(args: argparse.Namespace) -> int:
     check_positive("--teacher-epochs", args.teacher_epochs)
     check_positive("--stage1-epochs", args.stage1_epochs)
     preset = get_preset(args.preset)
-    data = preset_data(preset, args.data)
+    data = preset_data(preset, args.data, args.val_fraction)
+    print_notices(data)
     teacher, hit = build_teacher(
         preset, data, args.home, device=device_from(args), teacher_checkpoint=args.teacher, seed=args.seed,
         teacher_settings=preset.teacher_training.with_overrides(epochs=args.teacher_epochs),
@@ -77,7 +78,9 @@ def run_build(args: argparse.Namespace) -> int:
 def run_train(args: argparse.Namespace) -> int:
     check_positive("--epochs", args.epochs)
     preset = get_preset(args.preset)
-    data = preset_data(preset, args.data)
+    data = preset_data(preset, args.data, args.val_fraction)
+    print_notices(data)
+    data.check_trainable()
     settings = preset.teacher_training.with_overrides(epochs=args.epochs)
     checkpoint = train_teacher(
         data, preset, device=device_from(args), seed=args.seed, settings=settings, progress=not args.quiet

@@ -14,6 +14,7 @@ from swiftdiff.presets import Preset
 __all__ = [
     "AMASS_CONFIG",
     "DATASETS",
+    "DEFAULT_VAL_FRACTION",
     "H36M_CONFIG",
     "DatasetConfig",
     "MotionData",
@@ -26,7 +27,10 @@ __all__ = [
 ]
 
 
-def load_dataset(name: str, path: str | Path, val_fraction: float = 0.1) -> MotionData:
+DEFAULT_VAL_FRACTION = 0.1
+
+
+def load_dataset(name: str, path: str | Path, val_fraction: float = DEFAULT_VAL_FRACTION) -> MotionData:
     """Load dataset `name` ('h36m' or 'amass') from a folder holding its standard file names, or,
     for H36M, from the `.npz` file itself."""
     dataset_config(name)
@@ -40,7 +44,7 @@ def load_dataset(name: str, path: str | Path, val_fraction: float = 0.1) -> Moti
     return load_amass(path, val_fraction)
 
 
-def preset_data(preset: Preset, path: Path | None) -> MotionData:
+def preset_data(preset: Preset, path: Path | None, val_fraction: float = DEFAULT_VAL_FRACTION) -> MotionData:
     """The data a preset trains on: `path`, or the preset's synthetic dataset, generated if absent."""
     if path is None and preset.synthetic_data is None:
         raise SwiftDiffError(f"preset '{preset.name}' needs --data: the folder holding the {preset.dataset} files")
@@ -48,4 +52,4 @@ def preset_data(preset: Preset, path: Path | None) -> MotionData:
     path = path or synthetic
     if path == synthetic and not (path / H36M_FILE).is_file():
         write_synthetic(path, preset.dataset)
-    return load_dataset(preset.dataset, path)
+    return load_dataset(preset.dataset, path, val_fraction)

@@ -1,13 +1,16 @@
 """AMASS in the BeLFusion layout: `data_3d_amass.npz` (train) and `data_3d_amass_test.npz` (test),
 key `arr_0`, (windows, 150, 22, 3) float arrays in metres with the root trajectory in joint 0 and
-the other joints relative to it."""
+the other joints relative to it. A folder `data import` wrote names each window's recording in
+its manifest, so validation holds out whole recordings and training draws subjects uniformly."""
 
 import hashlib
+import json
 from pathlib import Path
 
 import numpy as np
 
 from swiftdiff.data.config import AMASS_CONFIG
+from swiftdiff.data.imported import IMPORT_MANIFEST, read_import_manifest
 from swiftdiff.data.motion import MotionData, MotionSequence, check_frames, file_digest, hold_out_validation
 from swiftdiff.data.npz import read_npz
 from swiftdiff.errors import DataError
@@ -28,20 +31,37 @@ def read_amass_file(path: Path) -> np.ndarray:
     if len(windows) == 0:
         raise DataError(f"{path}: '{AMASS_KEY}' holds no windows")
     for index, window in enumerate(windows):
-        check_frames(path, f"window {index}", window, AMASS_FILE_JOINTS, AMASS_CONFIG.t_total)
+        check_frames(path, f"window {index}", window, AMASS_FILE_JOINTS)
     return windows
+
+
+def _windows_of(windows: np.ndarray, recordings: list | None, path: Path) -> list[MotionSequence]:
+    if recordings is None:
+        return [MotionSequence(f"window {i}", "all", window) for i, window in enumerate(windows)]
+    if len(recordings) != len(windows):
+        raise DataError(f"{path}: {len(windows)} windows but the import manifest names {len(recordings)}")
+    return [
+        MotionSequence(f"{recording} @{start}", recording.split("/")[0], window, recording=recording)
+        for (recording, start), window in zip(recordings, windows, strict=True)
+    ]
 
 
 def load_amass(directory: Path, val_fraction: float = 0.1) -> MotionData:
     """Train windows from the train file (minus the held-out validation windows), test windows from
     the test file."""
+    manifest = read_import_manifest(directory, "amass")
     splits: dict[str, list[MotionSequence]] = {}
     digests = []
     for split, name in (("train", AMASS_TRAIN_FILE), ("test", AMASS_TEST_FILE)):
         path = directory / name
         windows = read_amass_file(path)[:, :, 1:].astype(np.float32)  # root dropped
-        splits[split] = [MotionSequence(f"window {i}", "all", window) for i, window in enumerate(windows)]
+        recordings = None if manifest is None else manifest.get("windows", {}).get(split)
+        splits[split] = _windows_of(windows, recordings, path)
         digests.append(file_digest(path))
     splits["train"], splits["val"] = hold_out_validation(splits["train"], AMASS_CONFIG, val_fraction)
+    sources = [directory / AMASS_TRAIN_FILE, directory / AMASS_TEST_FILE]
+    if manifest is not None:
+        digests.append(hashlib.sha256(json.dumps(manifest.get("windows")).encode()).hexdigest())
+        sources.append(directory / IMPORT_MANIFEST)
     fingerprint = hashlib.sha256(f"amass|{'|'.join(digests)}|val={val_fraction}".encode()).hexdigest()
-    return MotionData(AMASS_CONFIG, splits, [directory / AMASS_TRAIN_FILE, directory / AMASS_TEST_FILE], fingerprint)
+    return MotionData(AMASS_CONFIG, splits, sources, fingerprint)

@@ -1,5 +1,8 @@
 """Human3.6M in the DLow layout: `data_3d_h36m.npz`, key `positions_3d`,
-dict subject -> dict action -> (frames, 32, 3) float array in metres."""
+dict subject -> dict action -> (frames, 32, 3) float array in metres.
+
+The standard file trains on S1 S5 S6 S7 S8 and tests on S9 S11; a folder `data import` wrote
+carries its own split in its manifest."""
 
 import hashlib
 from pathlib import Path
@@ -7,7 +10,15 @@ from pathlib import Path
 import numpy as np
 
 from swiftdiff.data.config import H36M_CONFIG
-from swiftdiff.data.motion import MotionData, MotionSequence, check_frames, file_digest, hold_out_validation
+from swiftdiff.data.imported import IMPORT_MANIFEST, read_import_manifest
+from swiftdiff.data.motion import (
+    MotionData,
+    MotionSequence,
+    check_frames,
+    file_digest,
+    hold_out_validation,
+    long_enough,
+)
 from swiftdiff.data.npz import read_npz
 from swiftdiff.data.skeleton import H36M_FILE_JOINTS, H36M_KEPT_JOINTS
 from swiftdiff.errors import DataError
@@ -25,7 +36,7 @@ def read_h36m_file(path: Path) -> dict[str, dict[str, np.ndarray]]:
         raise DataError(f"{path}: '{H36M_KEY}' must hold a dict subject -> dict action -> array")
     for subject, actions in content.items():
         for action, frames in actions.items():
-            check_frames(path, f"{subject}/{action}", frames, H36M_FILE_JOINTS, H36M_CONFIG.t_total)
+            check_frames(path, f"{subject}/{action}", frames, H36M_FILE_JOINTS)
     return content
 
 
@@ -36,19 +47,30 @@ def root_relative(frames: np.ndarray) -> np.ndarray:
 
 
 def load_h36m(path: Path, val_fraction: float = 0.1) -> MotionData:
-    """Train on S1 S5 S6 S7 S8 (minus the held-out validation tails), test on S9 S11."""
+    """Train on the training subjects (minus the held-out validation), test on the test subjects;
+    sequences shorter than a window are left out and counted."""
     content = read_h36m_file(path)
+    manifest = read_import_manifest(path.parent, "h36m")
+    subjects = {"train": TRAIN_SUBJECTS, "test": TEST_SUBJECTS}
+    if manifest is not None:
+        subjects = {split: tuple(manifest["split"][split]) for split in subjects}
     splits: dict[str, list[MotionSequence]] = {}
-    for split, subjects in (("train", TRAIN_SUBJECTS), ("test", TEST_SUBJECTS)):
-        present = [subject for subject in content if subject in subjects]
+    skipped: dict[str, int] = {}
+    for split, names in subjects.items():
+        present = [subject for subject in content if subject in names]
         if not present:
             found = ", ".join(content) or "none"
-            raise DataError(f"{path}: no {split} subjects ({', '.join(subjects)}) in the file; subjects found: {found}")
-        splits[split] = [
+            raise DataError(f"{path}: no {split} subjects ({', '.join(names)}) in the file; subjects found: {found}")
+        sequences = [
             MotionSequence(f"{subject}/{action}", subject, root_relative(frames))
             for subject in present
             for action, frames in content[subject].items()
         ]
+        splits[split], skipped[split] = long_enough(sequences, H36M_CONFIG, split, path)
     splits["train"], splits["val"] = hold_out_validation(splits["train"], H36M_CONFIG, val_fraction)
-    fingerprint = hashlib.sha256(f"h36m|{file_digest(path)}|val={val_fraction}".encode()).hexdigest()
-    return MotionData(H36M_CONFIG, splits, [path], fingerprint)
+    identity = f"h36m|{file_digest(path)}|val={val_fraction}"
+    if manifest is not None:
+        identity += f"|split={subjects}"
+    fingerprint = hashlib.sha256(identity.encode()).hexdigest()
+    sources = [path] if manifest is None else [path, path.parent / IMPORT_MANIFEST]
+    return MotionData(H36M_CONFIG, splits, sources, fingerprint, skipped)

@@ -10,7 +10,7 @@ Notation:
 
 import hashlib
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +26,11 @@ class MotionSequence:
     name: str  # "S1/Walking" for H36M, "window 17" for AMASS
     group: str  # the subject; training draws a group uniformly, then one of its sequences
     frames: np.ndarray  # (F, J, 3)
+    recording: str | None = None  # what it was cut from, where that is not itself (imported AMASS windows)
+
+    @property
+    def source(self) -> str:
+        return self.recording or self.name
 
 
 def window_starts(num_frames: int, t_total: int, step: int) -> range:
@@ -106,11 +111,13 @@ class MotionData:
         splits: dict[str, list[MotionSequence]],
         sources: Sequence[Path],
         fingerprint: str,
+        skipped: dict[str, int] | None = None,
     ) -> None:
         self.config = config
         self.splits = splits
         self.sources = tuple(sources)
         self.fingerprint = fingerprint
+        self.skipped = {split: 0 for split in SPLITS} | (skipped or {})  # sequences shorter than a window
         groups: dict[str, list[MotionSequence]] = {}
         for sequence in splits["train"]:
             groups.setdefault(sequence.group, []).append(sequence)
@@ -161,7 +168,29 @@ class MotionData:
             "sequences": {split: len(self.splits[split]) for split in SPLITS},
             "frames": {split: sum(len(s.frames) for s in self.splits[split]) for split in SPLITS},
             "windows": counts,
+            "skipped_short": self.skipped,
         }
+
+    def notices(self) -> list[str]:
+        """What a user should know before training on this data: sequences left out."""
+        skipped = {split: count for split, count in self.skipped.items() if count}
+        if not skipped:
+            return []
+        where = ", ".join(f"{count} {split}" for split, count in skipped.items())
+        return [f"skipped {where} sequence(s) shorter than a window ({self.config.t_total} frames)"]
+
+    def check_trainable(self) -> None:
+        """Training needs windows in every split; an error saying which is empty and what to do."""
+        counts = {split: len(self.windows(split)) for split in SPLITS}
+        if counts["train"] == 0 or counts["test"] == 0:
+            empty = "train" if counts["train"] == 0 else "test"
+            raise DataError(f"the data ({self.sources[0]}) has no {empty} windows; nothing to train or test on")
+        if counts["val"] == 0:
+            raise DataError(
+                f"the data ({self.sources[0]}) has no validation windows: its training sequences are too short "
+                "to give up their last part and too few to hold one out whole; raise the validation fraction "
+                "(--val-fraction, or validation.fraction in a spec) or add sequences"
+            )
 
 
 def hold_out_validation(
@@ -169,40 +198,57 @@ def hold_out_validation(
 ) -> tuple[list[MotionSequence], list[MotionSequence]]:
     """Split training sequences into (train, val) without overlap.
 
-    Long sequences give their last `fraction` of frames to validation when both parts still hold a
-    window. Sequences exactly one window long (AMASS) are split as whole windows: the last
-    `fraction` of them go to validation. Test windows come from other subjects or another file, so
+    A sequence gives its last `fraction` of frames to validation when both parts still hold a
+    window. The sequences too short for that (AMASS windows, short clips) are held out whole, by
+    recording: the last `fraction` of their recordings in order, at least one where validation
+    would otherwise be empty. Test windows come from other subjects or another file, so
     validation never touches them.
     """
     if not 0.0 <= fraction < 1.0:
         raise DataError(f"validation fraction must lie in [0, 1), got {fraction}")
     t_total = config.t_total
-    whole = [s for s in sequences if len(s.frames) == t_total]
-    long = [s for s in sequences if len(s.frames) > t_total]
-    train, val = [], []
-    for sequence in long:
+    train, val, whole = [], [], []
+    for sequence in sequences:
         held = round(len(sequence.frames) * fraction)
         if held >= t_total and len(sequence.frames) - held > t_total:
             cut = len(sequence.frames) - held
-            train.append(MotionSequence(sequence.name, sequence.group, sequence.frames[:cut]))
-            val.append(MotionSequence(sequence.name, sequence.group, sequence.frames[cut:]))
+            train.append(replace(sequence, frames=sequence.frames[:cut]))
+            val.append(replace(sequence, frames=sequence.frames[cut:]))
         else:
-            train.append(sequence)
-    held_whole = round(len(whole) * fraction)
-    train.extend(whole[: len(whole) - held_whole])
-    val.extend(whole[len(whole) - held_whole :])
+            whole.append(sequence)
+    recordings = list(dict.fromkeys(sequence.source for sequence in whole))
+    count = round(len(recordings) * fraction)
+    if count == 0 and not val and fraction > 0 and len(recordings) >= 2:
+        count = 1
+    held_out = set(recordings[len(recordings) - count :])
+    train.extend(sequence for sequence in whole if sequence.source not in held_out)
+    val.extend(sequence for sequence in whole if sequence.source in held_out)
     return train, val
 
 
-def check_frames(path: Path, name: str, frames: np.ndarray, joints: int, min_frames: int) -> None:
+def long_enough(
+    sequences: list[MotionSequence], config: DatasetConfig, split: str, where: Path
+) -> tuple[list[MotionSequence], int]:
+    """The sequences holding at least one window, and how many were shorter; an error when none is left."""
+    kept = [sequence for sequence in sequences if len(sequence.frames) >= config.t_total]
+    skipped = len(sequences) - len(kept)
+    if not kept:
+        raise DataError(
+            f"{where}: no {split} sequence is as long as a window ({config.t_total} frames at {config.fps} Hz); "
+            f"{skipped} shorter one(s) skipped"
+        )
+    return kept, skipped
+
+
+def check_frames(path: Path, name: str, frames: np.ndarray, joints: int) -> None:
     """The checks every loader makes on one (F, joints, 3) array, each a `DataError` naming it."""
     if not isinstance(frames, np.ndarray) or frames.ndim != 3 or frames.shape[1:] != (joints, 3):
         shape = tuple(frames.shape) if isinstance(frames, np.ndarray) else type(frames).__name__
         raise DataError(f"{path}: {name} has shape {shape}; expected (frames, {joints}, 3)")
     if not np.issubdtype(frames.dtype, np.floating):
         raise DataError(f"{path}: {name} holds {frames.dtype} values; expected floats (metres)")
-    if len(frames) < min_frames:
-        raise DataError(f"{path}: {name} has {len(frames)} frames; a window needs {min_frames}")
+    if len(frames) == 0:
+        raise DataError(f"{path}: {name} has no frames")
     bad = ~np.isfinite(frames).all(axis=(1, 2))
     if bad.any():
         raise DataError(f"{path}: {name} contains NaN or inf values (first at frame {int(np.argmax(bad))})")

@@ -13,7 +13,7 @@ import torch
 from optuna.trial import FrozenTrial, TrialState
 
 from swiftdiff import __version__
-from swiftdiff.data import MotionData, preset_data
+from swiftdiff.data import DEFAULT_VAL_FRACTION, MotionData, preset_data
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.presets import Preset, get_preset
 from swiftdiff.study.spec import StudySpec, spec_from_dict
@@ -112,7 +112,8 @@ def teacher_preset(spec: StudySpec) -> Preset:
 
 
 def spec_data(spec: StudySpec) -> MotionData:
-    return preset_data(get_preset(spec.preset), Path(spec.data) if spec.data else None)
+    preset = get_preset(spec.preset)
+    return preset_data(preset, Path(spec.data) if spec.data else None, spec.validation.fraction)
 
 
 def build_command(spec: StudySpec) -> str:
@@ -127,6 +128,8 @@ def build_command(spec: StudySpec) -> str:
         parts += ["--teacher", str(spec.teacher.checkpoint)]
     if spec.teacher.seed:
         parts += ["--seed", str(spec.teacher.seed)]
+    if spec.validation.fraction != DEFAULT_VAL_FRACTION:
+        parts += ["--val-fraction", str(spec.validation.fraction)]
     return " ".join(parts)
 
 
@@ -160,15 +163,20 @@ def create_study(
     device: torch.device,
     build: bool = True,
     progress: bool = True,
+    on_data: Callable[[MotionData], None] | None = None,
 ) -> tuple[optuna.Study, bool]:
     """Create the study (or reopen it with resume=True). Everything that can fail is checked before
-    the storage is written to. Returns the study and whether it already existed."""
+    the storage is written to, the data's windows first; `on_data` sees the data once it is loaded
+    (the CLI prints its notices). Returns the study and whether it already existed."""
     spec = spec.with_case(case)
     if name in session.study_names():
         if not resume:
             raise StudyError(f"study '{name}' already exists in {session.masked}; add --resume to reopen it")
         return open_study(name, session).study, True
     data = spec_data(spec)
+    if on_data is not None:
+        on_data(data)
+    data.check_trainable()
     teacher = ensure_teacher(spec, data, home, device=device, build=build, progress=progress)
     with session.failures("create a study in"):  # the first write: everything that can fail has been checked
         study = optuna.create_study(

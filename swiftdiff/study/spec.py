@@ -8,6 +8,7 @@ from typing import get_type_hints
 
 import yaml
 
+from swiftdiff.data import DEFAULT_VAL_FRACTION
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.models.packed import PRECISIONS
 from swiftdiff.objectives import Weights
@@ -49,13 +50,16 @@ class Training:
 
 @dataclass(frozen=True)
 class Validation:
-    """M and K of eq. 10-12 replacing the preset's (None: the preset's); part of the teacher's key."""
+    """M and K of eq. 10-12 replacing the preset's (None: the preset's), and the share of the
+    training data held out for validation; all part of the teacher's key."""
 
     pairs: int | None = None
     acc_samples: int | None = None
+    fraction: float = DEFAULT_VAL_FRACTION
 
     @property
     def given(self) -> bool:
+        """Whether M or K differ from the preset's, which `teacher build` cannot be told."""
         return self.pairs is not None or self.acc_samples is not None
 
 
@@ -183,6 +187,8 @@ def _section(source: str, name: str, raw: object) -> object:
             raise SpecError(f"{where}.{key}: '{value}' is not one of {', '.join(PRECISIONS)}")
         if name in _POSITIVE and key not in _NOT_POSITIVE:
             check_positive(f"{where}.{key}", values[key])
+        if key == "fraction" and values[key] >= 1:
+            raise SpecError(f"{where}.{key}: a share of the training data, below 1; got {value}")
     missing = [f.name for f in fields(section) if f.default is MISSING and f.name not in values]
     if missing:
         raise SpecError(f"{where}.{missing[0]}: missing")

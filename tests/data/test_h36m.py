@@ -31,9 +31,11 @@ def test_window_counts_follow_the_reference_iteration(small_h36m):
 
 def test_validation_is_held_out_from_training(small_h36m):
     data = load_dataset("h36m", small_h36m, val_fraction=0.45)
-    # only S1/Walking (300 frames) is long enough to give 135 frames away and keep a window
+    # only S1/Walking (300 frames) is long enough to give 135 frames away and keep a window; of the
+    # two too short for that, the last is held out whole (round(2 * 0.45) = 1)
     val = data.sequences("val")
-    assert [s.name for s in val] == ["S1/Walking"] and len(val[0].frames) == 135
+    assert [s.name for s in val] == ["S1/Walking", "S5/Walking"] and [len(s.frames) for s in val] == [135, 126]
+    assert [s.name for s in data.sequences("train")] == ["S1/Walking", "S1/Sitting"]
     train = {s.name: s.frames for s in data.sequences("train")}
     assert len(train["S1/Walking"]) == 165
     full = load_dataset("h36m", small_h36m, val_fraction=0.0).sequences("train")[0].frames
@@ -93,9 +95,19 @@ def test_nan_values(tmp_path):
     assert "NaN" in _error(path) and "frame 42" in _error(path)
 
 
-def test_too_short_sequence(tmp_path):
+def test_sequences_shorter_than_a_window_are_skipped_and_counted(tmp_path):
+    path = write_h36m(tmp_path / "x.npz", {"S1": {"Walking": 300, "Clip": 62}, "S9": {"Walking": 200, "Clip": 124}})
+    data = load_dataset("h36m", path)
+    assert [s.name for s in data.sequences("train")] == ["S1/Walking"]
+    assert [s.name for s in data.sequences("test")] == ["S9/Walking"]
+    assert data.skipped == {"train": 1, "val": 0, "test": 1}
+    assert data.notices() == ["skipped 1 train, 1 test sequence(s) shorter than a window (125 frames)"]
+
+
+def test_nothing_left_after_skipping_is_an_error(tmp_path):
     path = write_h36m(tmp_path / "x.npz", {"S1": {"Walking": 100}, "S9": {"Walking": 200}})
-    assert "100 frames" in _error(path) and "125" in _error(path)
+    message = _error(path)
+    assert "no train sequence" in message and "125 frames" in message and "1 shorter" in message
 
 
 def test_missing_test_subjects(tmp_path):

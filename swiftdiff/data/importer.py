@@ -1,0 +1,253 @@
+"""`data import`: a folder of BVH clips to a benchmark layout the loaders read unchanged.
+
+SRC's first-level subfolders are the subjects (files directly in SRC are one subject named after
+SRC); each `.bvh` file is one sequence named after its stem. Every clip is resampled to the layout's
+rate (slerp of the local rotations), taken through forward kinematics, reduced to the layout's
+joints by its rig, scaled to metres and turned Z up:
+
+    h36m    data_3d_h36m.npz, positions_3d subject -> sequence -> (F, 32, 3) at 50 Hz, the 17
+            joints DLow keeps placed and each dropped one at its nearest kept joint
+    amass   data_3d_amass.npz / data_3d_amass_test.npz, (windows, 150, 22, 3) at 60 Hz, a window
+            every 30 frames, the root trajectory in joint 0 and the others relative to it
+
+The split (test subjects) and everything decided on the way go into `swiftdiff-import.json`.
+"""
+
+import hashlib
+import json
+import os
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from swiftdiff import __version__
+from swiftdiff.data.amass import AMASS_KEY, AMASS_TEST_FILE, AMASS_TRAIN_FILE, load_amass
+from swiftdiff.data.bvh import BvhClip, forward_kinematics, read_bvh, rest_pose
+from swiftdiff.data.config import dataset_config
+from swiftdiff.data.h36m import H36M_FILE, H36M_KEY, load_h36m
+from swiftdiff.data.imported import IMPORT_MANIFEST, MANIFEST_FORMAT
+from swiftdiff.data.motion import file_digest
+from swiftdiff.data.rigs import LAYOUT_ROLES, NOMINAL_LEG_M, PlacedRig, Rig, leg_length, place_rig
+from swiftdiff.data.skeleton import H36M_DROPPED_ANCHORS, H36M_FILE_JOINTS, H36M_KEPT_JOINTS
+from swiftdiff.errors import DataError
+
+LAYOUTS = tuple(LAYOUT_ROLES)
+LOADERS = {"h36m": load_h36m, "amass": load_amass}
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
+PLAUSIBLE_LEG_M = (0.6, 1.1)
+# Proper rotations taking each axis to +Z (rows: the new x, y, z in old coordinates).
+UP_TO_Z = {
+    "z": ((1, 0, 0), (0, 1, 0), (0, 0, 1)),
+    "-z": ((1, 0, 0), (0, -1, 0), (0, 0, -1)),
+    "y": ((1, 0, 0), (0, 0, -1), (0, 1, 0)),
+    "-y": ((1, 0, 0), (0, 0, 1), (0, -1, 0)),
+    "x": ((0, 0, -1), (0, 1, 0), (1, 0, 0)),
+    "-x": ((0, 0, 1), (0, 1, 0), (-1, 0, 0)),
+}
+UP_CHOICES = ("auto", *UP_TO_Z)
+
+
+@dataclass(frozen=True)
+class ImportSettings:
+    layout: str
+    units: str = "auto"  # auto, a name in UNITS, or metres per unit
+    up: str = "auto"
+    rig: Rig | None = None  # None: the built-in rig that fits
+    test_subjects: tuple[str, ...] | None = None  # None: a deterministic fifth of the subjects
+
+
+def metres_per_unit(units: str, legs: list[float], paths: list[Path]) -> list[tuple[float, str]]:
+    """Each file's scale to metres and how it was chosen, from its rig's hip-to-ankle length (file
+    units). `auto` takes the named unit that makes a file's leg an adult's; the files no named unit
+    fits share one scale, the one that makes their median leg 0.85 m, so their people keep their
+    sizes relative to each other."""
+    if units in UNITS:
+        return [(UNITS[units], units)] * len(legs)
+    if units != "auto":
+        try:
+            scale = float(units)
+        except ValueError:
+            scale = float("nan")
+        if not scale > 0 or not np.isfinite(scale):
+            choices = f"auto, {', '.join(UNITS)} or metres per unit (a positive number)"
+            raise DataError(f"--units '{units}': expected {choices}")
+        return [(scale, f"{scale:g} m per unit")] * len(legs)
+    for leg, path in zip(legs, paths, strict=True):
+        if not leg > 0:
+            raise DataError(f"{path}: the rig's legs have no length in its rest pose; pass --units")
+    low, high = PLAUSIBLE_LEG_M
+    named = [next((name for name, s in UNITS.items() if low <= leg * s <= high), None) for leg in legs]
+    unnamed = [leg for leg, name in zip(legs, named, strict=True) if name is None]
+    shared = NOMINAL_LEG_M / float(np.median(unnamed)) if unnamed else 0.0
+    fitted = (shared, f"auto: {shared:.4g} m per unit (median leg to {NOMINAL_LEG_M} m)")
+    return [(UNITS[name], f"auto: {name}") if name else fitted for name in named]
+
+
+def up_axis(up: str, landmarks: np.ndarray, roles: tuple[str, ...], where: Path) -> str:
+    """`up`, or with auto the file axis along which the head stands over the feet."""
+    if up != "auto":
+        return up
+    feet = (landmarks[:, roles.index("ankle_l")] + landmarks[:, roles.index("ankle_r")]) / 2
+    rise = (landmarks[:, roles.index("head")] - feet).mean(axis=0)
+    axis = int(np.argmax(np.abs(rise)))
+    if abs(rise[axis]) < 0.8 * np.linalg.norm(rise):
+        raise DataError(f"{where}: cannot tell which axis is up (the head is not over the feet); pass --up")
+    return ("-" if rise[axis] < 0 else "") + "xyz"[axis]
+
+
+def convert_clip(
+    clip: BvhClip, placed: PlacedRig, scale: tuple[float, str], settings: ImportSettings
+) -> tuple[np.ndarray, dict]:
+    """The clip's layout joints (F', L, 3) in metres, Z up, at the layout's rate, and a record of
+    how they were made."""
+    config = dataset_config(settings.layout)
+    roles = LAYOUT_ROLES[settings.layout]
+    positions, ends = forward_kinematics(clip.joints, *clip.resampled(config.fps))
+    landmarks = placed.positions(positions, ends, roles) * scale[0]
+    up = up_axis(settings.up, landmarks, roles, clip.path)
+    landmarks = landmarks @ np.array(UP_TO_Z[up], dtype=np.float64).T
+    record = {
+        "rig": placed.rig.name,
+        "units": scale[1],
+        "metres_per_unit": scale[0],
+        "up": up if settings.up == up else f"auto: {up}",
+        "rate": round(clip.rate, 4),
+        "frames": clip.frames,
+        "frames_out": len(landmarks),
+    }
+    return landmarks.astype(np.float32), record
+
+
+def find_clips(src: Path) -> list[tuple[str, str, Path]]:
+    """(subject, sequence, path) of every clip under SRC, sorted."""
+    if not src.is_dir():
+        raise DataError(f"{src}: not a folder of .bvh files")
+    clips = []
+    for entry in sorted(src.iterdir()):
+        if entry.is_file() and entry.suffix.lower() == ".bvh":
+            clips.append((src.resolve().name, entry.stem, entry))
+        elif entry.is_dir():
+            files = sorted(p for p in entry.rglob("*") if p.is_file() and p.suffix.lower() == ".bvh")
+            clips.extend((entry.name, path.stem, path) for path in files)
+    if not clips:
+        raise DataError(f"{src}: no .bvh files in it or its subject folders")
+    seen: dict[tuple[str, str], Path] = {}
+    for subject, sequence, path in clips:
+        if (subject, sequence) in seen:
+            other = seen[subject, sequence]
+            raise DataError(f"{path} and {other} are both sequence '{sequence}' of subject '{subject}'")
+        seen[subject, sequence] = path
+    return clips
+
+
+def choose_test_subjects(subjects: list[str], given: tuple[str, ...] | None) -> tuple[str, ...]:
+    """The given test subjects, checked, or a fifth of the subjects (at least one) picked by a hash
+    of their names: the same subjects whatever order the files were found in."""
+    if len(subjects) < 2:
+        raise DataError(
+            f"only one subject ({subjects[0]}): a test split needs at least two; put each person's clips "
+            "in a subfolder of SRC named after them"
+        )
+    if given is None:
+        count = max(1, round(len(subjects) / 5))
+        return tuple(sorted(sorted(subjects, key=lambda s: hashlib.sha256(s.encode()).hexdigest())[:count]))
+    unknown = [name for name in given if name not in subjects]
+    if unknown:
+        raise DataError(f"--test-subjects: no subject {', '.join(unknown)} (subjects: {', '.join(subjects)})")
+    if set(given) == set(subjects):
+        raise DataError("--test-subjects: every subject is a test subject; leave some to train on")
+    return tuple(sorted(set(given)))
+
+
+def _amass_windows(sequence: np.ndarray, step: int, t_total: int) -> list[tuple[int, np.ndarray]]:
+    relative = sequence.copy()
+    relative[:, 1:] -= relative[:, :1]
+    return [(start, relative[start : start + t_total]) for start in range(0, len(sequence) - t_total + 1, step)]
+
+
+def _write_layout(folder: Path, layout: str, converted: dict, test: tuple[str, ...], manifest: dict) -> None:
+    if layout == "h36m":
+        content: dict[str, dict[str, np.ndarray]] = {}
+        for (subject, sequence), landmarks in converted.items():
+            full = np.empty((len(landmarks), H36M_FILE_JOINTS, 3), np.float32)
+            full[:, H36M_KEPT_JOINTS] = landmarks
+            for dropped, anchor in H36M_DROPPED_ANCHORS.items():
+                full[:, dropped] = full[:, anchor]
+            content.setdefault(subject, {})[sequence] = full
+        np.savez_compressed(folder / H36M_FILE, **{H36M_KEY: content})
+        return
+    config = dataset_config(layout)
+    windows: dict[str, list[np.ndarray]] = {"train": [], "test": []}
+    sources: dict[str, list[list]] = {"train": [], "test": []}
+    for (subject, sequence), landmarks in converted.items():
+        split = "test" if subject in test else "train"
+        for start, window in _amass_windows(landmarks, config.t_his, config.t_total):
+            windows[split].append(window)
+            sources[split].append([f"{subject}/{sequence}", start])
+    for split, name in (("train", AMASS_TRAIN_FILE), ("test", AMASS_TEST_FILE)):
+        stacked = np.stack(windows[split]) if windows[split] else np.zeros((0, config.t_total, 22, 3), np.float32)
+        np.savez_compressed(folder / name, **{AMASS_KEY: stacked})
+    manifest["windows"] = sources
+
+
+def import_mocap(src: Path, out: Path, settings: ImportSettings, *, progress: bool = True) -> dict:
+    """Convert every clip under `src` into `out` in the layout; returns the manifest written.
+
+    The files are written to a folder beside `out` and renamed onto it when all are done, so a
+    failed import leaves `out` as it was; an `out` that holds anything already is refused."""
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise DataError(f"--out {out}: exists and is not an empty folder; choose a new one")
+    clips = find_clips(src)
+    subjects = sorted({subject for subject, _, _ in clips})
+    test = choose_test_subjects(subjects, settings.test_subjects)
+    clips_read = [
+        (subject, sequence, path, read_bvh(path))
+        for subject, sequence, path in tqdm(clips, desc="read bvh", unit="clip", disable=not progress)
+    ]
+    placed = [place_rig(clip, settings.layout, settings.rig) for *_, clip in clips_read]
+    legs = [leg_length(rig, *rest_pose(clip.joints)) for rig, (*_, clip) in zip(placed, clips_read, strict=True)]
+    scales = metres_per_unit(settings.units, legs, [path for _, _, path, _ in clips_read])
+    converted, files, rigs = {}, [], {}
+    jobs = list(zip(clips_read, placed, scales, strict=True))
+    for (subject, sequence, path, clip), rig, scale in tqdm(
+        jobs, desc=f"convert to {settings.layout}", unit="clip", disable=not progress
+    ):
+        landmarks, record = convert_clip(clip, rig, scale, settings)
+        rigs.setdefault(record["rig"], rig.describe(clip, LAYOUT_ROLES[settings.layout]))
+        converted[subject, sequence] = landmarks
+        files.append({
+            "file": str(path.relative_to(src)), "subject": subject, "sequence": sequence,
+            "split": "test" if subject in test else "train", "sha256": file_digest(path), **record,
+        })  # fmt: skip
+    manifest = {
+        "format": MANIFEST_FORMAT,
+        "layout": settings.layout,
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "swiftdiff": __version__,
+        "source": str(src.resolve()),
+        "rate": dataset_config(settings.layout).fps,
+        "split": {
+            "train": [s for s in subjects if s not in test],
+            "test": list(test),
+            "chosen": "given" if settings.test_subjects else "default: a fifth of the subjects by name hash",
+        },
+        "rigs": rigs,
+        "files": files,
+    }
+    work = out.with_name(f".{out.name}.{os.getpid()}.partial")
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    try:
+        _write_layout(work, settings.layout, converted, test, manifest)
+        (work / IMPORT_MANIFEST).write_text(json.dumps(manifest, indent=2))
+        LOADERS[settings.layout](work / H36M_FILE if settings.layout == "h36m" else work)  # loads, or says why not
+        if out.exists():
+            out.rmdir()
+        work.rename(out)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    return manifest
