@@ -23,6 +23,14 @@ def write_amass(folder: Path, train: int, test: int, seed: int = 0) -> Path:
     return folder
 
 
+CMU_CLIPS = Path(__file__).parent / "data" / "cmu"  # two real CMU clips (see its README)
+
+
+@pytest.fixture
+def cmu_clips() -> Path:
+    return CMU_CLIPS
+
+
 @pytest.fixture
 def small_h36m(tmp_path) -> Path:
     return write_h36m(

@@ -62,12 +62,13 @@ class BvhClip:
         for index, joint in enumerate(self.joints):
             values = self.motion[:, column : column + len(joint.channels)]
             column += len(joint.channels)
-            order = "".join(ROTATION_CHANNELS[c] for c in joint.channels if c in ROTATION_CHANNELS)
-            angles = np.stack([values[:, k] for k, c in enumerate(joint.channels) if c in ROTATION_CHANNELS], axis=1)
+            rotation_columns = [k for k, channel in enumerate(joint.channels) if channel in ROTATION_CHANNELS]
             for k, channel in enumerate(joint.channels):
                 if channel in POSITION_CHANNELS:
                     translations[:, index, POSITION_CHANNELS[channel]] += values[:, k]
-            if order:
+            if rotation_columns:
+                order = "".join(ROTATION_CHANNELS[joint.channels[k]] for k in rotation_columns)
+                angles = values[:, rotation_columns]
                 quaternions[:, index] = Rotation.from_euler(order, angles, degrees=True).as_quat()
         return Rotation.from_quat(quaternions.reshape(-1, 4)), translations
 
@@ -232,18 +233,16 @@ def _motion(path: Path, lines: list[str], first: int, channels: int) -> dict:
     rows = header[3:]
     if len(rows) < frames:
         raise DataError(f"{path}: the header says {frames} frames but the file holds {len(rows)} (truncated?)")
+    for number, line in rows[:frames]:
+        values = line.split()
+        if len(values) != channels:
+            raise DataError(f"{path}: line {number}: {len(values)} values where the hierarchy's channels need {channels}")
     try:
         motion = np.array([line.split() for _, line in rows[:frames]], dtype=np.float64)
     except ValueError:
-        bad = next((n for n, line in rows[:frames] if len(line.split()) != channels or not _all_numbers(line)), first)
-        raise DataError(f"{path}: line {bad}: a frame needs {channels} numbers") from None
-    if motion.ndim != 2 or motion.shape[1] != channels:
-        bad = next(n for n, line in rows[:frames] if len(line.split()) != channels)
-        raise DataError(f"{path}: line {bad}: a frame needs {channels} numbers (the hierarchy's channels)")
+        number, token = next((n, v) for n, line in rows[:frames] for v in line.split() if not re.fullmatch(_NUMBER, v))
+        raise DataError(f"{path}: line {number}: '{token}' is not a number") from None
     if not np.isfinite(motion).all():
         raise DataError(f"{path}: frame {int(np.argmax(~np.isfinite(motion).all(axis=1)))} holds NaN or inf values")
     return {"frame_time": frame_time, "motion": motion}
 
-
-def _all_numbers(line: str) -> bool:
-    return all(re.fullmatch(_NUMBER, value) for value in line.split())

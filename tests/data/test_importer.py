@@ -1,0 +1,177 @@
+import json
+
+import numpy as np
+import pytest
+
+from swiftdiff.data import load_dataset
+from swiftdiff.data.importer import IMPORT_MANIFEST, ImportSettings, import_mocap
+from swiftdiff.data.npz import read_npz
+from swiftdiff.errors import DataError
+from tests.data.small_rig import SMALL_RIG, column, standing, write_bvh
+
+# H36M file joints (of 32) of some kept joints
+L_HIP, THORAX, HEAD_TOP, L_ELBOW, L_WRIST = 6, 13, 15, 18, 19
+
+
+def _posed(frames: int) -> np.ndarray:
+    """Frame 0 the rest pose; from frame 1 the root turned 90 degrees about Y and the left elbow bent up."""
+    motion = standing(SMALL_RIG, frames)
+    motion[1:, column(SMALL_RIG, "Hips", "Yrotation")] = 90
+    motion[1:, column(SMALL_RIG, "LowerArm_L", "Zrotation")] = 90
+    return motion
+
+
+def _subjects(src, names, frames=150, frame_time=0.02, rig=SMALL_RIG, motion=None):
+    for name in names:
+        write_bvh(src / name / "walk.bvh", rig, _posed(frames) if motion is None else motion, frame_time)
+    return src
+
+
+def _positions(out, subject="A", sequence="walk"):
+    return read_npz(out / "data_3d_h36m.npz", "positions_3d")[subject][sequence]
+
+
+def test_h36m_positions_against_hand_computed_kinematics(tmp_path):
+    src = _subjects(tmp_path / "src", ["A", "B"])
+    manifest = import_mocap(src, tmp_path / "out", ImportSettings("h36m", test_subjects=("B",)), progress=False)
+    frames = _positions(tmp_path / "out")
+    assert frames.shape == (150, 32, 3) and frames.dtype == np.float32
+    # Y up in cm -> Z up in metres: (x, y, z) -> (x, -z, y) / 100. Frame 1 by hand (see small_rig):
+    # hip (0.5, 90, -10), elbow (0.5, 130, -40), wrist (0.5, 155, -40), head top (0.5, 160, 0), neck (0.5, 135, 0)
+    np.testing.assert_allclose(frames[1, L_HIP], [0.005, 0.10, 0.90], atol=1e-6)
+    np.testing.assert_allclose(frames[1, L_ELBOW], [0.005, 0.40, 1.30], atol=1e-6)
+    np.testing.assert_allclose(frames[1, L_WRIST], [0.005, 0.40, 1.55], atol=1e-6)
+    np.testing.assert_allclose(frames[1, HEAD_TOP], [0.005, 0.0, 1.60], atol=1e-6)
+    np.testing.assert_allclose(frames[1, THORAX], [0.005, 0.0, 1.35], atol=1e-6)
+    np.testing.assert_array_equal(frames[:, 16], frames[:, THORAX])  # a dropped joint sits on its anchor
+    record = manifest["files"][0]
+    assert (record["rig"], record["units"], record["up"]) == ("generic", "auto: cm", "auto: y")
+    assert record["frames"] == record["frames_out"] == 150 and record["split"] == "train"
+    assert manifest["split"] == {"train": ["A"], "test": ["B"], "chosen": "given"}
+    assert manifest["rigs"]["generic"]["shoulder_l"] == "UpperArm_L"
+    assert json.loads((tmp_path / "out" / IMPORT_MANIFEST).read_text()) == manifest
+
+
+def test_the_same_motion_in_mm_and_z_up_gives_the_same_file(tmp_path):
+    reference = _subjects(tmp_path / "cm", ["A", "B"])
+    import_mocap(reference, tmp_path / "out-cm", ImportSettings("h36m"), progress=False)
+    # the rig in millimetres with Z up: every offset and the root's path (x, y, z) -> (x, -z, y), times 10
+    z_up = tuple(
+        (name, parent, (10 * o[0], -10 * o[2], 10 * o[1]), channels, end and (10 * end[0], -10 * end[2], 10 * end[1]))
+        for name, parent, o, channels, end in SMALL_RIG
+    )
+    motion = _posed(150)
+    motion[:, :3] = np.stack([10 * motion[:, 0], -10 * motion[:, 2], 10 * motion[:, 1]], axis=1)
+    # the same turn about the new up axis: the root's Yrotation channel becomes a turn about Z (its
+    # channels are Z X Y), and the elbow's Z axis (forward in Y-up) is now -Y
+    motion[:, column(SMALL_RIG, "Hips", "Zrotation")] = motion[:, column(SMALL_RIG, "Hips", "Yrotation")]
+    motion[:, column(SMALL_RIG, "Hips", "Yrotation")] = 0
+    elbow_z, elbow_y = column(SMALL_RIG, "LowerArm_L", "Zrotation"), column(SMALL_RIG, "LowerArm_L", "Yrotation")
+    motion[:, elbow_y] = -motion[:, elbow_z]
+    motion[:, elbow_z] = 0
+    z_src = _subjects(tmp_path / "mm", ["A", "B"], rig=z_up, motion=motion)
+    manifest = import_mocap(z_src, tmp_path / "out-mm", ImportSettings("h36m"), progress=False)
+    assert (manifest["files"][0]["units"], manifest["files"][0]["up"]) == ("auto: mm", "auto: z")
+    np.testing.assert_allclose(_positions(tmp_path / "out-mm"), _positions(tmp_path / "out-cm"), atol=1e-5)
+    explicit = import_mocap(
+        z_src, tmp_path / "out-given", ImportSettings("h36m", units="0.001", up="z"), progress=False
+    )
+    assert (explicit["files"][0]["units"], explicit["files"][0]["up"]) == ("0.001 m per unit", "z")
+    np.testing.assert_array_equal(_positions(tmp_path / "out-given"), _positions(tmp_path / "out-mm"))
+
+
+def test_resampled_to_the_layout_rate(tmp_path):
+    src = _subjects(tmp_path / "src", ["A", "B"], frames=360, frame_time=1 / 120)
+    manifest = import_mocap(src, tmp_path / "out", ImportSettings("h36m"), progress=False)
+    record = manifest["files"][0]
+    assert record["rate"] == 120.0 and record["frames"] == 360 and record["frames_out"] == 150  # 2.99 s at 50 Hz
+    frames = _positions(tmp_path / "out")
+    # the root walks 0.5 cm a source frame: 1.2 cm a 50 Hz frame
+    np.testing.assert_allclose(np.diff(frames[:, 0, 0]), 0.012, atol=1e-6)
+
+
+@pytest.mark.parametrize(("count", "tests"), [(2, 1), (6, 1), (8, 2), (13, 3)])
+def test_default_test_subjects_a_fifth_at_least_one(tmp_path, count, tests):
+    names = [f"P{i:02d}" for i in range(count)]
+    src = _subjects(tmp_path / "src", names)
+    manifest = import_mocap(src, tmp_path / "out", ImportSettings("h36m"), progress=False)
+    chosen = manifest["split"]["test"]
+    assert len(chosen) == tests and set(chosen) | set(manifest["split"]["train"]) == set(names)
+    data = load_dataset("h36m", tmp_path / "out")
+    assert sorted({s.group for s in data.sequences("test")}) == chosen
+    again = import_mocap(src, tmp_path / "again", ImportSettings("h36m"), progress=False)
+    assert again["split"]["test"] == chosen
+
+
+def test_files_directly_in_src_are_one_subject_named_after_it(tmp_path):
+    src = tmp_path / "lab"
+    write_bvh(src / "one.bvh", SMALL_RIG, _posed(150), 0.02)
+    write_bvh(src / "P2" / "two.bvh", SMALL_RIG, _posed(150), 0.02)
+    manifest = import_mocap(src, tmp_path / "out", ImportSettings("h36m", test_subjects=("P2",)), progress=False)
+    assert [(r["subject"], r["sequence"]) for r in manifest["files"]] == [("P2", "two"), ("lab", "one")]
+
+
+def _error(tmp_path, src, settings=None, out="out") -> str:
+    with pytest.raises(DataError) as caught:
+        import_mocap(src, tmp_path / out, settings or ImportSettings("h36m"), progress=False)
+    assert "\n" not in str(caught.value)
+    return str(caught.value)
+
+
+def test_bad_imports_say_why_and_leave_nothing_behind(tmp_path):
+    src = _subjects(tmp_path / "src", ["A", "B"])
+    assert "only one subject" in _error(tmp_path, _subjects(tmp_path / "single", ["A"]))
+    assert "no subject C" in _error(tmp_path, src, ImportSettings("h36m", test_subjects=("C",)))
+    assert "every subject" in _error(tmp_path, src, ImportSettings("h36m", test_subjects=("A", "B")))
+    assert "--units 'furlong'" in _error(tmp_path, src, ImportSettings("h36m", units="furlong"))
+    (tmp_path / "empty").mkdir()
+    assert "no .bvh files" in _error(tmp_path, tmp_path / "empty")
+    (tmp_path / "taken").mkdir()
+    (tmp_path / "taken" / "mine.txt").write_text("keep")
+    assert "not an empty folder" in _error(tmp_path, src, out="taken")
+    assert (tmp_path / "taken" / "mine.txt").read_text() == "keep"
+    broken = _subjects(tmp_path / "broken", ["A", "B", "C"])
+    (broken / "C" / "walk.bvh").write_text("HIERARCHY\nROOT Hips\n{\n")
+    assert "C/walk.bvh" in _error(tmp_path, broken)
+    short = _subjects(tmp_path / "short", ["A", "B"], frames=100)  # no window anywhere: refused before writing
+    assert "no train sequence is as long as a window" in _error(tmp_path, short)
+    assert not (tmp_path / "out").exists() and not list(tmp_path.glob(".out*"))
+
+
+def test_amass_windows_root_trajectory_and_whole_recordings_for_validation(tmp_path):
+    src = tmp_path / "src"
+    for subject, clips in {"A": 2, "B": 1, "C": 1}.items():
+        for k in range(clips):
+            write_bvh(src / subject / f"clip{k}.bvh", SMALL_RIG, _posed(200), 1 / 60)
+    manifest = import_mocap(src, tmp_path / "out", ImportSettings("amass", test_subjects=("C",)), progress=False)
+    train = read_npz(tmp_path / "out" / "data_3d_amass.npz", "arr_0")
+    assert train.shape == (6, 150, 22, 3)  # 3 clips of 200 frames: windows at 0 and 30
+    assert manifest["windows"]["train"][:3] == [["A/clip0", 0], ["A/clip0", 30], ["A/clip1", 0]]
+    np.testing.assert_allclose(train[0, 0, 0], [0.0, 0.0, 0.90], atol=1e-6)  # the root trajectory, metres
+    np.testing.assert_allclose(train[1, 0, 0, 0], 0.15, atol=1e-6)  # 30 frames of 0.5 cm on
+    np.testing.assert_allclose(train[0, 0, 1], [0.10, 0.0, 0.0], atol=1e-6)  # l_hip relative to the root
+    np.testing.assert_allclose(train[0, 1, 1], [0.0, 0.10, 0.0], atol=1e-6)  # and once the body has turned
+    data = load_dataset("amass", tmp_path / "out", val_fraction=0.34)  # round(3 * 0.34) = 1 recording of 3
+    assert {s.source for s in data.sequences("val")} == {"B/clip0"}
+    assert "B/clip0" not in {s.source for s in data.sequences("train")}
+    assert sorted({s.group for s in data.sequences("train")}) == ["A"]
+    assert len(data.windows("test")) == 2
+
+
+def test_the_real_cmu_clips(tmp_path, cmu_clips):
+    src = tmp_path / "src"
+    for clip, subject in (("01_01", "01"), ("12_01", "12")):
+        (src / subject).mkdir(parents=True)
+        (src / subject / f"{clip}.bvh").write_bytes((cmu_clips / f"{clip}.bvh").read_bytes())
+    manifest = import_mocap(src, tmp_path / "out", ImportSettings("h36m", test_subjects=("12",)), progress=False)
+    assert [(r["rig"], r["up"], r["frames_out"]) for r in manifest["files"]] == [
+        ("cmu", "auto: y", 1147), ("cmu", "auto: y", 218),
+    ]  # fmt: skip
+    scale = manifest["files"][0]["metres_per_unit"]
+    assert 0.05 < scale < 0.065  # the conversion's unit is about 5.6 cm
+    walk = _positions(tmp_path / "out", "12", "12_01")
+    assert (walk[:, HEAD_TOP, 2] > walk[:, 0, 2] + 0.3).all() and (walk[:, 0, 2] > 0.7).all()
+    speed = np.linalg.norm(np.diff(walk[:, 0, :2], axis=0), axis=1).mean() * 50
+    assert 0.6 < speed < 1.6  # a steady walk, m/s
+    data = load_dataset("h36m", tmp_path / "out", val_fraction=0.2)
+    assert [len(data.windows(split)) for split in ("train", "val", "test")] == [32, 5, 4]
