@@ -236,7 +236,8 @@ def _motion(path: Path, lines: list[str], first: int, channels: int) -> dict:
     for number, line in rows[:frames]:
         values = line.split()
         if len(values) != channels:
-            raise DataError(f"{path}: line {number}: {len(values)} values where the hierarchy's channels need {channels}")
+            found = f"{len(values)} values where the hierarchy's channels need {channels}"
+            raise DataError(f"{path}: line {number}: {found}")
     try:
         motion = np.array([line.split() for _, line in rows[:frames]], dtype=np.float64)
     except ValueError:

@@ -60,22 +60,29 @@ class ImportSettings:
     test_subjects: tuple[str, ...] | None = None  # None: a deterministic fifth of the subjects
 
 
+def given_scale(units: str) -> tuple[float, str] | None:
+    """The scale `--units` names, None for auto; an error for anything else."""
+    if units == "auto":
+        return None
+    if units in UNITS:
+        return UNITS[units], units
+    try:
+        scale = float(units)
+    except ValueError:
+        scale = float("nan")
+    if not scale > 0 or not np.isfinite(scale):
+        raise DataError(f"--units '{units}': expected auto, {', '.join(UNITS)} or metres per unit (a positive number)")
+    return scale, f"{scale:g} m per unit"
+
+
 def metres_per_unit(units: str, legs: list[float], paths: list[Path]) -> list[tuple[float, str]]:
     """Each file's scale to metres and how it was chosen, from its rig's hip-to-ankle length (file
     units). `auto` takes the named unit that makes a file's leg an adult's; the files no named unit
     fits share one scale, the one that makes their median leg 0.85 m, so their people keep their
     sizes relative to each other."""
-    if units in UNITS:
-        return [(UNITS[units], units)] * len(legs)
-    if units != "auto":
-        try:
-            scale = float(units)
-        except ValueError:
-            scale = float("nan")
-        if not scale > 0 or not np.isfinite(scale):
-            choices = f"auto, {', '.join(UNITS)} or metres per unit (a positive number)"
-            raise DataError(f"--units '{units}': expected {choices}")
-        return [(scale, f"{scale:g} m per unit")] * len(legs)
+    given = given_scale(units)
+    if given is not None:
+        return [given] * len(legs)
     for leg, path in zip(legs, paths, strict=True):
         if not leg > 0:
             raise DataError(f"{path}: the rig's legs have no length in its rest pose; pass --units")
@@ -201,6 +208,7 @@ def import_mocap(src: Path, out: Path, settings: ImportSettings, *, progress: bo
     failed import leaves `out` as it was; an `out` that holds anything already is refused."""
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise DataError(f"--out {out}: exists and is not an empty folder; choose a new one")
+    given_scale(settings.units)
     clips = find_clips(src)
     subjects = sorted({subject for subject, _, _ in clips})
     test = choose_test_subjects(subjects, settings.test_subjects)

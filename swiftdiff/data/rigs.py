@@ -71,7 +71,7 @@ class Rig:
     joints: dict[str, Source]  # role -> where it is
 
 
-def parse_rig(raw: object, where: str) -> Rig:
+def parse_rig(raw: object, where: str, default_name: str) -> Rig:
     if not isinstance(raw, dict) or not isinstance(raw.get("joints"), dict):
         raise DataError(f"{where}: a rig file is a mapping with 'joints: {{role: joint name}}'")
     unknown = sorted(set(raw["joints"]) - set(ROLES))
@@ -85,7 +85,7 @@ def parse_rig(raw: object, where: str) -> Rig:
             joints[role] = Source(value["end_site"], end_site=True)
         else:
             raise DataError(f"{where}: {role}: expected a joint name or {{end_site: joint name}}, got {value!r}")
-    return Rig(name=str(raw.get("name", where)), joints=joints)
+    return Rig(name=str(raw.get("name", default_name)), joints=joints)
 
 
 def load_rig(path: Path) -> Rig:
@@ -95,7 +95,7 @@ def load_rig(path: Path) -> Rig:
         raise DataError(f"rig file {path}: cannot be read ({error.strerror or error})") from None
     except yaml.YAMLError as error:
         raise DataError(f"rig file {path}: not valid YAML ({str(error).splitlines()[0]})") from None
-    return parse_rig(raw, f"rig file {path}")
+    return parse_rig(raw, f"rig file {path}", path.stem)
 
 
 def builtin_rigs() -> tuple[Rig, ...]:

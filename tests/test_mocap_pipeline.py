@@ -1,0 +1,113 @@
+"""Bringing one's own motion capture: `data import` on the two real CMU clips, the data checks
+before training, and the whole pipeline on the imported data."""
+
+import json
+import sqlite3
+
+import pytest
+
+from tests.test_cli import assert_one_line_error, run
+
+
+@pytest.fixture
+def cmu_source(tmp_path, cmu_clips):
+    """The clips as a lab would lay them out: one folder per subject, and a clip too short for a window."""
+    for clip, subject in (("01_01", "01"), ("12_01", "12")):
+        (tmp_path / "src" / subject).mkdir(parents=True)
+        (tmp_path / "src" / subject / f"{clip}.bvh").write_bytes((cmu_clips / f"{clip}.bvh").read_bytes())
+    head, motion = (cmu_clips / "12_01.bvh").read_text().split("MOTION\n")
+    rows = motion.splitlines()[2:]
+    short = f"{head}MOTION\nFrames: 240\nFrame Time: .0083333\n" + "\n".join(rows[:240]) + "\n"
+    (tmp_path / "src" / "01" / "01_short.bvh").write_text(short)  # 2 s: 100 frames at 50 Hz
+    return tmp_path / "src"
+
+
+def test_import_then_info_counts_the_short_clip(tmp_path, cmu_source, capsys):
+    from swiftdiff.cli import main
+
+    out = tmp_path / "cmu"
+    assert main(["data", "import", str(cmu_source), "--out", str(out), "--layout", "h36m", "--quiet"]) == 0
+    printed = capsys.readouterr()
+    assert "rig cmu" in printed.out and "test subjects 12" in printed.out
+    assert "notice: skipped 1 train sequence(s) shorter than a window (125 frames)" in printed.err
+    manifest = json.loads((out / "swiftdiff-import.json").read_text())
+    assert [f["frames_out"] for f in manifest["files"]] == [1147, 100, 218]
+    assert main(["data", "info", str(out), "--val-fraction", "0.2", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["windows"] == {"train": 32, "val": 5, "test": 4} and summary["skipped_short"]["train"] == 1
+
+
+def test_bad_imports_are_one_line(tmp_path, cmu_source, capsys):
+    base = ["data", "import", str(cmu_source), "--layout", "h36m", "--quiet", "--out"]
+    assert_one_line_error(capsys, [*base, str(tmp_path / "a"), "--units", "parsec"], "--units 'parsec'")
+    assert_one_line_error(capsys, [*base, str(tmp_path / "b"), "--test-subjects", "99"], "no subject 99")
+    (tmp_path / "rig.yaml").write_text("joints: {pelvis: Hips, knee: LeftLeg}")
+    assert_one_line_error(
+        capsys, [*base, str(tmp_path / "c"), "--rig", str(tmp_path / "rig.yaml")], "unknown roles knee"
+    )
+    (tmp_path / "lab.yaml").write_text("joints: {pelvis: Hips, neck: Neck}")
+    assert_one_line_error(
+        capsys, [*base, str(tmp_path / "d"), "--rig", str(tmp_path / "lab.yaml")], "rig 'lab' cannot place", "head"
+    )
+    assert not any((tmp_path / name).exists() for name in "abcd")
+
+
+def test_empty_validation_is_refused_before_any_training(tmp_path, cmu_source, capsys):
+    from swiftdiff.cli import main
+
+    data = tmp_path / "cmu"
+    (cmu_source / "01" / "01_short.bvh").unlink()  # no notice: the error is the only line
+    assert main(["data", "import", str(cmu_source), "--out", str(data), "--layout", "h36m", "--quiet"]) == 0
+    capsys.readouterr()
+    home = tmp_path / "home"
+    # one training recording whose last 10 % (115 frames) is shorter than a window: no validation
+    build = ["teacher", "build", "--preset", "tiny", "--data", str(data), "--home", str(home), "--quiet"]
+    assert_one_line_error(capsys, build, "no validation windows", "--val-fraction")
+    assert not (home / "teachers").exists()
+    spec = tmp_path / "spec.json"
+    spec.write_text(json.dumps({
+        "name": "cmu", "dataset": "h36m", "preset": "tiny", "data": str(data), "case": "balance",
+        "search_space": {"lr": {"low": 1e-3, "high": 1e-1, "log": True}, "num_layers": {"low": 1, "high": 2},
+                         "latent_dim": {"low": 16, "high": 32}},
+        "budget": {"trials": 2, "parallel": 1},
+    }))  # fmt: skip
+    storage = f"sqlite:///{tmp_path / 'db.sqlite'}"
+    create = ["create", "--spec", str(spec), "--storage", storage, "--home", str(home), "--quiet"]
+    assert_one_line_error(capsys, create, "no validation windows")
+    assert not (home / "teachers").exists() and not (tmp_path / "db.sqlite").exists()
+
+
+@pytest.mark.slow  # trains a micro teacher and runs a study through subprocesses
+def test_the_whole_pipeline_on_the_cmu_clips(tmp_path, cmu_source):
+    data, home = tmp_path / "cmu", tmp_path / "home"
+    storage = f"sqlite:///{tmp_path / 'db.sqlite'}"
+    on_home = ["--home", str(home), "--quiet"]
+    spec = tmp_path / "cmu.json"
+    spec.write_text(json.dumps({
+        "name": "cmu", "dataset": "h36m", "preset": "micro", "data": str(data), "case": "balance",
+        "search_space": {"lr": {"low": 1e-4, "high": 1e-2, "log": True}, "num_layers": {"low": 1, "high": 2},
+                         "latent_dim": {"low": 16, "high": 32, "step": 16}},
+        "validation": {"fraction": 0.2}, "timing": {"samples": 4, "runs": 2},
+        "budget": {"trials": 3, "parallel": 1}, "sampler": {"n_startup_trials": 2, "seed": 0},
+    }))  # fmt: skip
+    steps = [
+        ("data", "import", str(cmu_source), "--out", str(data), "--layout", "h36m", "--test-subjects", "12", "--quiet"),
+        ("data", "info", str(data), "--val-fraction", "0.2"),
+        ("teacher", "build", "--preset", "micro", "--data", str(data), "--val-fraction", "0.2", *on_home),
+        ("create", "--spec", str(spec), "--storage", storage, *on_home),
+        ("launch", "--study", "cmu", "-n", "1", "--storage", storage, *on_home),
+        ("report", "--study", "cmu", "--samples", "4", "--out-dir", str(tmp_path / "report"), "--storage", storage,
+         *on_home),
+    ]  # fmt: skip
+    outputs = []
+    for step in steps:
+        result = run(*step)
+        assert result.returncode == 0, (step, result.stderr)
+        outputs.append(result.stdout)
+    assert "val              1 sequences      229 frames      5 windows" in outputs[1]
+    assert outputs[2].startswith("built: teacher")
+    with sqlite3.connect(tmp_path / "db.sqlite") as db:
+        states = [row[0] for row in db.execute("SELECT state FROM trials")]
+    assert states == ["COMPLETE"] * 3
+    report = (tmp_path / "report" / "report.md").read_text()
+    assert "One-step TransFusion" in report and "SwiftDiff, balance (cmu)" in report
