@@ -50,6 +50,8 @@ SPEC_CASES = {
     "unknown field": ({"epochs": 3}, "epochs: unknown field"),
     "inverted bounds": ({"search_space": {**SPACE, "lr": {"low": 1e-2, "high": 1e-4}}}, "must be below high"),
     "unknown case": ({"case": "fastest"}, "case: 'fastest' does not exist"),
+    "validation fraction of one": ({"validation": {"fraction": 1}}, "validation.fraction: a share of the training data"),
+    "negative validation fraction": ({"validation": {"fraction": -0.1}}, "validation.fraction: must be positive"),
     "unknown precision": ({"timing": {"precision": "half"}}, "timing.precision: 'half' is not one of float32"),
     "missing dataset": (lambda tmp: {"data": str(tmp / "nowhere")}, "not found"),
     "dataset of the wrong layout": (lambda tmp: {"data": str(wrong_layout(tmp / "wrong"))}, "expected (frames, 32, 3)"),
@@ -82,6 +84,7 @@ NO_BUILD_CASES = {
     "other validation pairs": ({"validation": {"pairs": 8}}, "validation pairs 16 (wanted 8)", "create without"),
     "other acc samples": ({"validation": {"acc_samples": 3}}, "acc_samples 2 (wanted 3)", "create without"),
     "other teacher seed": ({"teacher": {"seed": 4}}, "seed 0 (wanted 4)", "teacher build --preset micro"),
+    "other validation fraction": ({"validation": {"fraction": 0.2}}, "for this data", "--val-fraction 0.2"),
 }
 
 
@@ -91,7 +94,7 @@ def test_create_without_building_needs_the_teacher_the_spec_asks_for(case, micro
     database = tmp_path / "new.db"
     args = ["create", "--spec", str(micro_spec(**change)), "--no-build", "--storage", f"sqlite:///{database}",
             "--home", str(home), "--quiet"]  # fmt: skip
-    assert_one_line_error(capsys, args, "no cached teacher matches", difference, hint)
+    assert_one_line_error(capsys, args, "no cached teacher", difference, hint)
     assert not database.exists()
 
 
