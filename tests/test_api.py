@@ -10,6 +10,7 @@ from swiftdiff.checkpoint import Checkpoint, save_checkpoint
 from swiftdiff.cli import main
 from swiftdiff.data import load_dataset
 from swiftdiff.data.h36m import H36M_FILE, read_h36m_file
+from swiftdiff.data.npz import read_npz
 from swiftdiff.data.skeleton import H36M_KEPT_JOINTS
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.models import SwiftDiffConfig, SwiftDiffDenoiser
@@ -148,11 +149,29 @@ def test_predict_on_the_command_line(one_step, sequence, tmp_path, capsys):
     assert [path.name for path in tmp_path.iterdir() if path.name.startswith(".")] == []
 
 
+def test_predict_from_a_bvh_clip_is_predicting_from_its_import(one_step, cmu_clips, tmp_path, capsys):
+    """A .bvh input is converted as `data import` converts it, at the model's rate, and its last
+    t_his frames are the history."""
+    for subject in ("a", "b"):  # the same clip twice: the import's shared scale is this clip's own
+        (tmp_path / "src" / subject).mkdir(parents=True)
+        (tmp_path / "src" / subject / "walk.bvh").write_bytes((cmu_clips / "12_01.bvh").read_bytes())
+    assert main(["data", "import", str(tmp_path / "src"), "--out", str(tmp_path / "data"), "--layout", "h36m",
+                 "--quiet"]) == 0  # fmt: skip
+    imported = read_npz(tmp_path / "data" / "data_3d_h36m.npz", "positions_3d")["a"]["walk"]
+    out = tmp_path / "futures.npz"
+    args = ["predict", "--checkpoint", str(ONE_STEP), "--input", str(tmp_path / "src" / "a" / "walk.bvh")]
+    assert main([*args, "--samples", "2", "--seed", "3", "--out", str(out)]) == 0
+    assert "futures (2, 100, 32, 3)" in capsys.readouterr().out
+    with np.load(out) as written:
+        np.testing.assert_array_equal(written["history"], imported[-25:])
+        np.testing.assert_array_equal(written["futures"], one_step.predict(imported[-25:], samples=2, seed=3))
+
+
 @pytest.mark.parametrize(
     ("make_input", "out_name", "message"),
     [
         (lambda folder: folder / "missing.npy", "f.npz", "input not found"),
-        (lambda folder: _write(folder / "clip.bvh", b"HIERARCHY\n"), "f.npz", "BVH clips are not read yet"),
+        (lambda folder: _write(folder / "clip.bvh", b"HIERARCHY\n"), "f.npz", "the HIERARCHY is incomplete"),
         (lambda folder: _write(folder / "text.npy", b"not an array"), "f.npz", "not a readable .npy or .npz"),
         (lambda folder: _save(folder / "short.npy", np.zeros((10, 32, 3))), "f.npz", "T >= 25 frames"),
         (lambda folder: _save(folder / "ok.npy", np.zeros((25, 32, 3))), "f.txt", "--out must be a .npz"),

@@ -8,6 +8,8 @@ from pathlib import Path
 import torch
 
 from swiftdiff.data import DEFAULT_VAL_FRACTION, MotionData
+from swiftdiff.data.importer import UNITS, UP_CHOICES, ImportSettings
+from swiftdiff.data.rigs import load_rig
 from swiftdiff.device import resolve_device
 from swiftdiff.models.packed import PRECISIONS
 from swiftdiff.study.storage import DEFAULT_STORAGE, STORAGE_ENV, StorageSession, storage_url
@@ -56,6 +58,20 @@ def add_val_fraction(parser: argparse.ArgumentParser) -> None:
         help="share of each training sequence's end (or, for short clips, of whole sequences) held out "
         f"for validation (default: {DEFAULT_VAL_FRACTION})",
     )  # fmt: skip
+
+
+def add_mocap_options(parser: argparse.ArgumentParser) -> None:
+    """How BVH files are read: their rig, length unit and up axis."""
+    parser.add_argument("--rig", type=Path, help="YAML mapping of roles to the rig's joints (default: a built-in rig)")
+    parser.add_argument(
+        "--units", default="auto",
+        help=f"the BVH length unit: auto (from the legs), {', '.join(UNITS)}, or metres per unit (default: auto)",
+    )  # fmt: skip
+    parser.add_argument("--up", choices=UP_CHOICES, default="auto", help="the BVH up axis (default: auto)")
+
+
+def mocap_settings(args: argparse.Namespace, layout: str) -> ImportSettings:
+    return ImportSettings(layout=layout, units=args.units, up=args.up, rig=load_rig(args.rig) if args.rig else None)
 
 
 def print_notices(data: MotionData) -> None:

@@ -3,12 +3,12 @@ any dataset."""
 
 import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 
-from swiftdiff.cli.common import add_quiet, add_val_fraction, print_notices
+from swiftdiff.cli.common import add_mocap_options, add_quiet, add_val_fraction, mocap_settings, print_notices
 from swiftdiff.data import DATASETS, MotionData, load_dataset
-from swiftdiff.data.importer import LAYOUTS, UNITS, UP_CHOICES, ImportSettings, import_mocap
-from swiftdiff.data.rigs import load_rig
+from swiftdiff.data.importer import LAYOUTS, import_mocap
 from swiftdiff.data.synthetic import FORMATS, write_synthetic
 
 
@@ -39,12 +39,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--test-subjects", nargs="+", metavar="NAME",
         help="subjects held out for test (default: a deterministic fifth of them, at least one)",
     )  # fmt: skip
-    imp.add_argument("--rig", type=Path, help="YAML mapping of roles to the rig's joints (default: a built-in rig)")
-    imp.add_argument(
-        "--units", default="auto",
-        help=f"the files' length unit: auto (from the legs), {', '.join(UNITS)}, or metres per unit (default: auto)",
-    )  # fmt: skip
-    imp.add_argument("--up", choices=UP_CHOICES, default="auto", help="the files' up axis (default: auto)")
+    add_mocap_options(imp)
     add_quiet(imp)
     imp.set_defaults(action=run_import)
 
@@ -96,10 +91,8 @@ def run_info(args: argparse.Namespace) -> int:
 
 
 def run_import(args: argparse.Namespace) -> int:
-    settings = ImportSettings(
-        layout=args.layout, units=args.units, up=args.up, rig=load_rig(args.rig) if args.rig else None,
-        test_subjects=tuple(args.test_subjects) if args.test_subjects else None,
-    )  # fmt: skip
+    test_subjects = tuple(args.test_subjects) if args.test_subjects else None
+    settings = replace(mocap_settings(args, args.layout), test_subjects=test_subjects)
     manifest = import_mocap(args.src, args.out, settings, progress=not args.quiet)
     for record in manifest["files"]:
         print(f"{record['file']:<28} {record['subject']:<10} {record['split']:<5} rig {record['rig']:<8} "

@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 
 from swiftdiff.api import load_predictor
-from swiftdiff.cli.common import add_precision
+from swiftdiff.cli.common import add_mocap_options, add_precision, mocap_settings
+from swiftdiff.data.importer import convert_file
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import written_whole
 
@@ -20,13 +21,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     predict.add_argument(
         "--input", type=Path, required=True,
         help=f"a .npy of positions in metres, (T, J, 3) or (B, T, J, 3) with T >= t_his (the last t_his frames "
-        f"are the history), or a .npz holding one such array (or one named '{INPUT_KEY}')",
+        f"are the history), a .npz holding one such array (or one named '{INPUT_KEY}'), or a .bvh clip "
+        "(converted as `data import` would, at the model's rate; its last t_his frames are the history)",
     )  # fmt: skip
     predict.add_argument("--samples", type=int, default=10, help="K futures per history (default: 10)")
     predict.add_argument("--seed", type=int, help="noise seed: the same seed gives the same futures")
     predict.add_argument("--out", type=Path, required=True, help="the .npz to write (futures and metadata)")
     predict.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default: cpu)")
     add_precision(predict, "how the network runs")
+    add_mocap_options(predict)
     predict.set_defaults(action=run_predict)
 
 
@@ -34,8 +37,6 @@ def read_positions(path: Path) -> np.ndarray:
     """The array of a .npy, or of a .npz's only array (or its 'history'), read without pickles."""
     if not path.is_file():
         raise SwiftDiffError(f"input not found: {path}")
-    if path.suffix == ".bvh":
-        raise SwiftDiffError(f"{path}: BVH clips are not read yet; give the clip's joint positions as a .npy")
     try:
         loaded = np.load(path, allow_pickle=False)
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as error:
@@ -58,8 +59,11 @@ def run_predict(args: argparse.Namespace) -> int:
         raise SwiftDiffError(f"--out must be a .npz file, got {args.out}")
     if args.samples < 1:
         raise SwiftDiffError(f"--samples must be at least 1, got {args.samples}")
-    positions = read_positions(args.input)
     predictor = load_predictor(args.checkpoint, device=args.device, precision=args.precision)
+    if args.input.suffix.lower() == ".bvh":
+        positions, _ = convert_file(args.input, mocap_settings(args, predictor.config.name))
+    else:
+        positions = read_positions(args.input)
     if positions.ndim not in (3, 4) or positions.shape[-3] < predictor.t_his:
         raise SwiftDiffError(
             f"{args.input}: positions must be (T, J, 3) or (B, T, J, 3) with T >= {predictor.t_his} frames, "

@@ -170,21 +170,35 @@ def choose_test_subjects(subjects: list[str], given: tuple[str, ...] | None) -> 
     return tuple(sorted(set(given)))
 
 
-def _amass_windows(sequence: np.ndarray, step: int, t_total: int) -> list[tuple[int, np.ndarray]]:
-    relative = sequence.copy()
+def layout_positions(layout: str, landmarks: np.ndarray) -> np.ndarray:
+    """(F, L, 3) layout joints to the layout's file form: H36M's 32 joints, the 17 kept ones placed
+    and each dropped one on its nearest kept joint; AMASS's 22 with the root trajectory in joint 0
+    and the others relative to it."""
+    if layout == "h36m":
+        full = np.empty((len(landmarks), H36M_FILE_JOINTS, 3), np.float32)
+        full[:, H36M_KEPT_JOINTS] = landmarks
+        for dropped, anchor in H36M_DROPPED_ANCHORS.items():
+            full[:, dropped] = full[:, anchor]
+        return full
+    relative = landmarks.copy()
     relative[:, 1:] -= relative[:, :1]
-    return [(start, relative[start : start + t_total]) for start in range(0, len(sequence) - t_total + 1, step)]
+    return relative
+
+
+def convert_file(path: Path, settings: ImportSettings) -> tuple[np.ndarray, dict]:
+    """One BVH file in the layout's file form (`layout_positions`), with its record."""
+    clip = read_bvh(path)
+    placed = place_rig(clip, settings.layout, settings.rig)
+    scales = metres_per_unit(settings.units, [leg_length(placed, *rest_pose(clip.joints))], [path])
+    landmarks, record = convert_clip(clip, placed, scales[0], settings)
+    return layout_positions(settings.layout, landmarks), record
 
 
 def _write_layout(folder: Path, layout: str, converted: dict, test: tuple[str, ...], manifest: dict) -> None:
     if layout == "h36m":
         content: dict[str, dict[str, np.ndarray]] = {}
         for (subject, sequence), landmarks in converted.items():
-            full = np.empty((len(landmarks), H36M_FILE_JOINTS, 3), np.float32)
-            full[:, H36M_KEPT_JOINTS] = landmarks
-            for dropped, anchor in H36M_DROPPED_ANCHORS.items():
-                full[:, dropped] = full[:, anchor]
-            content.setdefault(subject, {})[sequence] = full
+            content.setdefault(subject, {})[sequence] = layout_positions(layout, landmarks)
         np.savez_compressed(folder / H36M_FILE, **{H36M_KEY: content})
         return
     config = dataset_config(layout)
@@ -192,8 +206,9 @@ def _write_layout(folder: Path, layout: str, converted: dict, test: tuple[str, .
     sources: dict[str, list[list]] = {"train": [], "test": []}
     for (subject, sequence), landmarks in converted.items():
         split = "test" if subject in test else "train"
-        for start, window in _amass_windows(landmarks, config.t_his, config.t_total):
-            windows[split].append(window)
+        relative = layout_positions(layout, landmarks)
+        for start in range(0, len(relative) - config.t_total + 1, config.t_his):
+            windows[split].append(relative[start : start + config.t_total])
             sources[split].append([f"{subject}/{sequence}", start])
     for split, name in (("train", AMASS_TRAIN_FILE), ("test", AMASS_TEST_FILE)):
         stacked = np.stack(windows[split]) if windows[split] else np.zeros((0, config.t_total, 22, 3), np.float32)

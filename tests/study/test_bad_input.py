@@ -50,7 +50,7 @@ SPEC_CASES = {
     "unknown field": ({"epochs": 3}, "epochs: unknown field"),
     "inverted bounds": ({"search_space": {**SPACE, "lr": {"low": 1e-2, "high": 1e-4}}}, "must be below high"),
     "unknown case": ({"case": "fastest"}, "case: 'fastest' does not exist"),
-    "validation fraction of one": ({"validation": {"fraction": 1}}, "validation.fraction: a share of the training data"),
+    "validation fraction of one": ({"validation": {"fraction": 1}}, "validation.fraction: a share of the training"),
     "negative validation fraction": ({"validation": {"fraction": -0.1}}, "validation.fraction: must be positive"),
     "unknown precision": ({"timing": {"precision": "half"}}, "timing.precision: 'half' is not one of float32"),
     "missing dataset": (lambda tmp: {"data": str(tmp / "nowhere")}, "not found"),
