@@ -4,6 +4,7 @@ Shapes: F_t, F_s are (M, L, D), the teacher's and the student's outputs on the M
 validation pairs (x^O_m, eps_m); a norm is over all L x D elements of one pair.
 """
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -39,3 +40,18 @@ class Weights:
 def balance(ratio_err: float, ratio_acc: float, ratio_inf: float, weights: Weights = Weights()) -> float:
     """Eq. 14: a Ratio_err + b Ratio_acc + c Ratio_inf, with the paper's a = b = 15, c = 1 by default."""
     return weights.a * ratio_err + weights.b * ratio_acc + weights.c * ratio_inf
+
+
+def soften_above(value: float, ceiling: float, floor: float) -> float:
+    """A trial's value as the search sees it: itself up to `ceiling` (what predicting the last
+    observed pose scores), logarithmic above it, floor + (ceiling - floor)(1 + ln((value - floor) /
+    (ceiling - floor))). The map is increasing, so no ranking changes, and continuous with slope 1
+    at the ceiling; a student that exploded (a balance of 1e5 where the others lie within 2-7)
+    stays the worst value but no longer stretches the scale the GP standardises by.
+    `floor` is the least value the objective can take (0 for eq. 10-11, -(b + c) for eq. 14)."""
+    if not ceiling > floor:
+        raise ValueError(f"the ceiling {ceiling} must lie above the floor {floor}")
+    if value <= ceiling:
+        return value
+    span = ceiling - floor
+    return floor + span * (1.0 + math.log((value - floor) / span))

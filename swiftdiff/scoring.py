@@ -10,6 +10,11 @@ known from the first epoch on.
 While training, the objective can be estimated (`estimate`): Ratio_err on all M validation pairs,
 Ratio_acc on `ESTIMATE_WINDOWS` evenly spaced validation windows (the teacher's Acc on the same
 windows, with the same K and noise), Ratio_inf as timed. That is what a pruner sees.
+
+The search sees a trial's value through `searched_values`: unchanged up to what predicting the last
+observed pose would score (F = the condition c, which holds the last pose; Acc its ADE; no time),
+softened logarithmically above (objectives.soften_above), so one exploded student cannot flatten
+the scale the GP standardises every other value by.
 """
 
 from dataclasses import asdict, dataclass
@@ -20,7 +25,7 @@ import torch
 from torch import nn
 
 from swiftdiff.host_gate import OPEN, Gate
-from swiftdiff.objectives import Weights, balance, distillation_mse, error_ratio, relative_change
+from swiftdiff.objectives import Weights, balance, distillation_mse, error_ratio, relative_change, soften_above
 from swiftdiff.prediction import Predictor, best_of_k_ade, outputs_on_pairs, time_against_teacher
 from swiftdiff.teacher_cache import CachedTeacher
 
@@ -87,6 +92,7 @@ class StudentScorer:
         self.one_step = teacher.predictor(device)
         self._estimate_windows: np.ndarray | None = None
         self._estimated_acc_teacher: float | None = None
+        self._last_pose: dict[str, float] | None = None
 
     def final_predictor(self, model: nn.Module) -> Predictor:
         """The form of a trained student that is timed, measured and deployed."""
@@ -134,6 +140,32 @@ class StudentScorer:
             self._estimate_windows = estimate_windows(self.teacher.validation.windows)
             self._estimated_acc_teacher = self._acc(self.one_step, self._estimate_windows)
         return relative_change(self._acc(predictor, self._estimate_windows), self._estimated_acc_teacher)
+
+    def last_pose_terms(self) -> dict[str, float]:
+        """Eq. 10-12 of holding the last observed pose: its outputs are the condition c, its Acc
+        the ADE of the last pose (every sample alike)."""
+        if self._last_pose is None:
+            validation, t_his = self.teacher.validation, self.one_step.config.t_his
+            f_last = self.one_step.basis.condition(validation.x_obs.to(self.device)).cpu()
+            windows = validation.windows.double()
+            still = torch.linalg.vector_norm(windows[:, t_his:] - windows[:, t_his - 1 : t_his], dim=-1).mean(dim=-1)
+            f_teacher = validation.teacher_outputs
+            self._last_pose = {
+                "mse": distillation_mse(f_teacher, f_last), "ratio_err": error_ratio(f_teacher, f_last),
+                "ratio_acc": relative_change(still.mean().item(), self.teacher.acc_teacher),
+            }  # fmt: skip
+        return self._last_pose
+
+    def searched_values(self, values: tuple[float, ...], case: str, weights: Weights) -> tuple[float, ...]:
+        """The values the search is told: each objective softened above the last pose's score (its
+        time counted as nothing, Ratio_inf = -1); the pareto case's time is left as measured."""
+        last = self.last_pose_terms()
+        if case == "mse":
+            return (soften_above(values[0], last["mse"], 0.0),)
+        if case == "pareto":
+            return soften_above(values[0], last["ratio_err"], 0.0), values[1]
+        ceiling = balance(last["ratio_err"], last["ratio_acc"], -1.0, weights)
+        return (soften_above(values[0], ceiling, -(weights.b + weights.c)),)
 
     def terms(self, predictor: Predictor) -> dict[str, float]:
         """Eq. 10-12 of a trained student, through its final form."""

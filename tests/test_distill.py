@@ -6,11 +6,12 @@ import optuna
 import pytest
 import torch
 
+from swiftdiff.dct import dct_matrix
 from swiftdiff.diffusion import DiffusionSampler
 from swiftdiff.distill import distill_student
 from swiftdiff.models.packed import packing_available
-from swiftdiff.objectives import error_ratio
-from swiftdiff.prediction import Predictor, evaluate, outputs_on_pairs
+from swiftdiff.objectives import Weights, error_ratio
+from swiftdiff.prediction import Predictor, evaluate, last_pose_metrics, outputs_on_pairs
 from swiftdiff.scoring import StudentScorer
 from swiftdiff.teacher_cache import build_teacher
 from swiftdiff.training.loop import DivergedError
@@ -157,3 +158,24 @@ def test_divergence_stops_the_run(teacher, micro_data, micro_preset):
     exploding = replace(micro_preset.stage2, lr=1e12, epochs=3, warmup_fraction=0.0)
     with pytest.raises(DivergedError, match="training diverged"):
         distill_student(teacher, micro_data, exploding, num_layers=1, latent_dim=16, device=CPU, progress=False)
+
+
+def test_the_search_sees_values_softened_above_the_last_pose(teacher, micro_data):
+    scorer = StudentScorer(teacher, CPU, timing_samples=4, timing_runs=3)
+    last = scorer.last_pose_terms()
+    # the last pose's Acc is its ADE on the validation windows, as the evaluation measures it
+    still = last_pose_metrics(micro_data, split="val")["ADE-B"]
+    assert last["ratio_acc"] == pytest.approx((still - teacher.acc_teacher) / teacher.acc_teacher, rel=1e-6)
+    # its outputs are the DCT of the observation padded with its last frame, built here by hand
+    validation, t_his = teacher.validation, micro_data.config.t_his
+    padded = torch.cat([validation.x_obs, validation.x_obs[:, -1:].expand(-1, micro_data.config.t_pred, -1)], dim=1)
+    by_hand = torch.matmul(dct_matrix(t_his + micro_data.config.t_pred)[:20], padded)
+    assert last["ratio_err"] == pytest.approx(error_ratio(validation.teacher_outputs, by_hand), rel=1e-5)
+    weights = Weights()
+    ceiling = 15 * last["ratio_err"] + 15 * last["ratio_acc"] - 1
+    assert scorer.searched_values((ceiling - 0.5,), "balance", weights) == (ceiling - 0.5,)
+    (softened,) = scorer.searched_values((1e5,), "balance", weights)
+    assert ceiling < softened < ceiling + 16 * math.log(1e5)
+    (mse,) = scorer.searched_values((2 * last["mse"],), "mse", weights)
+    assert mse == pytest.approx(last["mse"] * (1 + math.log(2)))
+    assert scorer.searched_values((9.0, 3.5), "pareto", weights)[1] == 3.5

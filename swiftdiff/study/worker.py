@@ -132,8 +132,12 @@ class Objective:
         with tempfile.TemporaryDirectory() as folder, self.gate.computing():
             path = save_checkpoint(Path(folder) / f"trial-{trial.number}.pt", result.checkpoint)
             artifact_id = self.session.upload_artifact(trial, path, self.home)
-        self._record(trial, artifact_id=artifact_id)
-        return terms.objective(self.spec.case, self.spec.weights)
+        values = terms.objective(self.spec.case, self.spec.weights)
+        searched = self.scorer.searched_values(values, self.spec.case, self.spec.weights)
+        self._record(trial, artifact_id=artifact_id, objective=list(values))
+        if searched != values:
+            self._record(trial, softened="worse than holding the last pose: the search sees the value softened")
+        return searched
 
 
 def next_step(study: optuna.Study, budget: int) -> str:
