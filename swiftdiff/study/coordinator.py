@@ -186,6 +186,9 @@ def create_study(
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
             study.set_metric_names(list(spec.objectives))
+    if spec.sampler.start_with_preset:
+        with session.failures("enqueue a trial in"):
+            study.enqueue_trial(spec.preset_params(), user_attrs={"proposed_by": f"the {spec.preset} preset's own"})
     session.set_user_attr(study, RECORD, {
         "version": __version__,
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

@@ -83,6 +83,7 @@ class SamplerSettings:
     n_startup_trials: int = 10
     seed: int = 0
     deterministic_objective: bool = False
+    start_with_preset: bool = False  # the first trial is the preset's own student and learning rate
 
 
 @dataclass(frozen=True)
@@ -120,6 +121,12 @@ class StudySpec:
     @property
     def objectives(self) -> tuple[str, ...]:
         return OBJECTIVES[self.case]
+
+    def preset_params(self) -> dict[str, float]:
+        """The preset's student and stage-2 learning rate as search parameters."""
+        preset = PRESETS[self.preset]
+        return {"lr": preset.stage2.lr, "num_layers": preset.student["num_layers"],
+                "latent_dim": preset.student["latent_dim"]}  # fmt: skip
 
     def with_case(self, case: str) -> "StudySpec":
         check_case(self.source, case, self.pruner)
@@ -228,6 +235,15 @@ def _parameter(source: str, name: str, raw: object) -> Parameter:
     return Parameter(low=low, high=high, log=log, step=step if kind is int else None)
 
 
+def check_in_space(spec: StudySpec, params: dict[str, float], where: str) -> None:
+    """Parameters a trial can be enqueued with: each inside its range, on its step."""
+    for name, value in params.items():
+        p = spec.search_space[name]
+        off_step = p.step is not None and (value - p.low) % p.step
+        if not p.low <= value <= p.high or off_step:
+            raise SpecError(f"{where}: the preset's {name} {value:g} lies outside search_space.{name}")
+
+
 def check_case(source: str, case: str, pruner: dict | None) -> None:
     if case not in CASES:
         raise SpecError(f"{source}: case: '{case}' does not exist (choose from: {', '.join(CASES)})")
@@ -268,7 +284,7 @@ def parse_spec(raw: object, source: str = "spec") -> StudySpec:
     check_case(source, case, pruner)
     data = raw.get("data")
     budget = _section(source, "budget", raw["budget"])
-    return StudySpec(
+    spec = StudySpec(
         name=name, dataset=dataset, preset=preset,
         data=None if data is None else _typed(f"{source}: data", data, str),
         case=case,
@@ -284,6 +300,9 @@ def parse_spec(raw: object, source: str = "spec") -> StudySpec:
         heartbeat=_section(source, "heartbeat", raw.get("heartbeat", {})),
         source=source,
     )  # fmt: skip
+    if sampler.start_with_preset:
+        check_in_space(spec, spec.preset_params(), f"{source}: sampler.start_with_preset")
+    return spec
 
 
 def load_spec(path: Path) -> StudySpec:

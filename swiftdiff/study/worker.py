@@ -104,8 +104,8 @@ class Objective:
         params = self._suggest(trial)
         sampler = self.spec.sampler.type
         startup = sampler == "GPSampler" and not trial.relative_params
-        self._record(trial, proposed_by="random (startup)" if startup else sampler, device=str(self.device),
-                     worker=self.worker)  # fmt: skip
+        proposed_by = trial.user_attrs.get("proposed_by") or ("random (startup)" if startup else sampler)
+        self._record(trial, proposed_by=proposed_by, device=str(self.device), worker=self.worker)
         preset = get_preset(self.spec.preset)
         training = self.spec.training
         dropout = preset.student["dropout"] if training.dropout is None else training.dropout

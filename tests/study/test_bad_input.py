@@ -52,6 +52,10 @@ SPEC_CASES = {
     "unknown case": ({"case": "fastest"}, "case: 'fastest' does not exist"),
     "validation fraction of one": ({"validation": {"fraction": 1}}, "validation.fraction: a share of the training"),
     "negative validation fraction": ({"validation": {"fraction": -0.1}}, "validation.fraction: must be positive"),
+    "preset outside the space": (
+        {"sampler": {"start_with_preset": True}, "search_space": {**SPACE, "latent_dim": {"low": 32, "high": 64}}},
+        "sampler.start_with_preset: the preset's latent_dim 16 lies outside search_space.latent_dim",
+    ),
     "unknown precision": ({"timing": {"precision": "half"}}, "timing.precision: 'half' is not one of float32"),
     "missing dataset": (lambda tmp: {"data": str(tmp / "nowhere")}, "not found"),
     "dataset of the wrong layout": (lambda tmp: {"data": str(wrong_layout(tmp / "wrong"))}, "expected (frames, 32, 3)"),

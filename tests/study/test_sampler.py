@@ -6,7 +6,7 @@ import optuna
 
 from swiftdiff.study.coordinator import make_sampler, trial_seed
 from swiftdiff.study.spec import parse_spec
-from tests.study.conftest import write_spec
+from tests.study.conftest import cli, load, write_spec
 
 
 def spec_with(tmp_path, sampler_type: str):
@@ -35,3 +35,14 @@ def test_study_seeds_give_independent_streams():
     streams = {seed: [trial_seed(seed, number) for number in range(20)] for seed in range(3)}
     assert len({value for stream in streams.values() for value in stream}) == 60  # no seed replays another
     assert trial_seed(0, 5) == trial_seed(0, 5)
+
+
+def test_the_first_trial_can_be_the_presets_own(micro_spec, home, tmp_path, capsys):
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    spec = micro_spec(sampler={"n_startup_trials": 2, "start_with_preset": True})
+    assert cli(capsys, "create", "--spec", str(spec), "--no-build", "--storage", url, "--home", str(home))[0] == 0
+    (waiting,) = load(url).trials
+    # the micro preset's student (1 x 16) and stage-2 learning rate, waiting for the first worker
+    assert waiting.state == optuna.trial.TrialState.WAITING
+    assert waiting.system_attrs["fixed_params"] == {"lr": 1e-3, "num_layers": 1, "latent_dim": 16}
+    assert waiting.user_attrs["proposed_by"] == "the micro preset's own"

@@ -58,7 +58,10 @@ def test_budget_is_reached_exactly_with_gp_proposals(finished):
         ):
             assert name in trial.user_attrs, name
         terms = trial.user_attrs  # eq. 14 with the paper's weights, from the recorded terms
-        assert trial.value == pytest.approx(15 * terms["ratio_err"] + 15 * terms["ratio_acc"] + terms["ratio_inf"])
+        (value,) = terms["objective"]
+        assert value == pytest.approx(15 * terms["ratio_err"] + 15 * terms["ratio_acc"] + terms["ratio_inf"])
+        # the search sees it as it is, or (worse than the last pose, as micro students are) softened
+        assert trial.value == value if "softened" not in terms else trial.value < value
         assert terms["ratio_inf"] == pytest.approx(terms["inference_time"] / terms["teacher_inference_time"] - 1)
         artifacts = optuna.artifacts.get_all_artifact_meta(trial, storage=study._storage)
         assert len(artifacts) == 1 and (home / "artifacts" / artifacts[0].artifact_id).is_file()
