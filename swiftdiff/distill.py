@@ -2,6 +2,7 @@
 against it (swiftdiff/training/student.py), scored (swiftdiff/scoring.py) and wrapped as a
 checkpoint. Used by every trial, `swiftdiff-study distill` and the tiny chain alike."""
 
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -28,6 +29,7 @@ class StudentResult:
     checkpoint: Checkpoint
     predictor: Predictor
     terms: TrialTerms
+    seconds: dict[str, float]  # wall-clock of each phase: timing, training, scoring
 
 
 def distill_student(
@@ -55,16 +57,21 @@ def distill_student(
     )  # fmt: skip
     torch.manual_seed(seed)
     student = build_denoiser(model_config).to(device)
+    started = time.perf_counter()
     timing = scorer.time(student)
+    timed = time.perf_counter()
     state = train_student(
         student, scorer.one_step, data, settings, seed=seed,
         description=f"stage 2: SwiftDiff {num_layers}x{latent_dim}",
         callbacks=callbacks(timing) if callable(callbacks) else callbacks, progress=progress,
         step_context=scorer.gate.computing,
     )  # fmt: skip
+    trained = time.perf_counter()
     predictor = scorer.final_predictor(student)
+    scores = scorer.terms(predictor)
+    seconds = {"timing": timed - started, "training": trained - timed, "scoring": time.perf_counter() - trained}
     terms = TrialTerms(
-        **scorer.terms(predictor), **timing, params=parameter_count(student), epochs_run=state.epoch,
+        **scores, **timing, params=parameter_count(student), epochs_run=state.epoch,
         final_loss=state.epoch_loss,
     )  # fmt: skip
     checkpoint = Checkpoint(
@@ -74,4 +81,4 @@ def distill_student(
               "data_sources": [str(path) for path in data.sources], "lr": settings.lr,
               "epochs": settings.epochs, "seed": seed, "precision": scorer.precision, "terms": terms.as_dict()},
     )  # fmt: skip
-    return StudentResult(checkpoint=checkpoint, predictor=predictor, terms=terms)
+    return StudentResult(checkpoint=checkpoint, predictor=predictor, terms=terms, seconds=seconds)

@@ -44,14 +44,18 @@ def balance(ratio_err: float, ratio_acc: float, ratio_inf: float, weights: Weigh
 
 def soften_above(value: float, ceiling: float, floor: float) -> float:
     """A trial's value as the search sees it: itself up to `ceiling` (what predicting the last
-    observed pose scores), logarithmic above it, floor + (ceiling - floor)(1 + ln((value - floor) /
-    (ceiling - floor))). The map is increasing, so no ranking changes, and continuous with slope 1
-    at the ceiling; a student that exploded (a balance of 1e5 where the others lie within 2-7)
-    stays the worst value but no longer stretches the scale the GP standardises by.
-    `floor` is the least value the objective can take (0 for eq. 10-11, -(b + c) for eq. 14)."""
+    observed pose scores), squashed above it into a band one tenth of the way from the floor to
+    the ceiling wide: ceiling + w tanh((value - ceiling) / w), w = (ceiling - floor) / 10.
+
+    The map never reverses an order (far above the band it saturates and exploded students tie) and
+    is continuous with slope 1 at the ceiling. A student worse than holding the last pose is a
+    failure of its configuration that the GP should learn to avoid, so it lands in [ceiling,
+    ceiling + w], never far enough out (an exploded student scores 1e4 where the others lie within
+    2-5) to stretch the scale the GP standardises every value by. `floor` is the least value the
+    objective can take (0 for eq. 10-11, -(b + c) for eq. 14)."""
     if not ceiling > floor:
         raise ValueError(f"the ceiling {ceiling} must lie above the floor {floor}")
     if value <= ceiling:
         return value
-    span = ceiling - floor
-    return floor + span * (1.0 + math.log((value - floor) / span))
+    width = (ceiling - floor) / 10
+    return ceiling + width * math.tanh((value - ceiling) / width)

@@ -81,7 +81,7 @@ TINY = Preset(
     teacher_training=TrainSettings(epochs=80, lr=2e-3, batch_size=256, windows_per_epoch=25_600),
     stage1=TrainSettings(epochs=250, lr=1e-3, batch_size=64, windows_per_epoch=1024),
     student=dict(num_layers=2, latent_dim=256, dropout=0.0),
-    stage2=TrainSettings(epochs=80, lr=4e-2, batch_size=128, windows_per_epoch=4096),
+    stage2=TrainSettings(epochs=80, lr=4e-2, batch_size=32, windows_per_epoch=4096),  # small batches: 4x the steps
     validation_pairs=128,
     acc_samples=10,
     eval_samples=50,

@@ -13,8 +13,8 @@ windows, with the same K and noise), Ratio_inf as timed. That is what a pruner s
 
 The search sees a trial's value through `searched_values`: unchanged up to what predicting the last
 observed pose would score (F = the condition c, which holds the last pose; Acc its ADE; no time),
-softened logarithmically above (objectives.soften_above), so one exploded student cannot flatten
-the scale the GP standardises every other value by.
+squashed into a narrow band above (objectives.soften_above), so one exploded student cannot
+flatten the scale the GP standardises every other value by.
 """
 
 from dataclasses import asdict, dataclass

@@ -48,6 +48,7 @@ def test_stage2_returns_the_student_and_every_term(teacher, micro_data, micro_pr
     terms = result.terms
     assert set(terms.as_dict()) == TERMS and all(math.isfinite(v) for v in terms.as_dict().values())
     assert terms.params == swiftdiff_params(48, 2, 16)
+    assert set(result.seconds) == {"timing", "training", "scoring"} and min(result.seconds.values()) > 0
     assert result.checkpoint.role == "student" and result.checkpoint.meta["teacher_key"] == teacher.key
 
     # Acc of eq. 12 is ADE-B on the validation windows with the cached K and seed: measured here by
@@ -175,7 +176,7 @@ def test_the_search_sees_values_softened_above_the_last_pose(teacher, micro_data
     ceiling = 15 * last["ratio_err"] + 15 * last["ratio_acc"] - 1
     assert scorer.searched_values((ceiling - 0.5,), "balance", weights) == (ceiling - 0.5,)
     (softened,) = scorer.searched_values((1e5,), "balance", weights)
-    assert ceiling < softened < ceiling + 16 * math.log(1e5)
+    assert softened == pytest.approx(ceiling + (ceiling + 16) / 10)
     (mse,) = scorer.searched_values((2 * last["mse"],), "mse", weights)
-    assert mse == pytest.approx(last["mse"] * (1 + math.log(2)))
+    assert mse == pytest.approx(last["mse"] * (1 + math.tanh(10) / 10))
     assert scorer.searched_values((9.0, 3.5), "pareto", weights)[1] == 3.5

@@ -30,14 +30,14 @@ def test_eq14_weighted_sum_with_the_paper_weights():
     assert math.isclose(balance(1.0, 1.0, 1.0, Weights(a=2, b=3, c=4)), 9.0)
 
 
-def test_values_above_the_ceiling_are_softened_logarithmically():
-    # ceiling 10, floor 0: 10 (1 + ln(v / 10)) above 10
+def test_values_above_the_ceiling_are_squashed_into_a_band():
+    # ceiling 10, floor 0: the band is 1 wide, 10 + tanh(v - 10) above 10
     assert soften_above(5.0, 10.0, 0.0) == 5.0 and soften_above(10.0, 10.0, 0.0) == 10.0
-    assert soften_above(10.0 * math.e, 10.0, 0.0) == pytest.approx(20.0)
-    assert soften_above(1000.0, 10.0, 0.0) == pytest.approx(10.0 * (1.0 + math.log(100.0)))
-    # eq. 14's floor is -(b + c) = -16: the span from -16 to a ceiling of 4 is 20
-    assert soften_above(20.0 * math.e - 16.0, 4.0, -16.0) == pytest.approx(24.0)
+    assert soften_above(10.0 + math.atanh(0.5), 10.0, 0.0) == pytest.approx(10.5)
+    assert soften_above(1e9, 10.0, 0.0) == pytest.approx(11.0)
+    # eq. 14's floor is -(b + c) = -16: from -16 to a ceiling of 4 the band is 2 wide
+    assert soften_above(4.0 + 2 * math.atanh(0.5), 4.0, -16.0) == pytest.approx(5.0)
     exploded = [soften_above(v, 4.0, -16.0) for v in (3.0, 4.5, 112.0, 177_559.0)]
-    assert exploded == sorted(exploded) and exploded[-1] < 200  # the order kept, the scale not stretched
+    assert exploded == sorted(exploded) and exploded[-1] <= 6.0  # the order kept, the scale not stretched
     with pytest.raises(ValueError):
         soften_above(1.0, -20.0, -16.0)

@@ -13,6 +13,7 @@ import math
 import os
 import socket
 import tempfile
+import time
 import warnings
 from pathlib import Path
 
@@ -129,14 +130,17 @@ class Objective:
             return self._no_value()
         terms = result.terms
         self._record(trial, **terms.as_dict())
+        saving = time.perf_counter()
         with tempfile.TemporaryDirectory() as folder, self.gate.computing():
             path = save_checkpoint(Path(folder) / f"trial-{trial.number}.pt", result.checkpoint)
             artifact_id = self.session.upload_artifact(trial, path, self.home)
+        seconds = result.seconds | {"checkpoint": time.perf_counter() - saving}
+        self._record(trial, seconds={phase: round(value, 2) for phase, value in seconds.items()})
         values = terms.objective(self.spec.case, self.spec.weights)
         searched = self.scorer.searched_values(values, self.spec.case, self.spec.weights)
         self._record(trial, artifact_id=artifact_id, objective=list(values))
         if searched != values:
-            self._record(trial, softened="worse than holding the last pose: the search sees the value softened")
+            self._record(trial, softened="worse than holding the last pose: the search sees it squashed above that")
         return searched
 
 

@@ -57,6 +57,8 @@ def test_budget_is_reached_exactly_with_gp_proposals(finished):
             "device",
         ):
             assert name in trial.user_attrs, name
+        assert set(trial.user_attrs["seconds"]) == {"timing", "training", "scoring", "checkpoint"}
+        assert all(seconds >= 0 for seconds in trial.user_attrs["seconds"].values())
         terms = trial.user_attrs  # eq. 14 with the paper's weights, from the recorded terms
         (value,) = terms["objective"]
         assert value == pytest.approx(15 * terms["ratio_err"] + 15 * terms["ratio_acc"] + terms["ratio_inf"])
