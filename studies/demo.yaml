@@ -11,7 +11,7 @@ search_space:
   lr: {low: 3.0e-3, high: 5.0e-2, log: true}   # a small MLP wants far more than the paper's; 5.5e-2 can explode
   num_layers: {low: 1, high: 4}
   latent_dim: {low: 64, high: 256, step: 32}
-training: {epochs: 30}            # stage-2 epochs per trial (the tiny preset runs 80); batches of 32 as the preset
+training: {epochs: 25}            # stage-2 epochs per trial (the tiny preset runs 80); batches of 32 as the preset
 validation: {pairs: 128, acc_samples: 10}
 timing: {samples: 50, runs: 10}
 budget: {trials: 8, parallel: 2}

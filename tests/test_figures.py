@@ -29,12 +29,15 @@ def test_projection_by_hand():
     assert project(point, vertical_axis=2, view_deg=45) == pytest.approx([(2 - 1) / np.sqrt(2), 3.0])
 
 
+PROPOSED_BY = ["the tiny preset's own", "random (startup)"]  # then the GP
+
+
 def _study(directions: list[str], values: list[list[float]]) -> optuna.Study:
     study = optuna.create_study(directions=directions)
     for number, trial_values in enumerate(values):
         trial = optuna.trial.create_trial(
             params={}, distributions={}, values=trial_values,
-            user_attrs={"proposed_by": "random (startup)" if number < 2 else "GPSampler"},
+            user_attrs={"proposed_by": PROPOSED_BY[number] if number < len(PROPOSED_BY) else "GPSampler"},
         )  # fmt: skip
         study.add_trial(trial)
     return study
@@ -42,8 +45,8 @@ def _study(directions: list[str], values: list[list[float]]) -> optuna.Study:
 
 def test_progress_marks_the_best_and_the_front(tmp_path):
     single = study_progress(_study(["minimize"], [[3.0], [1.0], [2.0]]), "balance")
-    assert single.front.tolist() == [False, True, False] and single.proposed.tolist() == [False, False, True]
-    assert single.proposer == "GPSampler"
+    assert single.front.tolist() == [False, True, False]
+    assert single.origins == ("the tiny preset's own", "random start", "GPSampler proposal")
     pareto = study_progress(_study(["minimize"] * 2, [[1.0, 5.0], [2.0, 2.0], [3.0, 3.0], [4.0, 1.0]]), "pareto")
     assert pareto.front.tolist() == [True, True, False, True]  # (3, 3) is beaten by (2, 2)
     paths = save_figure(progress_figure([single, pareto]), tmp_path / "figures" / "progress")

@@ -1,7 +1,7 @@
 """The tiny preset on the default synthetic dataset, end to end as the README's chain runs it: the
 bundled teachers are cache hits, and a stage-2 run with the preset's settings gives a SwiftDiff
-student whose ADE-B on the test windows is within 10 % of its one-step teacher's and far better
-than holding the last observed pose."""
+student whose ADE-B on the test windows is within 3 % of its one-step teacher's, as diverse within
+20 %, and far better than holding the last observed pose."""
 
 import math
 
@@ -33,12 +33,16 @@ def test_tiny_chain_on_the_default_dataset(tmp_path):
     assert all(math.isfinite(value) for value in student.terms.as_dict().values())
     assert student.terms.epochs_run == TINY.stage2.epochs and student.terms.teacher_ade_b == teacher.acc_teacher
 
-    ade = {
-        "one-step teacher": evaluate(teacher.predictor(CPU), data, samples=TINY.eval_samples, progress=False)["ADE-B"],
-        "SwiftDiff": evaluate(student.predictor, data, samples=TINY.eval_samples, progress=False)["ADE-B"],
-        "last pose": last_pose_metrics(data)["ADE-B"],
+    metrics = {
+        "one-step teacher": evaluate(teacher.predictor(CPU), data, samples=TINY.eval_samples, progress=False),
+        "SwiftDiff": evaluate(student.predictor, data, samples=TINY.eval_samples, progress=False),
+        "last pose": last_pose_metrics(data),
     }
+    ade = {name: values["ADE-B"] for name, values in metrics.items()}
     measured = ", ".join(f"{name} {value:.4f}" for name, value in ade.items())
-    assert ade["SwiftDiff"] <= 1.10 * ade["one-step teacher"], f"ADE-B on the test windows: {measured}"
+    # measured 2026-12-15: teacher 0.4235, SwiftDiff 0.4136 (0.977x), APD 5.36 against 5.59 m
+    assert ade["SwiftDiff"] <= 1.03 * ade["one-step teacher"], f"ADE-B on the test windows: {measured}"
+    apd = metrics["SwiftDiff"]["APD"] / metrics["one-step teacher"]["APD"]
+    assert apd >= 0.8, f"APD of the student / the teacher's: {apd:.3f}"
     assert ade["SwiftDiff"] <= 0.90 * ade["last pose"], f"ADE-B on the test windows: {measured}"
     assert ade["one-step teacher"] <= 0.85 * ade["last pose"], f"ADE-B on the test windows: {measured}"

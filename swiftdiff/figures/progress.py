@@ -11,8 +11,10 @@ from optuna.trial import TrialState
 
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.study.reading import is_multi_objective
+from swiftdiff.study.spec import SAMPLERS
 
-STARTUP_COLOUR, PROPOSED_COLOUR, FRONT_COLOUR = "#9a9a9a", "#1f5fa8", "#c0392b"
+STARTUP_COLOUR, PROPOSED_COLOUR, ENQUEUED_COLOUR, FRONT_COLOUR = "#9a9a9a", "#1f5fa8", "#2e8b57", "#c0392b"
+RANDOM_START = "random start"
 
 
 @dataclass(frozen=True)
@@ -22,8 +24,7 @@ class StudyProgress:
     objectives: tuple[str, ...]
     numbers: np.ndarray  # (T,) completed trials, by number
     values: np.ndarray  # (T, n_objectives)
-    proposed: np.ndarray  # (T,) True where the sampler (not its random start) proposed the trial
-    proposer: str  # the sampler's name, as the trials record it
+    origins: tuple[str, ...]  # (T,) who chose each trial: "random start", "GPSampler proposal", an enqueued one's label
     front: np.ndarray  # (T,) True on the Pareto front (two objectives) or for the best trial (one)
 
 
@@ -41,10 +42,23 @@ def study_progress(study: optuna.Study, case: str) -> StudyProgress:
         study=study.study_name, case=case,
         objectives=tuple(study.metric_names or [f"objective {i}" for i in range(values.shape[1])]),
         numbers=np.array([t.number for t in complete]), values=values,
-        proposed=np.array([not name.startswith("random") for name in proposed_by]),
-        proposer=next((name for name in proposed_by if name and not name.startswith("random")), "sampler"),
+        origins=tuple(_origin(name) for name in proposed_by),
         front=np.array([t.number in best for t in complete]),
     )  # fmt: skip
+
+
+def _origin(proposed_by: str) -> str:
+    if proposed_by.startswith("random"):
+        return RANDOM_START
+    if proposed_by in SAMPLERS or not proposed_by:
+        return f"{proposed_by or 'sampler'} proposal"
+    return proposed_by  # an enqueued trial's own label, as "the tiny preset's own"
+
+
+def _colour(origin: str) -> str:
+    if origin == RANDOM_START:
+        return STARTUP_COLOUR
+    return PROPOSED_COLOUR if origin.endswith(" proposal") else ENQUEUED_COLOUR
 
 
 def best_so_far(values: np.ndarray) -> np.ndarray:
@@ -58,10 +72,10 @@ def _wide_range(values: np.ndarray) -> bool:
 
 def _draw_single(ax, progress: StudyProgress) -> None:
     values = progress.values[:, 0]
-    startup = ~progress.proposed
-    ax.scatter(progress.numbers[startup], values[startup], s=18, color=STARTUP_COLOUR, label="random start")
-    ax.scatter(progress.numbers[progress.proposed], values[progress.proposed], s=18, color=PROPOSED_COLOUR,
-               label=f"{progress.proposer} proposal" if progress.proposed.any() else None)  # fmt: skip
+    origins = np.array(progress.origins)
+    for origin in dict.fromkeys(progress.origins):
+        chosen = origins == origin
+        ax.scatter(progress.numbers[chosen], values[chosen], s=18, color=_colour(origin), label=origin)
     ax.step(progress.numbers, best_so_far(values), where="post", color=FRONT_COLOUR, label="best so far")
     ax.set_xlabel("trial")
     ax.set_ylabel(f"{progress.objectives[0]} (lower is better)")
