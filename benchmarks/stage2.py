@@ -40,8 +40,11 @@ CONFIGS = {
     "batch 32, lr 5e-2": (2, 256, 5e-2, 20, 32, False, 0),
     "batch 32, lr 8e-2": (2, 256, 8e-2, 20, 32, False, 0),
     "batch 32, 1 x 128": (1, 128, 4e-2, 20, 32, False, 0),
+    "batch 32, 1 x 256, lr 1e-2": (1, 256, 1e-2, 20, 32, False, 0),
+    "batch 32, 4 x 128, lr 1e-2": (4, 128, 1e-2, 20, 32, False, 0),
     "batch 32, 3 x 256": (3, 256, 4e-2, 20, 32, False, 0),
     "batch 16": (2, 256, 4e-2, 20, 16, False, 0),
+    "batch 16, lr 8e-2": (2, 256, 8e-2, 20, 16, False, 0),
     "tiny chain (80 epochs, batch 32)": (2, 256, 4e-2, 80, 32, False, 0),
 }
 SMOKE = {"micro": (1, 16, 1e-3, 1, 16, False, 0)}
