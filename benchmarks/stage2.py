@@ -47,7 +47,7 @@ CONFIGS = {
     "batch 16, lr 8e-2": (2, 256, 8e-2, 20, 16, False, 0),
     "tiny chain (80 epochs, batch 32)": (2, 256, 4e-2, 80, 32, False, 0),
 }
-SMOKE = {"micro": (1, 16, 1e-3, 1, 16, False, 0)}
+SMOKE = {"micro": (1, 16, 1e-3, 1, 16, False, 0), "micro, 2 layers": (2, 16, 1e-3, 1, 16, False, 0)}
 
 
 def measure(preset, args: argparse.Namespace, scratch: Path) -> tuple[list[list[str]], list[float], list[float]]:
