@@ -161,11 +161,11 @@ class StudentScorer:
         time counted as nothing, Ratio_inf = -1); the pareto case's time is left as measured."""
         last = self.last_pose_terms()
         if case == "mse":
-            return (soften_above(values[0], last["mse"], 0.0),)
+            return (_soften(values[0], last["mse"], 0.0),)
         if case == "pareto":
-            return soften_above(values[0], last["ratio_err"], 0.0), values[1]
+            return _soften(values[0], last["ratio_err"], 0.0), values[1]
         ceiling = balance(last["ratio_err"], last["ratio_acc"], -1.0, weights)
-        return (soften_above(values[0], ceiling, -(weights.b + weights.c)),)
+        return (_soften(values[0], ceiling, -(weights.b + weights.c)),)
 
     def terms(self, predictor: Predictor) -> dict[str, float]:
         """Eq. 10-12 of a trained student, through its final form."""
@@ -184,3 +184,9 @@ class StudentScorer:
         finally:
             model.train(training)
         return balance(gap["ratio_err"], ratio_acc, timing["ratio_inf"], weights)
+
+
+def _soften(value: float, ceiling: float, floor: float) -> float:
+    """soften_above, or the value itself where the last pose scores the objective's floor (a
+    teacher whose outputs are its condition: nothing lies between)."""
+    return soften_above(value, ceiling, floor) if ceiling > floor else value

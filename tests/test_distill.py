@@ -180,3 +180,10 @@ def test_the_search_sees_values_softened_above_the_last_pose(teacher, micro_data
     (mse,) = scorer.searched_values((2 * last["mse"],), "mse", weights)
     assert mse == pytest.approx(last["mse"] * (1 + math.tanh(10) / 10))
     assert scorer.searched_values((9.0, 3.5), "pareto", weights)[1] == 3.5
+
+
+def test_nothing_is_softened_where_the_last_pose_scores_the_floor(teacher, monkeypatch):
+    scorer = StudentScorer(teacher, CPU, timing_samples=4, timing_runs=3)
+    monkeypatch.setattr(scorer, "last_pose_terms", lambda: {"mse": 0.0, "ratio_err": 0.0, "ratio_acc": -1.0})
+    assert scorer.searched_values((5.0,), "mse", Weights()) == (5.0,)
+    assert scorer.searched_values((5.0,), "balance", Weights()) == (5.0,)  # ceiling -16 = the floor
