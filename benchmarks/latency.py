@@ -2,12 +2,14 @@
 100-step TransFusion, the S-step teacher, the one-step TransFusion, SwiftDiff and
 SwiftDiff-balance, for one observation and K samples, through the same `Predictor.predict` that
 `evaluate` and the search time; SwiftDiff-balance also as the plain module (what packing gains)
-and in bfloat16, and as the whole one-step ONNX graph (joints in, joints out) in ONNX Runtime
-with 1 and 2 threads, where the onnx extra is installed. Each time is shown beside its speed-up
+and in bfloat16, and from joints to joints: `load_predictor`'s `predict` on torch and with its
+automatic runtime, and the whole one-step ONNX graph in ONNX Runtime with 1 and 2 threads, where
+the onnx extra is installed (`--runtimes`: only these). On CUDA every one-step model is also timed
+as a captured CUDA graph, replayed. Each time is shown beside its speed-up
 over the teacher and its floor: the model's floating-point operations over this machine's
 matrix-multiply rate in the row's precision, measured in the same run.
 
-    python -m benchmarks.latency [--smoke] [--device cpu|cuda] [--threads N] [--samples 1 10 50]
+    python -m benchmarks.latency [--smoke] [--device cpu|cuda] [--threads N] [--samples 1 10 50] [--runtimes]
 """
 
 import argparse
@@ -15,6 +17,7 @@ import statistics
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +26,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
-from swiftdiff.api import LAYOUTS, export_onnx
+from swiftdiff.api import LAYOUTS, MotionPredictor, export_onnx
 from swiftdiff.checkpoint import Checkpoint
 from swiftdiff.data import AMASS_CONFIG, H36M_CONFIG, DatasetConfig
 from swiftdiff.dct import N_PRE
@@ -148,25 +151,75 @@ def onnx_sessions(predictor: Predictor, dataset: str, teacher_steps: int, folder
     return sessions
 
 
-def timed_onnx(session, predictor: Predictor, joints: int, samples: int, runs: int, budget_s: float) -> float:
-    """Median seconds of one `session.run` for one observation and K samples (joints in and out)."""
+def joint_inputs(predictor: Predictor, joints: int, samples: int) -> dict[str, np.ndarray]:
+    """One observation of `joints` positions and the noise of K samples: the ONNX graph's feeds."""
+    rng = np.random.default_rng(0)
     eps_shape = (1, samples, *predictor.coefficient_shape(1)[1:])
-    feeds = {
-        "history": np.zeros((1, predictor.config.t_his, joints, 3), np.float32),
-        "eps": np.random.default_rng(0).normal(size=eps_shape).astype(np.float32),
-        "inpaint_noise": np.zeros((1, *eps_shape), np.float32),
+    return {
+        "history": rng.normal(0.0, 0.3, (1, predictor.config.t_his, joints, 3)).astype(np.float32),
+        "eps": rng.standard_normal(eps_shape, dtype=np.float32),
+        "inpaint_noise": rng.standard_normal((1, *eps_shape), dtype=np.float32),
     }
+
+
+def timed_call(call: Callable[[], object], runs: int, budget_s: float) -> float:
+    """Median seconds of `call`, after warm-up calls, with fewer runs where one call is slow."""
     start = time.perf_counter()
-    session.run(None, feeds)
+    call()
     runs = max(3, min(runs, int(budget_s / max(time.perf_counter() - start, 1e-9))))
     for _ in range(3):
-        session.run(None, feeds)
+        call()
     timings = []
     for _ in range(runs):
         start = time.perf_counter()
-        session.run(None, feeds)
+        call()
         timings.append(time.perf_counter() - start)
     return statistics.median(timings)
+
+
+def timed_cuda_graph(predictor: Predictor, samples: int, runs: int, budget_s: float) -> float:
+    """Median seconds of one prediction (one observation, K samples) captured once as a CUDA graph
+    and replayed: the eager rows' kernel launches from Python, gone."""
+    device = predictor.device
+    x_obs = torch.zeros(1, predictor.config.t_his, predictor.config.input_feats, device=device)
+    eps = torch.randn(predictor.coefficient_shape(samples), device=device)
+    noise = torch.randn(predictor.sampler.num_steps, *eps.shape, device=device)
+    side = torch.cuda.Stream(device)
+    side.wait_stream(torch.cuda.current_stream(device))
+    with torch.cuda.stream(side):  # warm-up off the capturing stream, as capture requires
+        for _ in range(3):
+            predictor.futures(x_obs, eps, noise)
+    torch.cuda.current_stream(device).wait_stream(side)
+    graph = torch.cuda.CUDAGraph()
+    with torch.cuda.graph(graph):
+        predictor.futures(x_obs, eps, noise)
+
+    def replay() -> None:
+        graph.replay()
+        torch.cuda.synchronize(device)
+
+    return timed_call(replay, runs, budget_s)
+
+
+def joint_rows(
+    predictor: Predictor, dataset: str, sessions: dict[int, object], cache: Path
+) -> dict[str, Callable[[dict[str, np.ndarray]], object]]:
+    """From joints to joints, the balance student's runtimes: `swiftdiff.load_predictor`'s
+    `predict` on torch and with its automatic choice, and the ONNX graph in ONNX Runtime."""
+    on_torch = MotionPredictor(predictor, dataset, runtime="torch")
+    auto = MotionPredictor(predictor, dataset, runtime="auto", onnx_cache=cache)
+    auto.runtime_for(1, 1)  # exports its graph now, not inside a timed call
+
+    def predict(motion: MotionPredictor) -> Callable[[dict[str, np.ndarray]], object]:
+        return lambda feeds: motion.predict(
+            feeds["history"], samples=feeds["eps"].shape[1], eps=feeds["eps"], inpaint_noise=feeds["inpaint_noise"]
+        )
+
+    rows = {"predict, torch": predict(on_torch), "predict, auto": predict(auto)}
+    for threads, session in sessions.items():
+        name = f"ONNX Runtime, {threads} thread{'s' if threads > 1 else ''}"
+        rows[name] = lambda feeds, session=session: session.run(None, feeds)
+    return rows
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -179,6 +232,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs", type=int, default=30, help="timed runs per model at most (default: 30)")
     parser.add_argument("--budget", type=float, default=20.0, help="seconds of timing per model and K, about")
     parser.add_argument("--results", type=Path, default=RESULTS, help=f"file to append to (default: {RESULTS})")
+    parser.add_argument(
+        "--runtimes", action="store_true",
+        help="the balance student only, by runtime: what `predict`'s automatic choice is measured on",
+    )  # fmt: skip
     parser.add_argument("--no-record", action="store_true", help="print only")
     args = parser.parse_args(argv)
     if args.threads:
@@ -198,33 +255,49 @@ def main(argv: list[str] | None = None) -> int:
         config, teacher_steps, models = cases(dataset, args.smoke, device)
         balance = models[4]
         balance_predictor = build(balance, config, teacher_steps, device)
-        sessions = onnx_sessions(balance_predictor, dataset, teacher_steps, Path(folder.name))
+        folder_path = Path(folder.name) / dataset
+        sessions = onnx_sessions(balance_predictor, dataset, teacher_steps, folder_path)
         joints = max(layout.num_joints for layout in LAYOUTS[dataset])
+        by_joints = joint_rows(balance_predictor, dataset, sessions, folder_path / "cache")
+        timed_models = [balance] if args.runtimes else models
         for samples in args.samples:
-            names = [case.name for case in models]
-            for case in models:
+            names = [case.name for case in timed_models]
+            for case in timed_models:
                 predictor = build(case, config, teacher_steps, device)
                 seconds, used = timed(predictor, samples, runs, budget)
                 floor = flops(predictor, samples) / rates[case.precision]
                 measured[dataset, case.name, samples] = (seconds, floor)
                 print(f"{dataset} {case.name} K={samples}: {seconds * 1e3:.2f} ms ({used} runs)", flush=True)
-            for threads, session in sessions.items():
-                name = f"{balance.name}, ONNX Runtime, {threads} thread{'s' if threads > 1 else ''}"
-                seconds = timed_onnx(session, balance_predictor, joints, samples, runs, budget)
+                if device.type == "cuda" and case.num_steps == 1 and case.final:
+                    name = f"{case.name}, CUDA graph"
+                    try:
+                        graphed = timed_cuda_graph(predictor, samples, runs, budget)
+                    except RuntimeError as error:  # a model whose forward cannot be captured: say why
+                        print(f"{dataset} {name} K={samples}: not captured ({str(error).splitlines()[0]})")
+                    else:
+                        measured[dataset, name, samples] = (graphed, floor)
+                        names.append(name)
+                        print(f"{dataset} {name} K={samples}: {graphed * 1e3:.2f} ms", flush=True)
+            feeds = joint_inputs(balance_predictor, joints, samples)
+            for runtime, call in by_joints.items():
+                name = f"{balance.name}, {runtime}"
+                seconds = timed_call(lambda call=call, feeds=feeds: call(feeds), runs, budget)
                 measured[dataset, name, samples] = (seconds, measured[dataset, balance.name, samples][1])
                 names.append(name)
                 print(f"{dataset} {name} K={samples}: {seconds * 1e3:.2f} ms", flush=True)
-            teacher = measured[dataset, models[1].name, samples][0]
+            teacher = None if args.runtimes else measured[dataset, models[1].name, samples][0]
             for name in names:
                 seconds, floor = measured[dataset, name, samples]
-                rows.append([dataset, name, str(samples), f"{seconds * 1e3:.2f}", f"{teacher / seconds:.2f}x",
+                speedup = "-" if teacher is None else f"{teacher / seconds:.2f}x"
+                rows.append([dataset, name, str(samples), f"{seconds * 1e3:.2f}", speedup,
                              f"{floor * 1e3:.3f}", f"{seconds / floor:.2f}"])  # fmt: skip
     folder.cleanup()
     table = markdown_table(header, rows)
-    verdicts = targets(measured, args.samples, cases("h36m", args.smoke, device)[2]) if "h36m" in args.datasets else []
+    judged = "h36m" in args.datasets and not args.runtimes
+    verdicts = targets(measured, args.samples, cases("h36m", args.smoke, device)[2]) if judged else []
     print("\n" + table + "\n" + "\n".join(verdicts))
     if not args.no_record:
-        title = "Latency" + (" (smoke)" if args.smoke else "") + f", {device.type}"
+        title = ("Runtimes" if args.runtimes else "Latency") + (" (smoke)" if args.smoke else "") + f", {device.type}"
         notes = "Matrix-multiply rate (the floor of each row is in its precision): " + ", ".join(
             f"{name} {rate / 1e9:.1f} GFLOP/s" for name, rate in rates.items()) + ".\n"  # fmt: skip
         notes += "\n".join(f"- {v}" for v in verdicts)

@@ -10,6 +10,8 @@ one-step model), L = 20 DCT coefficients, D = 3 x (the joints a model sees).
 import contextlib
 import io
 import logging
+import os
+import tempfile
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -19,7 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from swiftdiff.checkpoint import Checkpoint, load_checkpoint
+from swiftdiff.checkpoint import Checkpoint, load_checkpoint, weights_digest
 from swiftdiff.data import DatasetConfig, dataset_config
 from swiftdiff.data.skeleton import H36M_DROPPED_ANCHORS, H36M_FILE_JOINTS, H36M_KEPT_JOINTS
 from swiftdiff.device import resolve_device
@@ -88,14 +90,45 @@ AMASS_LAYOUTS = (JointLayout("amass (BeLFusion, 22 joints)", 22, tuple(range(22)
 LAYOUTS = {"h36m": H36M_LAYOUTS, "amass": AMASS_LAYOUTS}
 
 
+RUNTIMES = ("auto", "torch", "onnx")
+# B x K up to which ONNX Runtime's whole graph beat the packed torch path on the 2-core CPU (paper-size
+# balance student: K = 1 4.8-5.2 against 8.0-10.0 ms, K = 2 8.6-9.1 against 10.6-12.2, K = 3 even,
+# K >= 5 torch ahead; `python -m benchmarks.latency --runtimes`, benchmarks/RESULTS.md).
+ONNX_FASTER_UP_TO = 2
+ONNX_AGREEMENT_M = 1e-4  # ONNX Runtime is used only where its futures are the torch path's within this
+
+
+def onnx_cache_folder() -> Path:
+    """Where exported graphs are kept between runs: $XDG_CACHE_HOME/swiftdiff/onnx (~/.cache)."""
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "swiftdiff" / "onnx"
+
+
 class MotionPredictor:
     """A trained model (a SwiftDiff student, an exported trial, a one-step or an S-step teacher) and
-    the joint layouts of the data it was trained on."""
+    the joint layouts of the data it was trained on.
 
-    def __init__(self, predictor: Predictor, dataset: str) -> None:
+    runtime="auto" predicts with whichever runtime was measured faster for the call's size: on the
+    CPU in float32, a one-step model runs as its ONNX graph in ONNX Runtime for B x K <= 2 (where
+    the onnx extra is installed), the packed torch path otherwise. The graph is exported on the
+    first call that uses it (seconds, once: it is kept in `onnx_cache`, default
+    `onnx_cache_folder()`) and checked against the torch path before it is used: futures further
+    than 1e-4 m apart keep "auto" on torch. "torch" and "onnx" force one runtime."""
+
+    def __init__(
+        self, predictor: Predictor, dataset: str, *, runtime: str = "torch", onnx_cache: Path | None = None
+    ) -> None:
+        if runtime not in RUNTIMES:
+            raise SwiftDiffError(f"runtime must be one of {', '.join(RUNTIMES)}, got '{runtime}'")
         self._predictor = predictor
         self.config: DatasetConfig = dataset_config(dataset)
         self.layouts = {layout.num_joints: layout for layout in LAYOUTS[dataset]}
+        self.runtime = runtime
+        self._onnx_cache = onnx_cache
+        self._sessions: dict[int, object | None] = {}  # joints -> ONNX Runtime session; None: not usable
+        if runtime == "onnx":
+            reason = self._onnx_unavailable()
+            if reason:
+                raise SwiftDiffError(f"runtime 'onnx' is not available here: {reason}")
 
     @property
     def t_his(self) -> int:
@@ -173,12 +206,83 @@ class MotionPredictor:
             generator.manual_seed(seed)
         eps = self._noise("eps", eps, eps_shape, single, generator)
         noise = self._noise("inpaint_noise", inpaint_noise, noise_shape, single, generator)
+        if self.runtime_for(batch, samples, layout.num_joints) == "onnx":
+            feeds = {"history": batch_history, "eps": eps.numpy(), "inpaint_noise": noise.numpy()}
+            positions = self._session(layout).run(None, feeds)[0]
+        else:
+            positions = self._torch_futures(layout, batch_history, eps, noise)
+        return positions[0] if single else positions
+
+    def runtime_for(self, batch: int, samples: int, joints: int | None = None) -> str:
+        """'torch' or 'onnx': what `predict` runs B histories of `joints` with K samples on."""
+        if self.runtime == "torch" or (self.runtime == "auto" and batch * samples > ONNX_FASTER_UP_TO):
+            return "torch"
+        if self.runtime == "auto" and self._onnx_unavailable():
+            return "torch"
+        layout = self.layouts[joints or max(self.layouts)]
+        return "onnx" if self._session(layout) is not None else "torch"
+
+    def _torch_futures(
+        self, layout: JointLayout, history: np.ndarray, eps: torch.Tensor, noise: torch.Tensor
+    ) -> np.ndarray:
         device = self._predictor.device
         graph = PredictionGraph(self._predictor, layout, self._predictor.network)
         with torch.inference_mode():
-            positions = graph(torch.from_numpy(batch_history).to(device), eps.to(device), noise.to(device))
-        positions = positions.cpu().numpy()
-        return positions[0] if single else positions
+            positions = graph(torch.from_numpy(history).to(device), eps.to(device), noise.to(device))
+        return positions.cpu().numpy()
+
+    def _onnx_unavailable(self) -> str | None:
+        """Why this model cannot run in ONNX Runtime here, or None."""
+        if self.sampling_steps != 1:
+            return f"the ONNX graph is for one-step models; this one takes {self.sampling_steps} steps"
+        if self._predictor.device.type != "cpu" or self._predictor.precision != "float32":
+            return "ONNX Runtime runs here on the CPU in float32"
+        try:
+            import onnxruntime  # noqa: F401
+            import onnxscript  # noqa: F401
+        except ImportError:
+            return "it needs the onnx extra: pip install 'swiftdiff[onnx]'"
+        return None
+
+    def _session(self, layout: JointLayout):
+        """The layout's ONNX Runtime session, exported (or found in the cache) and checked against
+        the torch path on first use; None where auto found them apart."""
+        if layout.num_joints in self._sessions:
+            return self._sessions[layout.num_joints]
+        import onnxruntime
+
+        model = self._predictor.model
+        digest = weights_digest(model.state_dict())[:20]
+        name = f"{digest}-{layout.num_joints}j-opset{ONNX_OPSET}-torch{torch.__version__}"
+        path = (self._onnx_cache or onnx_cache_folder()) / f"{name}.onnx"
+        if not path.is_file():
+            try:
+                write_onnx_graph(self._predictor, layout, path)
+            except OSError:  # a cache that cannot be written: export for this process only
+                path = write_onnx_graph(self._predictor, layout, Path(tempfile.mkdtemp()) / f"{name}.onnx")
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads, options.inter_op_num_threads = torch.get_num_threads(), 1
+        session = onnxruntime.InferenceSession(path.read_bytes(), options, providers=["CPUExecutionProvider"])
+        apart = self._onnx_disagreement(session, layout)
+        if apart > ONNX_AGREEMENT_M:
+            message = f"ONNX Runtime's futures are {apart:.2g} m from the torch path's (more than {ONNX_AGREEMENT_M:g})"
+            if self.runtime == "onnx":
+                raise SwiftDiffError(message)
+            warnings.warn(f"{message}: predicting with torch", RuntimeWarning, stacklevel=3)
+            session = None
+        self._sessions[layout.num_joints] = session
+        return session
+
+    def _onnx_disagreement(self, session, layout: JointLayout) -> float:
+        """The largest distance, in metres, between both runtimes' futures of one fixed probe."""
+        rng = np.random.default_rng(0)
+        history = rng.normal(0.0, 0.3, (1, self.t_his, layout.num_joints, 3)).astype(np.float32)
+        eps_shape, noise_shape = self.noise_shapes(1, ONNX_FASTER_UP_TO)
+        eps = rng.standard_normal(eps_shape, dtype=np.float32)
+        noise = rng.standard_normal(noise_shape, dtype=np.float32)
+        expected = self._torch_futures(layout, history, torch.from_numpy(eps), torch.from_numpy(noise))
+        got = session.run(None, {"history": history, "eps": eps, "inpaint_noise": noise})[0]
+        return float(np.abs(got - expected).max())
 
     @staticmethod
     def _noise(
@@ -195,13 +299,21 @@ class MotionPredictor:
         return torch.from_numpy(given.reshape(shape))
 
 
-def load_predictor(path: str | Path, device: str = "cpu", precision: str = "float32") -> MotionPredictor:
+def load_predictor(
+    path: str | Path,
+    device: str = "cpu",
+    precision: str = "float32",
+    runtime: str = "auto",
+    onnx_cache: str | Path | None = None,
+) -> MotionPredictor:
     """Any checkpoint this project writes (a student, an exported trial, a one-step or an S-step
     teacher) ready to predict on `device`, in `precision` (bfloat16: SwiftDiff students on CPUs
-    with AMX or AVX-512 BF16)."""
+    with AMX or AVX-512 BF16), with `runtime` "auto" (the faster for each call's size, see
+    `MotionPredictor`), "torch" or "onnx"."""
     checkpoint = load_checkpoint(Path(path))
     predictor = Predictor.from_checkpoint(checkpoint, resolve_device(device), precision)
-    return MotionPredictor(predictor, checkpoint.dataset)
+    cache = Path(onnx_cache) if onnx_cache is not None else None
+    return MotionPredictor(predictor, checkpoint.dataset, runtime=runtime, onnx_cache=cache)
 
 
 ONNX_OPSET = 20  # what torch 2.13's exporter emits for this graph, and ONNX Runtime 1.32 runs
@@ -221,16 +333,22 @@ def export_onnx(checkpoint: Checkpoint, out: Path, *, joints: int | None = None)
         import onnxscript  # noqa: F401  (the exporter needs it; imported here to name the missing extra)
     except ImportError:
         raise SwiftDiffError("ONNX export needs the onnx extra: pip install 'swiftdiff[onnx]'") from None
-    predictor = Predictor.from_checkpoint(checkpoint, torch.device("cpu"))
     layouts = {layout.num_joints: layout for layout in LAYOUTS[checkpoint.dataset]}
     joints = joints or max(layouts)
     if joints not in layouts:
         raise SwiftDiffError(f"a {checkpoint.dataset} model has no {joints}-joint layout (choose {sorted(layouts)})")
-    graph = PredictionGraph(predictor, layouts[joints], predictor.model).eval()
+    return write_onnx_graph(Predictor.from_checkpoint(checkpoint, torch.device("cpu")), layouts[joints], out)
+
+
+def write_onnx_graph(predictor: Predictor, layout: JointLayout, out: Path) -> Path:
+    """`export_onnx` of a one-step CPU predictor's plain module, for one layout."""
+    graph = PredictionGraph(predictor, layout, predictor.model).eval()
     batch, samples = ONNX_EXAMPLE
     eps_shape = (batch, samples, *predictor.coefficient_shape(1)[1:])
     example = (
-        torch.zeros(batch, predictor.config.t_his, joints, 3), torch.zeros(eps_shape), torch.zeros(1, *eps_shape)
+        torch.zeros(batch, predictor.config.t_his, layout.num_joints, 3),
+        torch.zeros(eps_shape),
+        torch.zeros(1, *eps_shape),
     )
     dims = {"batch": torch.export.Dim("batch"), "samples": torch.export.Dim("samples")}
     dynamic = {

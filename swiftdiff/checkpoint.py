@@ -6,6 +6,7 @@ code. A plain state dict (the authors' released TransFusion files) is recognised
 `teacher import`.
 """
 
+import hashlib
 import pickle
 import warnings
 import zipfile
@@ -71,6 +72,18 @@ def load_weights(model: nn.Module, state_dict: dict[str, torch.Tensor], what: st
             parts.append(f"{len(wrong)} of another shape (first: {key} is {got}, expected {want})")
         raise CheckpointError(f"{what} does not fit the {type(model).__name__}: {'; '.join(parts)} weights")
     model.load_state_dict(state_dict, strict=True)
+
+
+def weights_digest(state_dict: dict[str, torch.Tensor]) -> str:
+    """sha256 over every tensor's name, shape, dtype and bytes, in name order: equal for equal
+    weights however they were saved, different when one byte of one tensor differs. (It names the
+    teacher in cache keys: a change of its formula would miss every cached and bundled teacher.)"""
+    digest = hashlib.sha256()
+    for name in sorted(state_dict):
+        tensor = state_dict[name].detach().cpu().contiguous()
+        digest.update(f"{name}:{tuple(tensor.shape)}:{tensor.dtype}".encode())
+        digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()
 
 
 def save_checkpoint(path: Path, checkpoint: Checkpoint) -> Path:

@@ -34,7 +34,14 @@ from pathlib import Path
 import torch
 
 from swiftdiff import __version__
-from swiftdiff.checkpoint import Checkpoint, CheckpointError, load_checkpoint, read_torch_file, save_checkpoint
+from swiftdiff.checkpoint import (
+    Checkpoint,
+    CheckpointError,
+    load_checkpoint,
+    read_torch_file,
+    save_checkpoint,
+    weights_digest,
+)
 from swiftdiff.data import MotionData
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.prediction import Predictor, best_of_k_ade, outputs_on_pairs
@@ -54,15 +61,6 @@ ONE_STEP_ALGORITHM = 2  # 2: a one-step model's output is x0_hat, no longer a DD
 
 class TeacherCacheError(SwiftDiffError):
     """A cached teacher that is missing, incomplete, or does not match the data in hand."""
-
-
-def weights_digest(state_dict: dict[str, torch.Tensor]) -> str:
-    digest = hashlib.sha256()
-    for key in sorted(state_dict):
-        tensor = state_dict[key].detach().cpu().contiguous()
-        digest.update(f"{key}:{tuple(tensor.shape)}:{tensor.dtype}".encode())
-        digest.update(tensor.numpy().tobytes())
-    return digest.hexdigest()
 
 
 def content_key(*parts: object) -> str:

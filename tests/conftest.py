@@ -1,7 +1,16 @@
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+
+@pytest.fixture(scope="session", autouse=True)
+def own_cache_folder(tmp_path_factory) -> Path:
+    """The user's cache (exported ONNX graphs) stays untouched: each test process has its own."""
+    folder = tmp_path_factory.mktemp("cache")
+    os.environ["XDG_CACHE_HOME"] = str(folder)
+    return folder
 
 
 def write_h36m(path: Path, lengths: dict[str, dict[str, int]], seed: int = 0) -> Path:

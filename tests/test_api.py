@@ -1,6 +1,8 @@
 """swiftdiff.load_predictor and `swiftdiff-study predict`: positions in, futures out, on the bundled
 tiny teachers and on small students of both datasets."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -14,6 +16,7 @@ from swiftdiff.data.npz import read_npz
 from swiftdiff.data.skeleton import H36M_KEPT_JOINTS
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.models import SwiftDiffConfig, SwiftDiffDenoiser
+from swiftdiff.models.packed import packing_available
 from swiftdiff.teacher_cache import BUNDLED_TEACHERS
 
 ONE_STEP = next(BUNDLED_TEACHERS.glob("*/one_step.pt"))
@@ -225,3 +228,81 @@ def test_onnx_export_refuses_what_it_cannot_export(tmp_path, capsys):
         error = capsys.readouterr().err.strip()
         assert code == 2 and len(error.splitlines()) == 1 and message in error, error
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.fixture(scope="module")
+def exported_graph(own_cache_folder) -> Path:
+    """The tiny one-step teacher's graph, exported where auto keeps it by default (once a process)."""
+    swiftdiff.load_predictor(ONE_STEP).runtime_for(1, 1)
+    (graph,) = (own_cache_folder / "swiftdiff" / "onnx").glob("*-32j-*.onnx")
+    return graph
+
+
+def test_auto_predicts_small_calls_in_onnx_runtime_and_the_rest_with_torch(exported_graph, sequence, tmp_path, capsys):
+    """On the CPU in float32, B x K <= 2 runs the exported graph (kept in the cache and reused by
+    the next load); it predicts the torch path's futures within 1e-4 m."""
+    empty = tmp_path / "onnx"
+    assert swiftdiff.load_predictor(ONE_STEP, onnx_cache=empty).runtime_for(2, 5) == "torch" and not empty.exists()
+    written = exported_graph.stat().st_mtime_ns
+    auto = swiftdiff.load_predictor(ONE_STEP)
+    history = sequence[:25]
+    futures = auto.predict(history, samples=2, seed=1)
+    assert exported_graph.stat().st_mtime_ns == written  # reused, not exported again
+    assert auto.runtime_for(1, 2) == "onnx" and auto.runtime_for(2, 1) == "onnx" and auto.runtime_for(1, 3) == "torch"
+    on_torch = swiftdiff.load_predictor(ONE_STEP, runtime="torch")
+    assert on_torch.runtime_for(1, 1) == "torch"
+    assert 0 < np.abs(futures - on_torch.predict(history, samples=2, seed=1)).max() < 1e-4  # two runtimes
+
+    out = tmp_path / "futures.npz"
+    clip = tmp_path / "clip.npy"
+    np.save(clip, history)
+    args = ["predict", "--checkpoint", str(ONE_STEP), "--input", str(clip), "--samples", "1", "--out", str(out)]
+    for runtime in ("onnx", "torch"):
+        assert main([*args, "--runtime", runtime]) == 0 and f", {runtime})" in capsys.readouterr().out
+        with np.load(out) as saved:
+            assert str(saved["runtime"]) == runtime
+
+
+def test_auto_stays_on_torch_where_onnx_runtime_cannot_serve(tmp_path):
+    """A bfloat16 or S-step model is not exported; forcing ONNX there is one line."""
+    assert swiftdiff.load_predictor(S_STEP, onnx_cache=tmp_path).runtime_for(1, 1) == "torch"
+    with pytest.raises(SwiftDiffError, match="for one-step models; this one takes 20 steps"):
+        swiftdiff.load_predictor(S_STEP, runtime="onnx")
+    if packing_available("bfloat16"):
+        student = student_checkpoint(tmp_path / "student", "h36m", 48)
+        in_bfloat16 = swiftdiff.load_predictor(student, precision="bfloat16", onnx_cache=tmp_path / "onnx")
+        assert in_bfloat16.runtime_for(1, 1) == "torch"
+    with pytest.raises(SwiftDiffError, match="runtime must be one of auto, torch, onnx"):
+        swiftdiff.load_predictor(ONE_STEP, runtime="tensorrt")
+    assert not (tmp_path / "onnx").exists()
+
+
+def test_a_graph_that_disagrees_with_torch_is_not_used(exported_graph, sequence, tmp_path):
+    """The cached graph with one weight moved: its futures are far from the torch path's, so auto
+    warns and predicts with torch, and a forced ONNX runtime refuses."""
+    import onnx
+
+    graph = onnx.load(exported_graph)
+    weight = max(graph.graph.initializer, key=lambda tensor: np.prod(tensor.dims))
+    values = onnx.numpy_helper.to_array(weight) + 0.05
+    weight.CopyFrom(onnx.numpy_helper.from_array(values.astype(np.float32), weight.name))
+    cache = tmp_path / "onnx"
+    cache.mkdir()
+    onnx.save(graph, cache / exported_graph.name)
+    auto = swiftdiff.load_predictor(ONE_STEP, onnx_cache=cache)
+    with pytest.warns(RuntimeWarning, match="m from the torch path's"):
+        assert auto.runtime_for(1, 1) == "torch"
+    on_torch = swiftdiff.load_predictor(ONE_STEP, runtime="torch")
+    history = sequence[:25]
+    np.testing.assert_array_equal(auto.predict(history, seed=2), on_torch.predict(history, seed=2))
+    forced = swiftdiff.load_predictor(ONE_STEP, onnx_cache=cache, runtime="onnx")
+    with pytest.raises(SwiftDiffError, match="m from the torch path's"):
+        forced.predict(history, seed=2)
+
+
+@pytest.mark.slow  # exports a graph
+def test_a_cache_that_cannot_be_written_still_predicts(tmp_path):
+    blocked = tmp_path / "a file"
+    blocked.write_text("not a folder")
+    auto = swiftdiff.load_predictor(ONE_STEP, onnx_cache=blocked / "onnx")
+    assert auto.runtime_for(1, 1) == "onnx" and blocked.read_text() == "not a folder"

@@ -109,3 +109,28 @@ def test_the_readme_cli_reference_lists_every_command_and_option():
     for command, options in commands.items():
         for option in options - SHARED_OPTIONS:
             assert f"{option} " in lines[command] + " " or f"{option}]" in lines[command], (command, option)
+
+
+GPU_CHECK = Path(__file__).parents[1] / "scripts" / "gpu-check"
+
+
+def test_gpu_check_commands_are_ones_the_parser_takes():
+    """scripts/gpu-check cannot run here, but every swiftdiff-study call in it must parse."""
+    import re
+    import shlex
+
+    text = GPU_CHECK.read_text().replace("\\\n", " ")
+    calls = re.findall(r'"\$\{study\[@\]\}" ([^)\n]+)', text)
+    assert len(calls) >= 8, calls
+    for call in calls:
+        arguments = shlex.split(call.replace("$SWIFTDIFF_HOME", "/h").replace("$key", "k").replace("$out", "/o"))
+        build_parser().parse_args(arguments)  # exits (and fails the test) on an unknown command or option
+
+
+def test_gpu_check_without_a_gpu_is_one_line_and_exit_2(tmp_path):
+    if __import__("torch").cuda.is_available():
+        pytest.skip("a CUDA device is here: gpu-check would run")
+    command = ["bash", str(GPU_CHECK), str(tmp_path / "out")]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert_user_error(result, "gpu-check: no CUDA device here")
+    assert not (tmp_path / "out").exists()

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from swiftdiff.api import load_predictor
+from swiftdiff.api import RUNTIMES, load_predictor
 from swiftdiff.cli.common import add_mocap_options, add_precision, mocap_settings
 from swiftdiff.data.importer import convert_file
 from swiftdiff.errors import SwiftDiffError
@@ -29,6 +29,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     predict.add_argument("--out", type=Path, required=True, help="the .npz to write (futures and metadata)")
     predict.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default: cpu)")
     add_precision(predict, "how the network runs")
+    predict.add_argument(
+        "--runtime", choices=RUNTIMES, default="auto",
+        help="auto (default): ONNX Runtime on the CPU for B x K <= 2, where it was measured faster and the onnx "
+        "extra is installed, torch otherwise; or force torch or onnx",
+    )  # fmt: skip
     add_mocap_options(predict)
     predict.set_defaults(action=run_predict)
 
@@ -59,7 +64,7 @@ def run_predict(args: argparse.Namespace) -> int:
         raise SwiftDiffError(f"--out must be a .npz file, got {args.out}")
     if args.samples < 1:
         raise SwiftDiffError(f"--samples must be at least 1, got {args.samples}")
-    predictor = load_predictor(args.checkpoint, device=args.device, precision=args.precision)
+    predictor = load_predictor(args.checkpoint, device=args.device, precision=args.precision, runtime=args.runtime)
     if args.input.suffix.lower() == ".bvh":
         positions, _ = convert_file(args.input, mocap_settings(args, predictor.config.name))
     else:
@@ -71,11 +76,13 @@ def run_predict(args: argparse.Namespace) -> int:
         )
     history = positions[..., -predictor.t_his :, :, :]
     futures = predictor.predict(history, samples=args.samples, seed=args.seed)
+    runtime = predictor.runtime_for(1 if history.ndim == 3 else len(history), args.samples, history.shape[-2])
     with written_whole(args.out) as partial:
         np.savez(
             partial, futures=futures, history=history, dataset=predictor.config.name, t_his=predictor.t_his,
             t_pred=predictor.t_pred, fps=predictor.fps, samples=args.samples,
             seed=-1 if args.seed is None else args.seed, checkpoint=str(args.checkpoint), input=str(args.input),
+            runtime=runtime,
         )  # fmt: skip
-    print(f"wrote {args.out}: futures {futures.shape} ({predictor.t_pred} frames at {predictor.fps} Hz)")
+    print(f"wrote {args.out}: futures {futures.shape} ({predictor.t_pred} frames at {predictor.fps} Hz, {runtime})")
     return 0
