@@ -2,14 +2,14 @@
 
 Files are written to a temporary name and renamed, so a crash never leaves half a checkpoint, and
 read with `torch.load(weights_only=True)`, so a file can carry tensors and plain values but never
-code. A plain state dict (the authors' released TransFusion files) is recognised and pointed to
-`teacher import`.
+code. Each records a digest of its whole content (weights and description), checked on loading:
+a changed byte is refused, not used. A plain state dict (the authors' released TransFusion files)
+is recognised and pointed to `teacher import`.
 """
 
 import hashlib
 import pickle
 import warnings
-import zipfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -17,7 +17,7 @@ import torch
 from torch import nn
 
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.files import written_whole
+from swiftdiff.files import content_digest, written_whole
 from swiftdiff.models import CONFIGS, DENOISERS, ModelConfig, build_denoiser
 
 FORMAT = "swiftdiff-checkpoint"
@@ -99,15 +99,41 @@ def save_checkpoint(path: Path, checkpoint: Checkpoint) -> Path:
         "state_dict": {key: value.detach().cpu() for key, value in checkpoint.state_dict.items()},
         "meta": checkpoint.meta,
     }
+    payload["digest"] = payload_digest(payload)
     with written_whole(path) as partial:
         torch.save(payload, partial)
     return path
 
 
-def read_torch_file(path: Path) -> object:
+def payload_digest(payload: dict) -> str:
+    """What a saved dict (a checkpoint, a validation set) records of its whole content, tensors at
+    any depth and everything else, to find damage on reading."""
+    tensors: dict[str, torch.Tensor] = {}
+
+    def described(value: object, name: str) -> object:
+        if isinstance(value, torch.Tensor):
+            tensors[name] = value
+            return "tensor"
+        if isinstance(value, dict):
+            return {str(key): described(item, f"{name}/{key}") for key, item in value.items()}
+        return value
+
+    rest = described({key: value for key, value in payload.items() if key != "digest"}, "")
+    return content_digest([rest, weights_digest(tensors)])
+
+
+def read_torch_file(path: Path, what: str = "checkpoint") -> object:
     """`torch.load(weights_only=True)` with every failure a `CheckpointError` naming the file."""
+    if path.is_dir():
+        raise CheckpointError(f"{what} {path}: a folder, not a file")
     if not path.is_file():
-        raise CheckpointError(f"checkpoint not found: {path}")
+        raise CheckpointError(f"{what} not found: {path}")
+    with path.open("rb") as file:
+        start = file.read(4)
+    if not start:
+        raise CheckpointError(f"{path}: an empty file, not a {what}")
+    if not start.startswith((b"PK\x03\x04", b"\x80")):  # torch's zip format, or its older plain pickle
+        raise CheckpointError(f"{path}: not a PyTorch file, so not a {what} (it starts with {start!r})")
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # torch warns about pickle protocols before refusing anyway
@@ -115,10 +141,24 @@ def read_torch_file(path: Path) -> object:
     except pickle.UnpicklingError as error:
         after = str(error).split("WeightsUnpickler error:", 1)[-1]
         reason = next((line.strip() for line in after.splitlines() if line.strip()), "not a weights-only file")
-        raise CheckpointError(f"{path}: refused to load: not a weights-only checkpoint ({reason})") from None
-    except (RuntimeError, EOFError, zipfile.BadZipFile, ValueError, OSError) as error:
+        raise CheckpointError(f"{path}: refused to load: not a weights-only {what} ({reason})") from None
+    except Exception as error:  # damaged bytes reach torch's unpickler and zip reader as any error at all
         reason = str(error).splitlines()[0] if str(error) else type(error).__name__
-        raise CheckpointError(f"{path}: not a readable checkpoint ({reason})") from None
+        raise CheckpointError(f"{path}: not a readable {what} ({type(error).__name__}: {reason})") from None
+
+
+def check_digest(path: Path, payload: dict, what: str) -> None:
+    """Refuse a file whose content no longer matches the digest it was written with (files from
+    before digests were recorded have none, and are read as they are)."""
+    recorded = payload.get("digest")
+    if recorded is None:
+        return
+    try:
+        actual = payload_digest(payload)
+    except Exception:  # a damaged description may not even be hashable the way it was written
+        actual = None
+    if actual != recorded:
+        raise CheckpointError(f"{path}: damaged: its content does not match the digest it was saved with ({what})")
 
 
 def load_checkpoint(path: Path) -> Checkpoint:
@@ -139,16 +179,17 @@ def load_checkpoint(path: Path) -> Checkpoint:
     state_dict = payload.get("state_dict")
     if not isinstance(state_dict, dict) or not all(isinstance(v, torch.Tensor) for v in state_dict.values()):
         raise CheckpointError(f"{path}: the checkpoint's weights are malformed")
+    check_digest(path, payload, "checkpoint")
     try:
         model_config = CONFIGS[kind](**dict(payload.get("model_config") or {}))
         build_denoiser(model_config)
+        return Checkpoint(
+            role=role,
+            model_config=model_config,
+            dataset=str(payload.get("dataset")),
+            teacher_steps=int(payload.get("teacher_steps") or 0),
+            state_dict=state_dict,
+            meta=dict(payload.get("meta") or {}),
+        )
     except (TypeError, ValueError) as error:
         raise CheckpointError(f"{path}: the model configuration is invalid ({error})") from None
-    return Checkpoint(
-        role=role,
-        model_config=model_config,
-        dataset=str(payload.get("dataset")),
-        teacher_steps=int(payload.get("teacher_steps") or 0),
-        state_dict=state_dict,
-        meta=dict(payload.get("meta") or {}),
-    )

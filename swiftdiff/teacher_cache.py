@@ -37,13 +37,16 @@ from swiftdiff import __version__
 from swiftdiff.checkpoint import (
     Checkpoint,
     CheckpointError,
+    check_digest,
     load_checkpoint,
+    payload_digest,
     read_torch_file,
     save_checkpoint,
     weights_digest,
 )
 from swiftdiff.data import MotionData
 from swiftdiff.errors import SwiftDiffError
+from swiftdiff.files import content_digest, read_json
 from swiftdiff.prediction import Predictor, best_of_k_ade, outputs_on_pairs
 from swiftdiff.presets import Preset, TrainSettings
 from swiftdiff.training.stages import distill_one_step, train_teacher
@@ -83,12 +86,9 @@ class CachedTeacher:
 
     def __init__(self, folder: Path) -> None:
         manifest_path = folder / MANIFEST
-        if not manifest_path.is_file():
+        if not manifest_path.exists():
             raise TeacherCacheError(f"no cached teacher at {folder} (build one with `swiftdiff-study teacher build`)")
-        try:
-            self.manifest = json.loads(manifest_path.read_text())
-        except (OSError, json.JSONDecodeError) as error:
-            raise TeacherCacheError(f"{manifest_path}: unreadable manifest ({error})") from None
+        self.manifest = read_manifest(manifest_path)
         self.folder = folder
         self.key = self.manifest["key"]
         self._checkpoint: Checkpoint | None = None
@@ -113,11 +113,15 @@ class CachedTeacher:
     @property
     def validation(self) -> ValidationSet:
         if self._validation is None:
-            saved = read_torch_file(self.folder / VALIDATION)
+            path = self.folder / VALIDATION
+            saved = read_torch_file(path, "validation set")
+            if not isinstance(saved, dict):
+                raise TeacherCacheError(f"{path}: not a validation set")
+            check_digest(path, saved, "validation set")
             try:
-                self._validation = ValidationSet(**saved)
+                self._validation = ValidationSet(**{key: value for key, value in saved.items() if key != "digest"})
             except TypeError as error:
-                raise TeacherCacheError(f"{self.folder / VALIDATION}: malformed validation set ({error})") from None
+                raise TeacherCacheError(f"{path}: malformed validation set ({error})") from None
         return self._validation
 
     def predictor(self, device: torch.device) -> Predictor:
@@ -146,6 +150,26 @@ class CachedTeacher:
             )
 
 
+MANIFEST_FIELDS = {"key": str, "created": str, "preset": str, "dataset": str, "data_fingerprint": str,
+                   "teacher": dict, "stage1": dict, "validation": dict, "acc_teacher": (int, float)}  # fmt: skip
+
+
+def read_manifest(path: Path) -> dict:
+    """A cached teacher's manifest, refused in one line when damaged: unreadable, a field missing or
+    of the wrong type, or content that no longer matches the digest it was written with."""
+    manifest = read_json(path, "teacher manifest", TeacherCacheError)
+    advice = f"remove {path.parent} and build it again"
+    if not isinstance(manifest, dict):
+        raise TeacherCacheError(f"{path}: not a teacher manifest ({advice})")
+    wrong = [name for name, kind in MANIFEST_FIELDS.items() if not isinstance(manifest.get(name), kind)]
+    if wrong:
+        raise TeacherCacheError(f"{path}: damaged: {', '.join(wrong)} missing or malformed ({advice})")
+    recorded = manifest.get("digest")
+    if recorded is not None and recorded != content_digest({k: v for k, v in manifest.items() if k != "digest"}):
+        raise TeacherCacheError(f"{path}: damaged: its content does not match its digest ({advice})")
+    return manifest
+
+
 def teacher_folder(storage: Path) -> Path:
     return storage / "teachers"
 
@@ -154,7 +178,8 @@ def list_teachers(storage: Path) -> list[CachedTeacher]:
     root = teacher_folder(storage)
     if not root.is_dir():
         return []
-    return [CachedTeacher(folder) for folder in sorted(root.iterdir()) if (folder / MANIFEST).is_file()]
+    entries = [folder for folder in sorted(root.iterdir()) if not folder.name.startswith(".")]  # not builds
+    return [CachedTeacher(folder) for folder in entries if (folder / MANIFEST).exists()]
 
 
 def open_teacher(storage: Path, key: str) -> CachedTeacher:
@@ -326,7 +351,8 @@ def build_teacher(
         Predictor.from_checkpoint(one_step, device), data,
         pairs=preset.validation_pairs, acc_samples=preset.acc_samples, seed=seed,
     )  # fmt: skip
-    torch.save(asdict(validation), work / VALIDATION)
+    saved = asdict(validation)
+    torch.save({**saved, "digest": payload_digest(saved)}, work / VALIDATION)
     (work / "stage1.resume.pt").unlink(missing_ok=True)
     manifest = {
         "key": key,
@@ -343,6 +369,7 @@ def build_teacher(
         "acc_teacher": acc,
         "build_seconds": round(time.time() - started, 1),
     }
+    manifest["digest"] = content_digest(manifest)
     (work / MANIFEST).write_text(json.dumps(manifest, indent=2))
     try:
         work.rename(folder)

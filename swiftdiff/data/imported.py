@@ -1,10 +1,10 @@
 """The manifest `data import` writes beside a layout's files: what was converted, how, and the
 split. The loaders read it for the split; a folder without one is a standard benchmark file."""
 
-import json
 from pathlib import Path
 
 from swiftdiff.errors import DataError
+from swiftdiff.files import read_json
 
 IMPORT_MANIFEST = "swiftdiff-import.json"
 MANIFEST_FORMAT = 1
@@ -13,12 +13,9 @@ MANIFEST_FORMAT = 1
 def read_import_manifest(directory: Path, layout: str) -> dict | None:
     """The manifest in `directory`, checked to be of `layout`, or None where there is none."""
     path = directory / IMPORT_MANIFEST
-    if not path.is_file():
+    if not path.exists():
         return None
-    try:
-        manifest = json.loads(path.read_text())
-    except (OSError, ValueError) as error:
-        raise DataError(f"{path}: not a readable import manifest ({error})") from None
+    manifest = read_json(path, "import manifest", DataError)
     split = manifest.get("split") if isinstance(manifest, dict) else None
     if not isinstance(split, dict) or not all(isinstance(split.get(name), list) for name in ("train", "test")):
         raise DataError(f"{path}: an import manifest needs split.train and split.test lists of subjects")

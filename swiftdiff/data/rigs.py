@@ -19,10 +19,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from swiftdiff.data.bvh import BvhClip
 from swiftdiff.errors import DataError
+from swiftdiff.files import read_yaml
 
 SIDES = ("l", "r")
 _SIDED = ("collar", "shoulder", "elbow", "wrist", "hip", "knee", "ankle", "toe")
@@ -89,13 +89,7 @@ def parse_rig(raw: object, where: str, default_name: str) -> Rig:
 
 
 def load_rig(path: Path) -> Rig:
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except OSError as error:
-        raise DataError(f"rig file {path}: cannot be read ({error.strerror or error})") from None
-    except yaml.YAMLError as error:
-        raise DataError(f"rig file {path}: not valid YAML ({str(error).splitlines()[0]})") from None
-    return parse_rig(raw, f"rig file {path}", path.stem)
+    return parse_rig(read_yaml(path, "rig file", DataError), f"rig file {path}", path.stem)
 
 
 def builtin_rigs() -> tuple[Rig, ...]:

@@ -6,10 +6,9 @@ from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import get_type_hints
 
-import yaml
-
 from swiftdiff.data import DEFAULT_VAL_FRACTION
 from swiftdiff.errors import SwiftDiffError
+from swiftdiff.files import read_yaml
 from swiftdiff.models.packed import PRECISIONS
 from swiftdiff.objectives import Weights
 from swiftdiff.presets import PRESETS
@@ -306,15 +305,7 @@ def parse_spec(raw: object, source: str = "spec") -> StudySpec:
 
 
 def load_spec(path: Path) -> StudySpec:
-    if not path.is_file():
-        raise SpecError(f"study spec not found: {path}")
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark else ""
-        raise SpecError(f"{path}: not valid YAML{where} ({getattr(error, 'problem', error)})") from None
-    return parse_spec(raw, str(path))
+    return parse_spec(read_yaml(path, "study spec", SpecError), str(path))
 
 
 def spec_from_dict(raw: dict) -> StudySpec:

@@ -13,7 +13,7 @@ import torch
 from torch import nn
 from torch.nn import functional
 
-from swiftdiff.checkpoint import Checkpoint, load_weights, read_torch_file
+from swiftdiff.checkpoint import Checkpoint, CheckpointError, check_digest, load_weights, read_torch_file
 from swiftdiff.data import MotionData
 from swiftdiff.dct import N_PRE, DCTBasis
 from swiftdiff.diffusion import DiffusionSampler, MotionDiffusion
@@ -98,12 +98,23 @@ def run_training(
     run = TrainingRun(
         model, settings, loss, seed=seed, ema_decay=ema_decay, callbacks=hooks, step_context=step_context
     )
-    if resume_path is not None and resume_path.is_file():
-        saved = read_torch_file(resume_path)
+    if resume_path is not None and resume_path.exists():
+        saved = _resumable(resume_path)
         if isinstance(saved, dict) and saved.get("signature") == signature:
-            run.load_state_dict(saved)
+            run.load_state_dict({key: value for key, value in saved.items() if key != "digest"})
     run.fit()
     return run
+
+
+def _resumable(path: Path) -> dict | None:
+    """The run saved at `path`, or None where the file is damaged: the run then starts afresh."""
+    try:
+        saved = read_torch_file(path, "saved run")
+        if isinstance(saved, dict):
+            check_digest(path, saved, "saved run")
+        return saved
+    except CheckpointError:
+        return None
 
 
 def _provenance(data: MotionData, run: TrainingRun) -> dict:
