@@ -57,6 +57,8 @@ def _read_member(path: Path, archive: zipfile.ZipFile, key: str) -> object:
 def read_npz(path: Path, key: str) -> object:
     """The value stored under `key` in the `.npz` file at `path`: an array, or the object a 0-d
     object array holds (the DLow dict). Every failure is a `DataError` naming the file."""
+    if path.is_dir():
+        raise DataError(f"data file {path}: a folder, not a file")
     if not path.is_file():
         raise DataError(f"data file not found: {path}")
     try:
@@ -66,5 +68,8 @@ def read_npz(path: Path, key: str) -> object:
                 found = ", ".join(keys) or "nothing"
                 raise DataError(f"{path}: no key '{key}' (the file holds: {found})")
             return _read_member(path, archive, key)
-    except (zipfile.BadZipFile, OSError, ValueError) as error:
-        raise DataError(f"{path}: not a readable .npz file ({error})") from None
+    except DataError:
+        raise
+    except Exception as error:  # damaged bytes reach zipfile, zlib and numpy's header parser as any error
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise DataError(f"{path}: not a readable .npz file ({reason})") from None
