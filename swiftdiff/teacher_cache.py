@@ -27,11 +27,15 @@ and 30 minutes on a 2-core CPU, the rest of the pipeline minutes. Only exactly t
 import hashlib
 import json
 import shutil
+import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
+from filelock import FileLock, Timeout
 
 from swiftdiff import __version__
 from swiftdiff.checkpoint import (
@@ -46,7 +50,7 @@ from swiftdiff.checkpoint import (
 )
 from swiftdiff.data import MotionData
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.files import content_digest, read_json
+from swiftdiff.files import content_digest, read_json, written_whole
 from swiftdiff.prediction import Predictor, best_of_k_ade, outputs_on_pairs
 from swiftdiff.presets import Preset, TrainSettings
 from swiftdiff.training.stages import distill_one_step, train_teacher
@@ -271,15 +275,35 @@ def stage0_teacher(
     bundled = BUNDLED_TEACHERS / f"{key}.pt"
     if not path.is_file() and bundled.is_file():
         return load_checkpoint(bundled), f"bundled:{key}"
-    if not path.is_file():
-        teacher = train_teacher(
-            data, preset, device=device, seed=seed, settings=settings,
-            resume_path=folder / "teacher.resume.pt", signature=key, progress=progress,
-        )  # fmt: skip
-        teacher.meta["stage0_key"] = key
-        save_checkpoint(path, teacher)
-        (folder / "teacher.resume.pt").unlink(missing_ok=True)
+    with building(teacher_folder(storage), f"stage0-{key}", f"the stage-0 teacher {key}", progress):
+        if not path.is_file():  # (another process may have trained it while this one waited)
+            teacher = train_teacher(
+                data, preset, device=device, seed=seed, settings=settings,
+                resume_path=folder / "teacher.resume.pt", signature=key, progress=progress,
+            )  # fmt: skip
+            teacher.meta["stage0_key"] = key
+            save_checkpoint(path, teacher)
+            (folder / "teacher.resume.pt").unlink(missing_ok=True)
     return load_checkpoint(path), f"trained:{key}"
+
+
+@contextmanager
+def building(root: Path, name: str, what: str, progress: bool) -> Iterator[None]:
+    """Held while one process builds `what`: a second build of the same entry, in this process or
+    another on this host or a shared file system, waits for the first and then finds it built.
+    The operating system lets go of the lock when its holder dies, even by SIGKILL."""
+    root.mkdir(parents=True, exist_ok=True)
+    lock = FileLock(root / f".{name}.lock")
+    try:
+        lock.acquire(timeout=0)
+    except Timeout:
+        if progress:
+            print(f"waiting for another build of {what} to finish ...", file=sys.stderr, flush=True)
+        lock.acquire()
+    try:
+        yield
+    finally:
+        lock.release()
 
 
 def _validation_set(
@@ -328,18 +352,30 @@ def build_teacher(
     digest = weights_digest(teacher.state_dict)
     validation_config = {"pairs": preset.validation_pairs, "acc_samples": preset.acc_samples, "seed": seed}
     key = one_step_key(data, teacher, stage1, validation_config)
-    folder = teacher_folder(storage) / key
-    if (folder / MANIFEST).is_file():
-        return CachedTeacher(folder), True
-    bundled = BUNDLED_TEACHERS / key
-    if (bundled / MANIFEST).is_file():  # the shipped result of exactly these inputs
+    with building(teacher_folder(storage), key, f"the cached teacher {key}", progress):
+        folder = teacher_folder(storage) / key
+        if (folder / MANIFEST).exists():  # built before, or by the build this one waited for
+            return CachedTeacher(folder), True
         work = teacher_folder(storage) / f".building-{key}"
-        shutil.rmtree(work, ignore_errors=True)
-        shutil.copytree(bundled, work)
+        bundled = BUNDLED_TEACHERS / key
+        if (bundled / MANIFEST).is_file():  # the shipped result of exactly these inputs
+            shutil.rmtree(work, ignore_errors=True)
+            shutil.copytree(bundled, work)
+            work.rename(folder)
+            return CachedTeacher(folder), True
+        _build_one_step(preset, data, teacher, stage1, work, key, source=source, digest=digest,
+                        validation_config=validation_config, device=device, seed=seed, progress=progress)  # fmt: skip
         work.rename(folder)
-        return CachedTeacher(folder), True
+        (folder / "stage1.resume.pt").unlink(missing_ok=True)
+    return CachedTeacher(folder), False
 
-    work = teacher_folder(storage) / f".building-{key}"
+
+def _build_one_step(
+    preset: Preset, data: MotionData, teacher: Checkpoint, stage1: TrainSettings, work: Path, key: str, *,
+    source: str, digest: str, validation_config: dict, device: torch.device, seed: int, progress: bool,
+) -> None:  # fmt: skip
+    """Stage 1 in `work` (resumed from its last epoch when an earlier build was interrupted), the
+    validation set and the manifest; each file written whole, the manifest last."""
     work.mkdir(parents=True, exist_ok=True)
     started = time.time()
     one_step = distill_one_step(
@@ -352,8 +388,8 @@ def build_teacher(
         pairs=preset.validation_pairs, acc_samples=preset.acc_samples, seed=seed,
     )  # fmt: skip
     saved = asdict(validation)
-    torch.save({**saved, "digest": payload_digest(saved)}, work / VALIDATION)
-    (work / "stage1.resume.pt").unlink(missing_ok=True)
+    with written_whole(work / VALIDATION) as partial:
+        torch.save({**saved, "digest": payload_digest(saved)}, partial)
     manifest = {
         "key": key,
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -370,9 +406,5 @@ def build_teacher(
         "build_seconds": round(time.time() - started, 1),
     }
     manifest["digest"] = content_digest(manifest)
-    (work / MANIFEST).write_text(json.dumps(manifest, indent=2))
-    try:
-        work.rename(folder)
-    except OSError:  # another build finished first: same key, same content
-        shutil.rmtree(work, ignore_errors=True)
-    return CachedTeacher(folder), False
+    with written_whole(work / MANIFEST) as partial:
+        partial.write_text(json.dumps(manifest, indent=2))

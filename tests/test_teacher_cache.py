@@ -1,10 +1,23 @@
 import shutil
+import signal
+import subprocess
+import sys
+import time
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 import torch
 
-from swiftdiff.teacher_cache import CachedTeacher, TeacherCacheError, build_teacher, list_teachers, open_teacher
+from swiftdiff.teacher_cache import (
+    CachedTeacher,
+    TeacherCacheError,
+    build_teacher,
+    find_teacher,
+    list_teachers,
+    open_teacher,
+)
+from swiftdiff.training.loop import TrainingRun
 
 CPU = torch.device("cpu")
 
@@ -116,8 +129,6 @@ def test_a_changed_algorithm_version_is_a_miss(built, micro_data, micro_preset, 
 
 
 def test_find_teacher_matches_every_input_or_says_what_differs(built, micro_data, micro_preset):
-    from swiftdiff.teacher_cache import find_teacher
-
     home, teacher, _ = built
     assert find_teacher(home, micro_preset, micro_data).key == teacher.key
     fewer_pairs = replace(micro_preset, validation_pairs=8)
@@ -143,3 +154,62 @@ def test_open_by_key_prefix(built):
     assert open_teacher(home, teacher.key[:6]).key == teacher.key
     with pytest.raises(TeacherCacheError, match="no cached teacher matches"):
         open_teacher(home, "zzzz")
+
+
+def _teacher_build(home: Path, data: Path, *more: str) -> subprocess.Popen:
+    command = [sys.executable, "-m", "swiftdiff", "teacher", "build", "--preset", "micro", "--data", str(data),
+               "--home", str(home), *more]  # fmt: skip
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.mark.slow  # kills a training process
+def test_an_interrupted_build_leaves_nothing_and_the_next_resumes(tmp_path, micro_data, micro_preset, monkeypatch):
+    """SIGKILL in the middle of stage 1: no cache entry appears (a later create or worker finds
+    none), and the next build resumes from the last epoch saved instead of starting over."""
+    home, data = tmp_path / "home", micro_data.sources[0].parent
+    build = _teacher_build(home, data, "--stage1-epochs", "400")
+    resume = wait_for_file(home / "teachers", ".building-*/stage1.resume.pt", build)
+    time.sleep(0.5)
+    build.send_signal(signal.SIGKILL)
+    build.wait(timeout=30)
+    assert list_teachers(home) == []
+    with pytest.raises(TeacherCacheError, match="no cached teacher"):
+        find_teacher(home, micro_preset, micro_data)
+    saved_epoch = torch.load(resume, weights_only=True)["epoch"]
+    assert 0 < saved_epoch < 400
+
+    resumed_from = []
+    load = TrainingRun.load_state_dict
+    monkeypatch.setattr(TrainingRun, "load_state_dict", lambda run, saved: (resumed_from.append(saved["epoch"]),
+                                                                            load(run, saved))[1])  # fmt: skip
+    longer = replace(micro_preset, stage1=replace(micro_preset.stage1, epochs=400))
+    teacher, hit = build_teacher(micro_preset, micro_data, home, device=CPU, stage1_settings=longer.stage1,
+                                 progress=False)  # fmt: skip
+    assert not hit and resumed_from and resumed_from[-1] >= saved_epoch
+    assert [entry.key for entry in list_teachers(home)] == [teacher.key]
+    assert not any(path.name.startswith(".building") for path in (home / "teachers").iterdir())
+    assert sorted(path.name for path in teacher.folder.iterdir()) == ["manifest.json", "one_step.pt", "validation.pt"]
+
+
+@pytest.mark.slow  # two building processes
+def test_two_builds_at_once_one_builds_and_the_other_waits_for_it(tmp_path, micro_data):
+    home, data = tmp_path / "home", micro_data.sources[0].parent
+    builds = [_teacher_build(home, data, "--stage1-epochs", "300") for _ in range(2)]
+    outputs = [build.communicate(timeout=300) for build in builds]
+    assert [build.returncode for build in builds] == [0, 0], outputs
+    said = sorted(out + err for out, err in outputs)
+    assert sum("built: teacher" in text for text in said) == 1 and sum("cache hit" in text for text in said) == 1
+    assert any("waiting for another build" in text for text in said), said
+    (entry,) = list_teachers(home)
+    assert all(entry.key in text for text in said)
+
+
+def wait_for_file(root: Path, pattern: str, process: subprocess.Popen, timeout: float = 120) -> Path:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        found = list(root.glob(pattern)) if root.is_dir() else []
+        if found:
+            return found[0]
+        assert process.poll() is None, process.communicate()
+        time.sleep(0.05)
+    raise AssertionError(f"no {pattern} under {root} after {timeout} s")

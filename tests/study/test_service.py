@@ -10,8 +10,10 @@ from optuna.trial import TrialState
 from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.models.packed import packing_available
 from swiftdiff.objectives import Weights
+from swiftdiff.study.coordinator import RECORD
 from swiftdiff.study.storage import open_storage
-from tests.study.conftest import cli, load, write_spec
+from swiftdiff.teacher_cache import list_teachers
+from tests.study.conftest import cli, load, swiftdiff_process, write_spec
 from tests.test_cli import assert_user_error, run
 
 pytestmark = pytest.mark.slow  # launches workers
@@ -192,3 +194,19 @@ def test_the_demo_runs_and_a_second_run_only_reports(micro_spec, home, tmp_path,
     assert len([t for t in first if t.state == TrialState.COMPLETE]) == 3
     code, out, _ = cli(capsys, *args)  # the finished study is reopened, reported, and not run again
     assert code == 0 and "best trial" in out and len(load(url, "demo").trials) == len(first)
+
+
+@pytest.mark.slow  # two creating processes
+def test_two_creates_at_once_share_one_teacher_build(micro_spec, tmp_path):
+    """Two studies that need the same (not yet built) teacher, created at once into one empty home:
+    one builds it while the other waits, and both record the same cache entry."""
+    home = tmp_path / "fresh home"
+    creates = []
+    for name in ("first", "second"):
+        spec, storage = micro_spec(f"{name}.yaml", name=name), f"sqlite:///{tmp_path / name}.db"
+        arguments = ["create", "--spec", str(spec), "--home", str(home), "--storage", storage]
+        creates.append(swiftdiff_process(*arguments, log=tmp_path / f"{name}.log"))
+    assert [create.wait(timeout=300) for create in creates] == [0, 0]
+    (entry,) = list_teachers(home)
+    for name in ("first", "second"):
+        assert load(f"sqlite:///{tmp_path / name}.db", name).user_attrs[RECORD]["teacher_key"] == entry.key
