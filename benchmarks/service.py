@@ -205,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     print(describe(), flush=True)
     rows = []
 
-    sizes = (10,) if args.smoke else (10, 40, 100, 200)
+    sizes = (10,) if args.smoke else (10, 40, 100, 200, 300)
     for finished in sizes:
         seconds = suggest_time(finished, repeats=2 if args.smoke else 5)
         rows.append(["GPSampler suggest", f"{finished} finished, {RUNNING} running", f"{seconds * 1e3:.0f} ms"])

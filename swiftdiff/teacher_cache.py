@@ -363,8 +363,13 @@ def build_teacher(
             shutil.copytree(bundled, work)
             work.rename(folder)
             return CachedTeacher(folder), True
-        _build_one_step(preset, data, teacher, stage1, work, key, source=source, digest=digest,
-                        validation_config=validation_config, device=device, seed=seed, progress=progress)  # fmt: skip
+        try:
+            _build_one_step(
+                preset, data, teacher, stage1, work, key, source=source, digest=digest,
+                validation_config=validation_config, device=device, seed=seed, progress=progress,
+            )  # fmt: skip
+        except OSError as error:  # a full or read-only disk: what is in `work` lets the next build resume
+            raise TeacherCacheError(f"cannot write the cached teacher in {work}: {error.strerror or error}") from None
         work.rename(folder)
         (folder / "stage1.resume.pt").unlink(missing_ok=True)
     return CachedTeacher(folder), False

@@ -9,17 +9,20 @@ become `StorageError` with the URL's password masked.
 """
 
 import os
+import shutil
 import sqlite3
 import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import BinaryIO
 
 import optuna
 import sqlalchemy
 from sqlalchemy.engine import make_url
 
 from swiftdiff.errors import SwiftDiffError
+from swiftdiff.files import written_whole
 
 DEFAULT_STORAGE = "sqlite:///storage/swiftdiff.db"
 STORAGE_ENV = "SWIFTDIFF_STORAGE"
@@ -137,11 +140,24 @@ class StorageSession:
                 raise StorageError(f"cannot store {path.name} in {home / 'artifacts'}: {error}") from None
 
 
+class WholeFileArtifactStore(optuna.artifacts.FileSystemArtifactStore):
+    """Optuna's file-system store, writing each artifact to a temporary name and renaming it: a
+    disk that fills or turns read-only in the middle leaves no part of a checkpoint behind."""
+
+    def __init__(self, folder: Path) -> None:
+        super().__init__(str(folder))
+        self.folder = folder
+
+    def write(self, artifact_id: str, content_body: BinaryIO) -> None:
+        with written_whole(self.folder / artifact_id) as partial, partial.open("wb") as file:
+            shutil.copyfileobj(content_body, file)
+
+
 def artifact_store(home: Path) -> optuna.artifacts.FileSystemArtifactStore:
     """The store of trial checkpoints, HOME/artifacts, shared by workers, export and the dashboard."""
     folder = home / "artifacts"
     folder.mkdir(parents=True, exist_ok=True)
-    return optuna.artifacts.FileSystemArtifactStore(str(folder))
+    return WholeFileArtifactStore(folder)
 
 
 def _open_rdb(url: str, parsed: sqlalchemy.engine.URL) -> optuna.storages.RDBStorage:

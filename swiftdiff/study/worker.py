@@ -30,7 +30,7 @@ from swiftdiff.scoring import StudentScorer
 from swiftdiff.study.coordinator import OpenStudy, StudyError, open_study, spec_data, study_teacher, trial_seed
 from swiftdiff.study.spec import PARAMETERS, StudySpec
 from swiftdiff.study.stopping import StopSignal, StopWhenAsked
-from swiftdiff.study.storage import StorageSession
+from swiftdiff.study.storage import StorageError, StorageSession
 from swiftdiff.teacher_cache import CachedTeacher
 from swiftdiff.training.loop import Callback, DivergedError, TrainingRun
 
@@ -131,9 +131,14 @@ class Objective:
         terms = result.terms
         self._record(trial, **terms.as_dict())
         saving = time.perf_counter()
-        with tempfile.TemporaryDirectory() as folder, self.gate.computing():
-            path = save_checkpoint(Path(folder) / f"trial-{trial.number}.pt", result.checkpoint)
-            artifact_id = self.session.upload_artifact(trial, path, self.home)
+        try:
+            with tempfile.TemporaryDirectory() as folder, self.gate.computing():
+                path = save_checkpoint(Path(folder) / f"trial-{trial.number}.pt", result.checkpoint)
+                artifact_id = self.session.upload_artifact(trial, path, self.home)
+        except (OSError, StorageError) as error:  # a full or read-only disk: the trial fails, with why
+            reason = error.strerror if isinstance(error, OSError) and error.strerror else str(error)
+            self._record(trial, failure=f"the trial's checkpoint could not be stored: {reason.splitlines()[0]}")
+            return self._no_value()
         seconds = result.seconds | {"checkpoint": time.perf_counter() - saving}
         self._record(trial, seconds={phase: round(value, 2) for phase, value in seconds.items()})
         values = terms.objective(self.spec.case, self.spec.weights)

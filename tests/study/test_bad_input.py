@@ -3,6 +3,10 @@ traceback, and nothing written to the storage. A diverging trial is failed with 
 study goes on; too many of them stop the workers with a clear line."""
 
 import shutil
+import subprocess
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
 
 import numpy as np
 import optuna
@@ -184,3 +188,39 @@ def test_a_checkpoint_file_is_never_unpickled(tmp_path, capsys):
     torch.save({"format": "swiftdiff-checkpoint", "payload": Payload()}, path)
     assert_one_line_error(capsys, ["evaluate", "--checkpoint", str(path), "--quiet"], "refused to load")
     assert "code ran" not in capsys.readouterr().out
+
+
+@contextmanager
+def small_disk(folder: Path, kilobytes: int) -> Iterator[Path]:
+    """A tmpfs of `kilobytes` mounted on `folder` (root only; skipped elsewhere)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={kilobytes}k", "tmpfs", str(folder)],
+                             capture_output=True, text=True)  # fmt: skip
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a small disk here ({mounted.stderr.strip()})")
+    try:
+        yield folder
+    finally:
+        subprocess.run(["umount", "-l", str(folder)], check=True)
+
+
+@pytest.mark.parametrize("disk", ["full", "read-only"])
+def test_a_full_or_read_only_artifact_store_fails_trials_with_the_reason_and_stops(
+    micro_spec, home, tmp_path, capsys, disk
+):
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    common = ["--storage", url, "--home", str(home)]
+    spec = micro_spec(budget={"trials": 6, "parallel": 1, "max_failed": 2})
+    assert cli(capsys, "create", "--spec", str(spec), "--no-build", "--quiet", *common)[0] == 0
+    with small_disk(home / "artifacts", 64) as artifacts:
+        if disk == "full":
+            (artifacts / "filler").write_bytes(b"\0" * (64 * 1024 - 512))  # leaves less than a checkpoint
+        else:
+            subprocess.run(["mount", "-o", "remount,ro", str(artifacts)], check=True)
+        before = sorted(path.name for path in artifacts.iterdir())
+        assert_one_line_error(capsys, ["worker", "--study", "svc", *common], "2 trials of 'svc' failed", "stored")
+        assert sorted(path.name for path in artifacts.iterdir()) == before  # no part of a checkpoint left
+    trials = load(url).trials
+    assert [trial.state for trial in trials] == [TrialState.FAIL, TrialState.FAIL]
+    reason = "No space left on device" if disk == "full" else "Read-only file system"
+    assert all(reason in trial.user_attrs["failure"] for trial in trials), [t.user_attrs for t in trials]
