@@ -253,16 +253,15 @@ class MotionPredictor:
 
         model = self._predictor.model
         digest = weights_digest(model.state_dict())[:20]
-        name = f"{digest}-{layout.num_joints}j-opset{ONNX_OPSET}-torch{torch.__version__}"
-        path = (self._onnx_cache or onnx_cache_folder()) / f"{name}.onnx"
-        if not path.is_file():
-            try:
-                write_onnx_graph(self._predictor, layout, path)
-            except OSError:  # a cache that cannot be written: export for this process only
-                path = write_onnx_graph(self._predictor, layout, Path(tempfile.mkdtemp()) / f"{name}.onnx")
+        name = f"{digest}-{layout.num_joints}j-opset{ONNX_OPSET}-torch{torch.__version__}.onnx"
+        path = (self._onnx_cache or onnx_cache_folder()) / name
         options = onnxruntime.SessionOptions()
         options.intra_op_num_threads, options.inter_op_num_threads = torch.get_num_threads(), 1
-        session = onnxruntime.InferenceSession(path.read_bytes(), options, providers=["CPUExecutionProvider"])
+        cpu = ["CPUExecutionProvider"]
+        try:
+            session = onnxruntime.InferenceSession(path.read_bytes(), options, providers=cpu)
+        except Exception:  # not exported yet, or a damaged cache file (ONNX Runtime's errors have no common base)
+            session = onnxruntime.InferenceSession(self._exported(layout, path), options, providers=cpu)
         apart = self._onnx_disagreement(session, layout)
         if apart > ONNX_AGREEMENT_M:
             message = f"ONNX Runtime's futures are {apart:.2g} m from the torch path's (more than {ONNX_AGREEMENT_M:g})"
@@ -272,6 +271,14 @@ class MotionPredictor:
             session = None
         self._sessions[layout.num_joints] = session
         return session
+
+    def _exported(self, layout: JointLayout, path: Path) -> bytes:
+        """The layout's graph, exported to `path`, or only for this process where that cannot be written."""
+        try:
+            return write_onnx_graph(self._predictor, layout, path).read_bytes()
+        except OSError:
+            with tempfile.TemporaryDirectory() as folder:
+                return write_onnx_graph(self._predictor, layout, Path(folder) / path.name).read_bytes()
 
     def _onnx_disagreement(self, session, layout: JointLayout) -> float:
         """The largest distance, in metres, between both runtimes' futures of one fixed probe."""

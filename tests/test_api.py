@@ -300,9 +300,16 @@ def test_a_graph_that_disagrees_with_torch_is_not_used(exported_graph, sequence,
         forced.predict(history, seed=2)
 
 
-@pytest.mark.slow  # exports a graph
-def test_a_cache_that_cannot_be_written_still_predicts(tmp_path):
+@pytest.mark.slow  # exports graphs
+def test_a_cache_that_cannot_be_written_or_is_damaged_still_predicts(tmp_path):
     blocked = tmp_path / "a file"
     blocked.write_text("not a folder")
     auto = swiftdiff.load_predictor(ONE_STEP, onnx_cache=blocked / "onnx")
     assert auto.runtime_for(1, 1) == "onnx" and blocked.read_text() == "not a folder"
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["a file"]
+    cache = tmp_path / "onnx"
+    swiftdiff.load_predictor(ONE_STEP, onnx_cache=cache).runtime_for(1, 1)
+    (graph,) = cache.iterdir()
+    graph.write_bytes(graph.read_bytes()[:1000])  # truncated: exported again
+    assert swiftdiff.load_predictor(ONE_STEP, onnx_cache=cache).runtime_for(1, 1) == "onnx"
+    assert graph.stat().st_size > 1000
