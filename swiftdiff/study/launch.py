@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import optuna
+import sqlalchemy
 from optuna.trial import TrialState
 from tqdm import tqdm
 
@@ -82,7 +83,10 @@ def launch(opened: OpenStudy, *, n: int, devices: list[str], home: Path, progres
 
 
 def _update(bar: tqdm, study: optuna.Study) -> None:
-    trials = study.get_trials(deepcopy=False)
+    try:
+        trials = study.get_trials(deepcopy=False)
+    except (sqlalchemy.exc.SQLAlchemyError, optuna.exceptions.StorageInternalError):
+        return  # the database is away: the workers wait for it, and the bar waits with them
     bar.update(sum(t.state in FINISHED for t in trials) - bar.n)
     complete = [t.values for t in trials if t.state == TrialState.COMPLETE]
     running = sum(t.state == TrialState.RUNNING for t in trials)

@@ -11,8 +11,9 @@ become `StorageError` with the URL's password masked.
 import os
 import shutil
 import sqlite3
+import time
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import BinaryIO
@@ -27,6 +28,9 @@ from swiftdiff.files import written_whole
 DEFAULT_STORAGE = "sqlite:///storage/swiftdiff.db"
 STORAGE_ENV = "SWIFTDIFF_STORAGE"
 SQLITE_BUSY_TIMEOUT_S = 60
+
+
+OUTAGE_POLL_S = 1.0
 
 
 class StorageError(SwiftDiffError):
@@ -115,6 +119,26 @@ class StorageSession:
             retry = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry)
         storage.heartbeat_interval, storage.grace_period = interval, grace_period
         storage.heartbeat_stale_trial_callback = storage.failed_trial_callback = retry
+
+    def reachable(self) -> bool:
+        """Whether the database answers now."""
+        try:
+            with self.storage.engine.connect() as connection:
+                connection.execute(sqlalchemy.text("SELECT 1"))
+            return True
+        except (sqlalchemy.exc.SQLAlchemyError, StorageError):
+            return False
+
+    def wait_until_reachable(self, seconds: float, sleep: Callable[[float], None]) -> float:
+        """Polls the database until it answers; returns the seconds waited, or a `StorageError`
+        once `seconds` have passed without an answer."""
+        started = time.monotonic()
+        while not self.reachable():
+            waited = time.monotonic() - started
+            if waited > seconds:
+                raise StorageError(f"storage {self.masked} did not answer for {waited:.0f} s")
+            sleep(OUTAGE_POLL_S)
+        return time.monotonic() - started
 
     @contextmanager
     def failures(self, doing: str) -> Iterator[None]:

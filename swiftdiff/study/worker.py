@@ -13,8 +13,11 @@ import math
 import os
 import socket
 import tempfile
+import threading
 import time
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import optuna
@@ -37,6 +40,7 @@ from swiftdiff.training.loop import Callback, DivergedError, TrainingRun
 FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
 LIVE = (TrialState.RUNNING, TrialState.WAITING, *FINISHED)
 WAIT_POLL_S = 1.0
+DATABASE_OUTAGE_S = 300  # how long a worker waits for its database to come back before it gives up
 
 
 def finished_trials(study: optuna.Study) -> int:
@@ -183,17 +187,62 @@ def run_worker(
     teacher = study_teacher(opened.record, home)
     poll = min(WAIT_POLL_S, spec.heartbeat.interval)  # the last trials finish elsewhere: notice soon
     ran = 0
-    with StopSignal() as stop:
+    with StopSignal() as stop, heartbeat_failures_in_one_line():
         objective = Objective(opened, teacher, home, device, stop)
-        while (step := next_step(study, spec.trials)) != "done":
-            stop.check()
-            if step == "wait":
-                stop.sleep(poll)
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-                    optuna.storages.fail_stale_trials(study)  # a dead worker's trial is failed and retried
-                continue
-            check_failures(study, spec)
-            study.optimize(objective, n_trials=1, gc_after_trial=True)
-            ran += 1
-    return ran
+        while True:
+            try:
+                step = next_step(study, spec.trials)
+                if step == "done":
+                    return ran
+                stop.check()
+                if step == "wait":
+                    stop.sleep(poll)
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                        optuna.storages.fail_stale_trials(study)  # a dead worker's trial is failed and retried
+                    continue
+                check_failures(study, spec)
+                study.optimize(objective, n_trials=1, gc_after_trial=True)
+                ran += 1
+            except Exception as error:  # Optuna lets a lost connection out as many kinds of error
+                if opened.session.reachable():
+                    raise
+                wait_for_the_database(opened.session, error, stop)
+
+
+def wait_for_the_database(session: StorageSession, error: Exception, stop: StopSignal) -> None:
+    """The database went away: wait for it (the trial under way is left RUNNING; once its
+    heartbeat is stale, a worker fails it and runs its parameters again), then go on."""
+    print(f"the database went away ({root_cause(error)}); waiting up to {DATABASE_OUTAGE_S} s for it", flush=True)
+    waited = session.wait_until_reachable(DATABASE_OUTAGE_S, stop.sleep)
+    print(f"the database is back after {waited:.0f} s; going on", flush=True)
+
+
+def root_cause(error: BaseException) -> str:
+    """The first line of the innermost error behind `error`: the driver's own words (Optuna's
+    wrappers guess at causes that are not this one)."""
+    said = []
+    while error is not None:
+        if str(error).strip("() "):
+            said.append(str(error).splitlines()[0][:160])
+        error = error.__cause__ or error.__context__
+    return said[-1] if said else "no reason given"
+
+
+@contextmanager
+def heartbeat_failures_in_one_line() -> Iterator[None]:
+    """Optuna's heartbeat thread dies with a traceback when the database goes away; say it in one
+    line instead (the worker's own loop waits for the database)."""
+    default = threading.excepthook
+
+    def hook(failure: threading.ExceptHookArgs) -> None:
+        if failure.thread is not None and "heartbeat" in failure.thread.name:
+            print(f"heartbeat not recorded: {root_cause(failure.exc_value)}", flush=True)
+        else:
+            default(failure)
+
+    threading.excepthook = hook
+    try:
+        yield
+    finally:
+        threading.excepthook = default

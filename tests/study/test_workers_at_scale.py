@@ -12,6 +12,7 @@ import pytest
 from optuna.trial import TrialState
 
 from tests.study.conftest import SLOW_TRAINING, cli, load, swiftdiff_process, wait_for
+from tests.study.own_postgresql import OwnPostgreSQL
 
 pytestmark = pytest.mark.slow  # launches workers
 
@@ -138,3 +139,49 @@ def test_a_worker_elsewhere_continues_the_study(storage_url, micro_spec, home, c
     complete = study.get_trials(states=(COMPLETE,))
     assert len(complete) == 4 and {pid_of(trial) for trial in complete} == {first.pid, second.pid}
     assert_artifacts_kept(study, home)
+
+
+@pytest.fixture
+def own_postgresql():
+    server = OwnPostgreSQL()
+    server.start()
+    try:
+        yield server
+    finally:
+        server.remove()
+
+
+def test_the_database_restarting_mid_study_loses_nothing(own_postgresql, micro_spec, home, capsys, tmp_path):
+    """The study's own PostgreSQL stops for 15 s while three workers run trials, then starts again.
+    Every worker waits for it and goes on, `launch` finishes the study, the budget is exact and
+    nothing is lost, duplicated or left RUNNING; the trials cut off are failed and run again."""
+    url = own_postgresql.url
+    common = ["--storage", url, "--home", str(home)]
+    spec = micro_spec(training=SLOW_TRAINING, budget={"trials": 12, "parallel": 3},
+                      heartbeat={"interval": 1, "grace_period": 4, "max_retry": 3})  # fmt: skip
+    create(capsys, spec, common)
+    launcher = swiftdiff_process("launch", "--study", "svc", "-n", "3", "--quiet", *common, log=tmp_path / "launch.log")
+    study = load(url)
+
+    def under_way():
+        trials = study.get_trials(deepcopy=False)
+        return sum(t.state == COMPLETE for t in trials) >= 2 and any(t.state == RUNNING for t in trials)
+
+    wait_for(under_way, 120, "two finished trials and a running one")
+    own_postgresql.stop()
+    time.sleep(15)
+    own_postgresql.start()
+    assert launcher.wait(timeout=300) == 0, (tmp_path / "launch.log").read_text()[-2000:]  # they waited
+    study = load(url)
+    states = Counter(trial.state for trial in study.trials)
+    assert states[COMPLETE] == 12 and states[RUNNING] == states[WAITING] == 0, states
+    assert [trial.number for trial in study.trials] == list(range(len(study.trials)))
+    retried = [trial.system_attrs.get("failed_trial") for trial in study.trials]
+    assert len([number for number in retried if number is not None]) == len(set(retried) - {None})  # once each
+    for trial in study.get_trials(states=(FAIL,)):  # each failure says why: the outage, or the budget guard
+        assert trial.user_attrs.get("surplus") or trial.number in retried or "failure" in trial.user_attrs, trial
+    assert_artifacts_kept(study, home)
+    logs = "".join(path.read_text() for path in (home / "logs" / "svc").glob("worker-*.log"))
+    assert "Traceback" not in logs and "Exception in thread" not in logs, logs[-3000:]
+    assert logs.count("the database went away") == logs.count("the database is back") >= 1, logs
+    assert "Traceback" not in (tmp_path / "launch.log").read_text()
