@@ -1,13 +1,15 @@
-"""The service's own overhead: GPSampler's suggest time as a study grows, the storage round trip
-of one trial on SQLite and PostgreSQL, trial throughput with 1, 2 and 4 workers on trivially short
-trials, that overhead as a share of a demo-size trial, and the peak resident memory of one worker
-at the demo size and at the paper's H36M size on the CPU.
+"""The service's own overhead: GPSampler's suggest time as a study grows (to 300 trials), the
+storage round trip of one trial on SQLite and PostgreSQL (alone, and from 16 workers at once),
+trial throughput with 1, 2 and 4 workers on trivially short trials, that overhead as a share of a
+demo-size trial, and the peak resident memory of one worker at the demo size and at the paper's
+H36M size on the CPU.
 
     python -m benchmarks.service [--smoke] [--postgresql URL]
 """
 
 import argparse
 import json
+import multiprocessing
 import resource
 import statistics
 import subprocess
@@ -59,11 +61,15 @@ def suggest_time(finished: int, repeats: int) -> float:
     return statistics.median(timings)
 
 
-def round_trip(url: str, trials: int) -> float:
+def round_trip(url: str, trials: int, study_name: str | None = None) -> float:
     """Median seconds of one trial's storage traffic: ask, three suggestions, the worker's ten user
-    attributes, tell; no work between."""
-    study = optuna.create_study(storage=open_storage(url), study_name=f"rt-{uuid.uuid4().hex[:8]}",
-                                sampler=optuna.samplers.RandomSampler(seed=0))  # fmt: skip
+    attributes, tell; no work between. With `study_name`, in that (shared) study."""
+    storage = open_storage(url)
+    sampler = optuna.samplers.RandomSampler()
+    if study_name is None:
+        study = optuna.create_study(storage=storage, study_name=f"rt-{uuid.uuid4().hex[:8]}", sampler=sampler)
+    else:
+        study = optuna.load_study(storage=storage, study_name=study_name, sampler=sampler)
     timings = []
     for _ in range(trials):
         start = time.perf_counter()
@@ -73,6 +79,16 @@ def round_trip(url: str, trials: int) -> float:
         study.tell(trial, objective_value(trial.params))
         timings.append(time.perf_counter() - start)
     return statistics.median(timings)
+
+
+def concurrent_round_trip(url: str, clients: int, trials: int) -> tuple[float, float]:
+    """`round_trip` from `clients` processes at once on one study, as that many workers would
+    talk to it: the median and the slowest of their medians."""
+    name = f"rt-{uuid.uuid4().hex[:8]}"
+    optuna.create_study(storage=open_storage(url), study_name=name)
+    with multiprocessing.get_context("spawn").Pool(clients) as pool:
+        medians = pool.starmap(round_trip, [(url, trials, name)] * clients)
+    return statistics.median(medians), max(medians)
 
 
 def postgresql_database(admin_url: str):
@@ -219,9 +235,13 @@ def main(argv: list[str] | None = None) -> int:
         url, drop = postgresql_database(args.postgresql)
         try:
             rows.append(["storage round trip per trial", "PostgreSQL", f"{round_trip(url, trials) * 1e3:.1f} ms"])
+            clients = 4 if args.smoke else 16
+            median, slowest = concurrent_round_trip(url, clients, trials)
+            rows.append(["storage round trip per trial", f"PostgreSQL, {clients} workers at once on one study",
+                         f"{median * 1e3:.1f} ms (slowest worker {slowest * 1e3:.1f} ms)"])  # fmt: skip
         finally:
             drop()
-        print(rows[-2:], flush=True)
+        print(rows[-3:], flush=True)
 
         micro_setup(root)
         for workers in (2,) if args.smoke else (1, 2, 4):

@@ -35,23 +35,25 @@ def assert_artifacts_kept(study: optuna.Study, home) -> None:
         assert (home / "artifacts" / artifact.artifact_id).is_file(), trial.number
 
 
-@pytest.mark.parametrize("storage_url", ["sqlite", "postgresql"], indirect=True)
-def test_six_workers_reach_sixty_trials(storage_url, micro_spec, home, capsys):
+@pytest.mark.parametrize(
+    ("storage_url", "workers", "trials"), [("sqlite", 6, 60), ("postgresql", 16, 300)], indirect=["storage_url"]
+)
+def test_many_workers_reach_the_budget_exactly(storage_url, workers, trials, micro_spec, home, capsys):
     common = ["--storage", storage_url, "--home", str(home)]
-    spec = micro_spec(budget={"trials": 60, "parallel": 6}, sampler={"n_startup_trials": 10, "seed": 0})
+    spec = micro_spec(budget={"trials": trials, "parallel": workers}, sampler={"n_startup_trials": 10, "seed": 0})
     create(capsys, spec, common)
-    code, _, error = cli(capsys, "launch", "--study", "svc", "-n", "6", "--quiet", *common)
+    code, _, error = cli(capsys, "launch", "--study", "svc", "-n", str(workers), "--quiet", *common)
     assert code == 0, error
     study = load(storage_url)
     states = Counter(trial.state for trial in study.trials)
-    assert states[COMPLETE] == 60 and states[RUNNING] == states[WAITING] == 0, states
+    assert states[COMPLETE] == trials and states[RUNNING] == states[WAITING] == 0, states
     assert [trial.number for trial in study.trials] == list(range(len(study.trials)))
     assert all("surplus" in trial.user_attrs for trial in study.get_trials(states=(FAIL,)))  # only the budget guard
     assert len({pid_of(trial) for trial in study.get_trials(states=(COMPLETE,))}) > 1
     logs = "".join(path.read_text() for path in (home / "logs" / "svc").glob("worker-*.log"))
     for trouble in ("database is locked", "Deadlock", "deadlock", "Traceback"):
         assert trouble not in logs
-    assert logs.count("worker done") == 6
+    assert logs.count("worker done") == workers
     assert_artifacts_kept(study, home)
 
 
