@@ -197,11 +197,11 @@ def worker_footprint(size: str) -> None:
 
 
 def demo_trial_seconds(root: Path) -> float:
-    """Seconds of one demo-size trial (the demo spec's epochs, a mid-range student), run by a worker."""
+    """Seconds of one demo-size trial, run by a worker: the demo's first (the tiny preset's own
+    2 x 256 student, which the demo spec enqueues), with the demo's epochs."""
     url = f"sqlite:///{root / 'demo-trial.db'}"
     spec = yaml.safe_load(Path("studies/demo.yaml").read_text())
     spec |= {"name": "demo-trial", "budget": {"trials": 1, "parallel": 1}}
-    spec["search_space"] |= {"num_layers": {"low": 2, "high": 3}, "latent_dim": {"low": 128, "high": 160, "step": 32}}
     path = root / "demo-trial.yaml"
     path.write_text(json.dumps(spec))
     common = ["--storage", url, "--home", str(root / "home")]

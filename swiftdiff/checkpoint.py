@@ -8,6 +8,7 @@ is recognised and pointed to `teacher import`.
 """
 
 import hashlib
+import io
 import pickle
 import warnings
 from dataclasses import asdict, dataclass, field
@@ -99,9 +100,16 @@ def save_checkpoint(path: Path, checkpoint: Checkpoint) -> Path:
         "state_dict": {key: value.detach().cpu() for key, value in checkpoint.state_dict.items()},
         "meta": checkpoint.meta,
     }
-    payload["digest"] = payload_digest(payload)
+    return save_torch_file(path, payload)
+
+
+def save_torch_file(path: Path, payload: dict) -> Path:
+    """`torch.save` of `payload` with its digest, written whole. Serialised in memory first: torch's
+    own file writer reports a full disk as a bare RuntimeError, a plain write as the OSError it is."""
+    buffer = io.BytesIO()
+    torch.save({**payload, "digest": payload_digest(payload)}, buffer)
     with written_whole(path) as partial:
-        torch.save(payload, partial)
+        partial.write_bytes(buffer.getbuffer())
     return path
 
 

@@ -43,9 +43,9 @@ from swiftdiff.checkpoint import (
     CheckpointError,
     check_digest,
     load_checkpoint,
-    payload_digest,
     read_torch_file,
     save_checkpoint,
+    save_torch_file,
     weights_digest,
 )
 from swiftdiff.data import MotionData
@@ -335,7 +335,22 @@ def build_teacher(
     progress: bool = True,
 ) -> tuple[CachedTeacher, bool]:
     """Stages 0 (unless a teacher checkpoint is given) and 1, the validation set and Acc_t.
-    Returns the cached teacher and whether it was already there."""
+    Returns the cached teacher and whether it was already there. A disk that is full or read-only
+    is one `TeacherCacheError`; nothing half-built is ever taken for a cached teacher."""
+    try:
+        return _build_teacher(
+            preset, data, storage, device=device, teacher_checkpoint=teacher_checkpoint, seed=seed,
+            teacher_settings=teacher_settings, stage1_settings=stage1_settings, progress=progress,
+        )  # fmt: skip
+    except OSError as error:
+        raise TeacherCacheError(f"cannot write the teacher cache in {teacher_folder(storage)}: "
+                                f"{error.strerror or error}") from None  # fmt: skip
+
+
+def _build_teacher(
+    preset: Preset, data: MotionData, storage: Path, *, device: torch.device, teacher_checkpoint: Path | None,
+    seed: int, teacher_settings: TrainSettings | None, stage1_settings: TrainSettings | None, progress: bool,
+) -> tuple[CachedTeacher, bool]:  # fmt: skip
     if preset.dataset != data.config.name:
         raise SwiftDiffError(f"preset '{preset.name}' is for {preset.dataset}, but the data is {data.config.name}")
     data.check_trainable()  # before stage 0 or 1 spends any time
@@ -363,13 +378,10 @@ def build_teacher(
             shutil.copytree(bundled, work)
             work.rename(folder)
             return CachedTeacher(folder), True
-        try:
-            _build_one_step(
-                preset, data, teacher, stage1, work, key, source=source, digest=digest,
-                validation_config=validation_config, device=device, seed=seed, progress=progress,
-            )  # fmt: skip
-        except OSError as error:  # a full or read-only disk: what is in `work` lets the next build resume
-            raise TeacherCacheError(f"cannot write the cached teacher in {work}: {error.strerror or error}") from None
+        _build_one_step(
+            preset, data, teacher, stage1, work, key, source=source, digest=digest,
+            validation_config=validation_config, device=device, seed=seed, progress=progress,
+        )  # fmt: skip
         work.rename(folder)
         (folder / "stage1.resume.pt").unlink(missing_ok=True)
     return CachedTeacher(folder), False
@@ -392,9 +404,7 @@ def _build_one_step(
         Predictor.from_checkpoint(one_step, device), data,
         pairs=preset.validation_pairs, acc_samples=preset.acc_samples, seed=seed,
     )  # fmt: skip
-    saved = asdict(validation)
-    with written_whole(work / VALIDATION) as partial:
-        torch.save({**saved, "digest": payload_digest(saved)}, partial)
+    save_torch_file(work / VALIDATION, asdict(validation))
     manifest = {
         "key": key,
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

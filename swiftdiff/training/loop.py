@@ -20,9 +20,8 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from swiftdiff.checkpoint import payload_digest
+from swiftdiff.checkpoint import save_torch_file
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.files import written_whole
 from swiftdiff.presets import TrainSettings
 
 
@@ -208,9 +207,7 @@ class ResumeCheckpoint(Callback):
         self.path, self.signature, self.every = path, signature, max(1, every)
 
     def _save(self, run: TrainingRun) -> None:
-        payload = {**run.state_dict(), "signature": self.signature}
-        with written_whole(self.path) as partial:
-            torch.save({**payload, "digest": payload_digest(payload)}, partial)
+        save_torch_file(self.path, {**run.state_dict(), "signature": self.signature})
 
     def on_epoch_end(self, run: TrainingRun) -> None:
         if run.state.epoch % self.every == 0:

@@ -16,6 +16,7 @@ from optuna.trial import TrialState
 
 from swiftdiff.data.synthetic import write_synthetic
 from swiftdiff.study.storage import open_storage
+from swiftdiff.teacher_cache import list_teachers
 from tests.study.conftest import cli, load
 
 SPACE = {
@@ -224,3 +225,19 @@ def test_a_full_or_read_only_artifact_store_fails_trials_with_the_reason_and_sto
     assert [trial.state for trial in trials] == [TrialState.FAIL, TrialState.FAIL]
     reason = "No space left on device" if disk == "full" else "Read-only file system"
     assert all(reason in trial.user_attrs["failure"] for trial in trials), [t.user_attrs for t in trials]
+
+
+@pytest.mark.parametrize("disk", ["full", "read-only"])
+def test_a_teacher_build_on_a_full_or_read_only_disk_is_one_line(micro_data, tmp_path, capsys, disk):
+    home = tmp_path / "home"
+    build = ["teacher", "build", "--preset", "micro", "--data", str(micro_data.sources[0].parent), "--home", str(home),
+             "--quiet"]  # fmt: skip
+    with small_disk(home / "teachers", 64) as teachers:
+        if disk == "full":
+            (teachers / "filler").write_bytes(b"\0" * (64 * 1024 - 512))
+        else:
+            subprocess.run(["mount", "-o", "remount,ro", str(teachers)], check=True)
+        reason = "No space left on device" if disk == "full" else "Read-only file system"
+        assert_one_line_error(capsys, build, "cannot write the teacher cache", reason)
+        assert list_teachers(home) == []
+    assert cli(capsys, *build)[0] == 0 and len(list_teachers(home)) == 1  # with room, it builds
