@@ -28,9 +28,7 @@ from swiftdiff.files import written_whole
 DEFAULT_STORAGE = "sqlite:///storage/swiftdiff.db"
 STORAGE_ENV = "SWIFTDIFF_STORAGE"
 SQLITE_BUSY_TIMEOUT_S = 60
-
-
-OUTAGE_POLL_S = 1.0
+OUTAGE_POLL_S = 1.0  # how often a worker asks a database that went away whether it is back
 
 
 class StorageError(SwiftDiffError):

@@ -204,6 +204,10 @@ def run_worker(
                 check_failures(study, spec)
                 study.optimize(objective, n_trials=1, gc_after_trial=True)
                 ran += 1
+            except optuna.exceptions.UpdateFinishedTrialError as error:
+                # its heartbeat stopped while the database was away, so another worker failed it
+                # (and runs its parameters again): this worker's result has nowhere to go
+                print(f"{root_cause(error)}: another worker failed it while the database was away; going on")
             except Exception as error:  # Optuna lets a lost connection out as many kinds of error
                 if opened.session.reachable():
                     raise
