@@ -26,8 +26,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
-from swiftdiff.api import LAYOUTS, MotionPredictor, export_onnx
-from swiftdiff.checkpoint import Checkpoint
+from swiftdiff.api import LAYOUTS, MotionPredictor
 from swiftdiff.data import AMASS_CONFIG, H36M_CONFIG, DatasetConfig
 from swiftdiff.dct import N_PRE
 from swiftdiff.device import resolve_device
@@ -131,23 +130,15 @@ def timed(predictor: Predictor, samples: int, runs: int, budget_s: float) -> tup
     return time_predictions(predictor, samples=samples, runs=runs, warmup=warmup).median, runs
 
 
-def onnx_sessions(predictor: Predictor, dataset: str, teacher_steps: int, folder: Path) -> dict[int, object]:
-    """The balance student exported as the whole one-step ONNX graph (swiftdiff.api), in ONNX
-    Runtime sessions of 1 and 2 threads; empty without the onnx extra or off the CPU."""
-    try:
-        import onnxruntime
-    except ImportError:
-        return {}
-    if predictor.device.type != "cpu":
-        return {}
-    model = predictor.model
-    checkpoint = Checkpoint("student", model.config, dataset, teacher_steps, model.state_dict())
-    path = export_onnx(checkpoint, folder / f"{dataset}.onnx")
+def onnx_sessions(graph: Path) -> dict[int, object]:
+    """The ONNX graph at `graph` in ONNX Runtime sessions of 1 and 2 threads."""
+    import onnxruntime
+
     sessions = {}
     for threads in (1, 2):
         options = onnxruntime.SessionOptions()
         options.intra_op_num_threads, options.inter_op_num_threads = threads, 1
-        sessions[threads] = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+        sessions[threads] = onnxruntime.InferenceSession(str(graph), options, providers=["CPUExecutionProvider"])
     return sessions
 
 
@@ -201,14 +192,13 @@ def timed_cuda_graph(predictor: Predictor, samples: int, runs: int, budget_s: fl
     return timed_call(replay, runs, budget_s)
 
 
-def joint_rows(
-    predictor: Predictor, dataset: str, sessions: dict[int, object], cache: Path
-) -> dict[str, Callable[[dict[str, np.ndarray]], object]]:
+def joint_rows(predictor: Predictor, dataset: str, cache: Path) -> dict[str, Callable[[dict[str, np.ndarray]], object]]:
     """From joints to joints, the balance student's runtimes: `swiftdiff.load_predictor`'s
-    `predict` on torch and with its automatic choice, and the ONNX graph in ONNX Runtime."""
+    `predict` on torch and with its automatic choice, and (where auto could export it: the onnx
+    extra, the CPU) the whole one-step ONNX graph it exported, in ONNX Runtime with 1 and 2 threads."""
     on_torch = MotionPredictor(predictor, dataset, runtime="torch")
     auto = MotionPredictor(predictor, dataset, runtime="auto", onnx_cache=cache)
-    auto.runtime_for(1, 1)  # exports its graph now, not inside a timed call
+    exported = auto.runtime_for(1, 1) == "onnx"  # exports the graph now, not inside a timed call
 
     def predict(motion: MotionPredictor) -> Callable[[dict[str, np.ndarray]], object]:
         return lambda feeds: motion.predict(
@@ -216,7 +206,7 @@ def joint_rows(
         )
 
     rows = {"predict, torch": predict(on_torch), "predict, auto": predict(auto)}
-    for threads, session in sessions.items():
+    for threads, session in (onnx_sessions(next(cache.glob("*.onnx"))) if exported else {}).items():
         name = f"ONNX Runtime, {threads} thread{'s' if threads > 1 else ''}"
         rows[name] = lambda feeds, session=session: session.run(None, feeds)
     return rows
@@ -256,9 +246,8 @@ def main(argv: list[str] | None = None) -> int:
         balance = models[4]
         balance_predictor = build(balance, config, teacher_steps, device)
         folder_path = Path(folder.name) / dataset
-        sessions = onnx_sessions(balance_predictor, dataset, teacher_steps, folder_path)
         joints = max(layout.num_joints for layout in LAYOUTS[dataset])
-        by_joints = joint_rows(balance_predictor, dataset, sessions, folder_path / "cache")
+        by_joints = joint_rows(balance_predictor, dataset, folder_path / "cache")
         timed_models = [balance] if args.runtimes else models
         for samples in args.samples:
             names = [case.name for case in timed_models]
