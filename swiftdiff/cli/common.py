@@ -53,11 +53,24 @@ def add_data(parser: argparse.ArgumentParser) -> None:
 
 
 def add_val_fraction(parser: argparse.ArgumentParser) -> None:
+    """--val-fraction and --val-subjects: how validation is held out of the training subjects."""
     parser.add_argument(
         "--val-fraction", type=float, default=DEFAULT_VAL_FRACTION,
         help="share of each training sequence's end (or, for short clips, of whole sequences) held out "
-        f"for validation (default: {DEFAULT_VAL_FRACTION})",
+        f"for validation where no subject is (default: {DEFAULT_VAL_FRACTION})",
+    )
+    parser.add_argument(
+        "--val-subjects", nargs="+", metavar="NAME",
+        help="training subjects held out whole for validation (default: those the import chose, if any; "
+        "'none': the tail of each training sequence)",
     )  # fmt: skip
+
+
+def named_subjects(names: list[str] | None) -> tuple[str, ...] | None:
+    """--val-subjects as the loaders take it: None where not given, () for 'none'."""
+    if names is None:
+        return None
+    return () if names == ["none"] else tuple(names)
 
 
 def add_mocap_options(parser: argparse.ArgumentParser) -> None:
@@ -68,10 +81,15 @@ def add_mocap_options(parser: argparse.ArgumentParser) -> None:
         help=f"the BVH length unit: auto (from the legs), {', '.join(UNITS)}, or metres per unit (default: auto)",
     )  # fmt: skip
     parser.add_argument("--up", choices=UP_CHOICES, default="auto", help="the BVH up axis (default: auto)")
+    parser.add_argument(
+        "--allow-stretch", action="store_true",
+        help="accept bones whose animated length differs from the rest pose's, and any height (skips those checks)",
+    )  # fmt: skip
 
 
 def mocap_settings(args: argparse.Namespace, layout: str) -> ImportSettings:
-    return ImportSettings(layout=layout, units=args.units, up=args.up, rig=load_rig(args.rig) if args.rig else None)
+    rig = load_rig(args.rig) if args.rig else None
+    return ImportSettings(layout=layout, units=args.units, up=args.up, rig=rig, allow_stretch=args.allow_stretch)
 
 
 def print_notices(data: MotionData) -> None:

@@ -6,7 +6,14 @@ import json
 from dataclasses import replace
 from pathlib import Path
 
-from swiftdiff.cli.common import add_mocap_options, add_quiet, add_val_fraction, mocap_settings, print_notices
+from swiftdiff.cli.common import (
+    add_mocap_options,
+    add_quiet,
+    add_val_fraction,
+    mocap_settings,
+    named_subjects,
+    print_notices,
+)
 from swiftdiff.data import DATASETS, MotionData, load_dataset
 from swiftdiff.data.importer import LAYOUTS, import_mocap
 from swiftdiff.data.synthetic import FORMATS, write_synthetic
@@ -38,6 +45,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     imp.add_argument(
         "--test-subjects", nargs="+", metavar="NAME",
         help="subjects held out for test (default: a deterministic fifth of them, at least one)",
+    )
+    imp.add_argument(
+        "--val-subjects", nargs="+", metavar="NAME",
+        help="training subjects held out whole for validation (default: one where three or more train; "
+        "'none': the tail of each training sequence)",
     )  # fmt: skip
     add_mocap_options(imp)
     add_quiet(imp)
@@ -80,7 +92,7 @@ def run_synth(args: argparse.Namespace) -> int:
 
 
 def run_info(args: argparse.Namespace) -> int:
-    data = load_dataset(args.dataset, args.path, args.val_fraction)
+    data = load_dataset(args.dataset, args.path, args.val_fraction, named_subjects(args.val_subjects))
     print_notices(data)
     summary = describe(data)
     if args.json:
@@ -92,14 +104,17 @@ def run_info(args: argparse.Namespace) -> int:
 
 def run_import(args: argparse.Namespace) -> int:
     test_subjects = tuple(args.test_subjects) if args.test_subjects else None
-    settings = replace(mocap_settings(args, args.layout), test_subjects=test_subjects)
+    val_subjects = named_subjects(args.val_subjects)
+    settings = replace(mocap_settings(args, args.layout), test_subjects=test_subjects, val_subjects=val_subjects)
     manifest = import_mocap(args.src, args.out, settings, progress=not args.quiet)
     for record in manifest["files"]:
         print(f"{record['file']:<28} {record['subject']:<10} {record['split']:<5} rig {record['rig']:<8} "
               f"{record['units']}, up {record['up']}, {record['rate']:g} Hz x {record['frames']} -> "
               f"{manifest['rate']} Hz x {record['frames_out']}")  # fmt: skip
     split = manifest["split"]
-    print(f"wrote {args.out}: train subjects {', '.join(split['train'])}; test subjects {', '.join(split['test'])}")
+    val = ", ".join(split["val"]) or "none (the tail of each training sequence)"
+    print(f"wrote {args.out}: train subjects {', '.join(split['train'])}; validation subjects {val}; "
+          f"test subjects {', '.join(split['test'])}")  # fmt: skip
     data = load_dataset(args.layout, args.out)
     print_notices(data)
     _print_summary(describe(data))

@@ -7,7 +7,16 @@ from pathlib import Path
 import torch
 
 from swiftdiff.checkpoint import Checkpoint, CheckpointError, load_weights, read_torch_file, save_checkpoint
-from swiftdiff.cli.common import add_data, add_device, add_home, add_quiet, add_val_fraction, device_from, print_notices
+from swiftdiff.cli.common import (
+    add_data,
+    add_device,
+    add_home,
+    add_quiet,
+    add_val_fraction,
+    device_from,
+    named_subjects,
+    print_notices,
+)
 from swiftdiff.data import dataset_config, preset_data
 from swiftdiff.dct import N_PRE
 from swiftdiff.diffusion import ddim_timesteps
@@ -61,7 +70,7 @@ def run_build(args: argparse.Namespace) -> int:
     check_positive("--teacher-epochs", args.teacher_epochs)
     check_positive("--stage1-epochs", args.stage1_epochs)
     preset = get_preset(args.preset)
-    data = preset_data(preset, args.data, args.val_fraction)
+    data = preset_data(preset, args.data, args.val_fraction, named_subjects(args.val_subjects))
     print_notices(data)
     teacher, hit = build_teacher(
         preset, data, args.home, device=device_from(args), teacher_checkpoint=args.teacher, seed=args.seed,
@@ -78,7 +87,7 @@ def run_build(args: argparse.Namespace) -> int:
 def run_train(args: argparse.Namespace) -> int:
     check_positive("--epochs", args.epochs)
     preset = get_preset(args.preset)
-    data = preset_data(preset, args.data, args.val_fraction)
+    data = preset_data(preset, args.data, args.val_fraction, named_subjects(args.val_subjects))
     print_notices(data)
     data.check_trainable()
     settings = preset.teacher_training.with_overrides(epochs=args.epochs)

@@ -30,21 +30,29 @@ __all__ = [
 DEFAULT_VAL_FRACTION = 0.1
 
 
-def load_dataset(name: str, path: str | Path, val_fraction: float = DEFAULT_VAL_FRACTION) -> MotionData:
+def load_dataset(
+    name: str, path: str | Path, val_fraction: float = DEFAULT_VAL_FRACTION, val_subjects: tuple[str, ...] | None = None
+) -> MotionData:
     """Load dataset `name` ('h36m' or 'amass') from a folder holding its standard file names, or,
-    for H36M, from the `.npz` file itself."""
+    for H36M, from the `.npz` file itself. Validation holds out `val_subjects` whole (None: the
+    subjects the import chose, if any; an empty tuple: none), else the `val_fraction` tail."""
     dataset_config(name)
     path = Path(path)
     if not path.exists():
         raise DataError(f"data path not found: {path}")
     if name == "h36m":
-        return load_h36m(path / H36M_FILE if path.is_dir() else path, val_fraction)
+        return load_h36m(path / H36M_FILE if path.is_dir() else path, val_fraction, val_subjects)
     if not path.is_dir():
         raise DataError(f"{path}: AMASS needs the folder holding {AMASS_TRAIN_FILE} and {AMASS_TEST_FILE}")
-    return load_amass(path, val_fraction)
+    return load_amass(path, val_fraction, val_subjects)
 
 
-def preset_data(preset: Preset, path: Path | None, val_fraction: float = DEFAULT_VAL_FRACTION) -> MotionData:
+def preset_data(
+    preset: Preset,
+    path: Path | None,
+    val_fraction: float = DEFAULT_VAL_FRACTION,
+    val_subjects: tuple[str, ...] | None = None,
+) -> MotionData:
     """The data a preset trains on: `path`, or the preset's synthetic dataset, generated if absent."""
     if path is None and preset.synthetic_data is None:
         raise SwiftDiffError(f"preset '{preset.name}' needs --data: the folder holding the {preset.dataset} files")
@@ -52,4 +60,4 @@ def preset_data(preset: Preset, path: Path | None, val_fraction: float = DEFAULT
     path = path or synthetic
     if path == synthetic and not (path / H36M_FILE).is_file():
         write_synthetic(path, preset.dataset)
-    return load_dataset(preset.dataset, path, val_fraction)
+    return load_dataset(preset.dataset, path, val_fraction, val_subjects)

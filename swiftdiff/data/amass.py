@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from swiftdiff.data.config import AMASS_CONFIG
-from swiftdiff.data.imported import IMPORT_MANIFEST, read_import_manifest
-from swiftdiff.data.motion import MotionData, MotionSequence, check_frames, file_digest, hold_out_validation
+from swiftdiff.data.imported import IMPORT_MANIFEST, read_import_manifest, validation_subjects
+from swiftdiff.data.motion import MotionData, MotionSequence, check_frames, file_digest, split_validation
 from swiftdiff.data.npz import read_npz
 from swiftdiff.errors import DataError
 
@@ -46,9 +46,9 @@ def _windows_of(windows: np.ndarray, recordings: list | None, path: Path) -> lis
     ]
 
 
-def load_amass(directory: Path, val_fraction: float = 0.1) -> MotionData:
-    """Train windows from the train file (minus the held-out validation windows), test windows from
-    the test file."""
+def load_amass(directory: Path, val_fraction: float = 0.1, val_subjects: tuple[str, ...] | None = None) -> MotionData:
+    """Train windows from the train file (minus the held-out validation windows: whole subjects
+    where named or the import chose them, else whole recordings), test windows from the test file."""
     manifest = read_import_manifest(directory, "amass")
     splits: dict[str, list[MotionSequence]] = {}
     digests = []
@@ -58,10 +58,12 @@ def load_amass(directory: Path, val_fraction: float = 0.1) -> MotionData:
         recordings = None if manifest is None else manifest.get("windows", {}).get(split)
         splits[split] = _windows_of(windows, recordings, path)
         digests.append(file_digest(path))
-    splits["train"], splits["val"] = hold_out_validation(splits["train"], AMASS_CONFIG, val_fraction)
+    held = validation_subjects(manifest, val_subjects)
+    splits["train"], splits["val"], how = split_validation(splits["train"], AMASS_CONFIG, val_fraction, held)
     sources = [directory / AMASS_TRAIN_FILE, directory / AMASS_TEST_FILE]
     if manifest is not None:
         digests.append(hashlib.sha256(json.dumps(manifest.get("windows")).encode()).hexdigest())
         sources.append(directory / IMPORT_MANIFEST)
-    fingerprint = hashlib.sha256(f"amass|{'|'.join(digests)}|val={val_fraction}".encode()).hexdigest()
-    return MotionData(AMASS_CONFIG, splits, sources, fingerprint)
+    validation = val_fraction if not held else "subjects " + ",".join(held)
+    fingerprint = hashlib.sha256(f"amass|{'|'.join(digests)}|val={validation}".encode()).hexdigest()
+    return MotionData(AMASS_CONFIG, splits, sources, fingerprint, validation=how)

@@ -4,12 +4,18 @@ Notation:
     F   frames          N   joints of the file (end sites not counted)
 
     local rotations    (F, N) scipy Rotation, each joint relative to its parent
-    local translations (F, N, 3) in the file's unit: OFFSET plus any position channels
+    local translations (F, N, 3) in the file's unit: the OFFSET, each axis that has a position
+                       channel replaced by that channel
     global positions   (F, N, 3) in the file's unit and axes
 
 A joint's channels apply in the order the file lists them: `Zrotation Yrotation Xrotation` is the
-intrinsic rotation Rz @ Ry @ Rx, and position channels add to the joint's OFFSET. End sites are
-kept as the offset of the joint's first `End Site`; they carry no channels.
+intrinsic rotation Rz @ Ry @ Rx. A joint's position channels are its whole local translation: they
+replace its OFFSET, on every joint, the root included. That is how Blender's importer reads them
+(its pose location is the channel minus the rest offset) and what rigs with six channels on every
+joint mean (MotionBuilder-style exports, whose channels below the root equal the OFFSET in every
+frame: adding them would double every bone). Where only the root has position channels and its
+OFFSET is zero (the CMU conversion) replacing and adding agree. End sites are kept as the offset of
+the joint's first `End Site`; they carry no channels.
 """
 
 import re
@@ -65,7 +71,7 @@ class BvhClip:
             rotation_columns = [k for k, channel in enumerate(joint.channels) if channel in ROTATION_CHANNELS]
             for k, channel in enumerate(joint.channels):
                 if channel in POSITION_CHANNELS:
-                    translations[:, index, POSITION_CHANNELS[channel]] += values[:, k]
+                    translations[:, index, POSITION_CHANNELS[channel]] = values[:, k]
             if rotation_columns:
                 order = "".join(ROTATION_CHANNELS[joint.channels[k]] for k in rotation_columns)
                 angles = values[:, rotation_columns]
@@ -246,4 +252,3 @@ def _motion(path: Path, lines: list[str], first: int, channels: int) -> dict:
     if not np.isfinite(motion).all():
         raise DataError(f"{path}: frame {int(np.argmax(~np.isfinite(motion).all(axis=1)))} holds NaN or inf values")
     return {"frame_time": frame_time, "motion": motion}
-

@@ -10,14 +10,14 @@ from pathlib import Path
 import numpy as np
 
 from swiftdiff.data.config import H36M_CONFIG
-from swiftdiff.data.imported import IMPORT_MANIFEST, read_import_manifest
+from swiftdiff.data.imported import IMPORT_MANIFEST, read_import_manifest, training_pool, validation_subjects
 from swiftdiff.data.motion import (
     MotionData,
     MotionSequence,
     check_frames,
     file_digest,
-    hold_out_validation,
     long_enough,
+    split_validation,
 )
 from swiftdiff.data.npz import read_npz
 from swiftdiff.data.skeleton import H36M_FILE_JOINTS, H36M_KEPT_JOINTS
@@ -46,14 +46,15 @@ def root_relative(frames: np.ndarray) -> np.ndarray:
     return kept[:, 1:] - kept[:, :1]
 
 
-def load_h36m(path: Path, val_fraction: float = 0.1) -> MotionData:
-    """Train on the training subjects (minus the held-out validation), test on the test subjects;
-    sequences shorter than a window are left out and counted."""
+def load_h36m(path: Path, val_fraction: float = 0.1, val_subjects: tuple[str, ...] | None = None) -> MotionData:
+    """Train on the training subjects (minus the held-out validation: whole subjects where named
+    or the import chose them, else each sequence's tail), test on the test subjects; sequences
+    shorter than a window are left out and counted."""
     content = read_h36m_file(path)
     manifest = read_import_manifest(path.parent, "h36m")
     subjects = {"train": TRAIN_SUBJECTS, "test": TEST_SUBJECTS}
     if manifest is not None:
-        subjects = {split: tuple(manifest["split"][split]) for split in subjects}
+        subjects = {"train": training_pool(manifest), "test": tuple(manifest["split"]["test"])}
     splits: dict[str, list[MotionSequence]] = {}
     skipped: dict[str, int] = {}
     for split, names in subjects.items():
@@ -67,10 +68,11 @@ def load_h36m(path: Path, val_fraction: float = 0.1) -> MotionData:
             for action, frames in content[subject].items()
         ]
         splits[split], skipped[split] = long_enough(sequences, H36M_CONFIG, split, path)
-    splits["train"], splits["val"] = hold_out_validation(splits["train"], H36M_CONFIG, val_fraction)
-    identity = f"h36m|{file_digest(path)}|val={val_fraction}"
+    held = validation_subjects(manifest, val_subjects)
+    splits["train"], splits["val"], how = split_validation(splits["train"], H36M_CONFIG, val_fraction, held)
+    identity = f"h36m|{file_digest(path)}|val={val_fraction if not held else 'subjects ' + ','.join(held)}"
     if manifest is not None:
         identity += f"|split={subjects}"
     fingerprint = hashlib.sha256(identity.encode()).hexdigest()
     sources = [path] if manifest is None else [path, path.parent / IMPORT_MANIFEST]
-    return MotionData(H36M_CONFIG, splits, sources, fingerprint, skipped)
+    return MotionData(H36M_CONFIG, splits, sources, fingerprint, skipped, validation=how)

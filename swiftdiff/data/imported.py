@@ -21,4 +21,21 @@ def read_import_manifest(directory: Path, layout: str) -> dict | None:
         raise DataError(f"{path}: an import manifest needs split.train and split.test lists of subjects")
     if manifest.get("layout") != layout:
         raise DataError(f"{path}: the folder was imported as {manifest.get('layout')}, not {layout}")
+    if not isinstance(split.get("val", []), list):
+        raise DataError(f"{path}: split.val of an import manifest is a list of subjects")
     return manifest
+
+
+def training_pool(manifest: dict) -> tuple[str, ...]:
+    """The subjects a model may learn from: the training subjects and the validation ones."""
+    return (*manifest["split"]["train"], *manifest["split"].get("val", []))
+
+
+def validation_subjects(manifest: dict | None, given: tuple[str, ...] | None) -> tuple[str, ...]:
+    """The subjects validation holds out whole: those given (an empty tuple: none, the tail split),
+    else the manifest's, else none."""
+    if given is not None:
+        return tuple(given)
+    if manifest is None:
+        return ()
+    return tuple(manifest["split"].get("val", []))

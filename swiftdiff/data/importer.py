@@ -18,7 +18,7 @@ import json
 import os
 import shutil
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -26,12 +26,20 @@ from tqdm import tqdm
 
 from swiftdiff import __version__
 from swiftdiff.data.amass import AMASS_KEY, AMASS_TEST_FILE, AMASS_TRAIN_FILE, load_amass
+from swiftdiff.data.body import (
+    PLAUSIBLE_HEIGHT_M,
+    STRETCH_FLOOR,
+    STRETCH_TOLERANCE,
+    check_bones,
+    check_height,
+    measure_body,
+)
 from swiftdiff.data.bvh import BvhClip, forward_kinematics, read_bvh, rest_pose
 from swiftdiff.data.config import dataset_config
 from swiftdiff.data.h36m import H36M_FILE, H36M_KEY, load_h36m
 from swiftdiff.data.imported import IMPORT_MANIFEST, MANIFEST_FORMAT
 from swiftdiff.data.motion import file_digest
-from swiftdiff.data.rigs import LAYOUT_ROLES, NOMINAL_LEG_M, PlacedRig, Rig, leg_length, place_rig
+from swiftdiff.data.rigs import HEAD_TOP_OF_LEG, LAYOUT_ROLES, NOMINAL_LEG_M, PlacedRig, Rig, leg_length, place_rig
 from swiftdiff.data.skeleton import H36M_DROPPED_ANCHORS, H36M_FILE_JOINTS, H36M_KEPT_JOINTS
 from swiftdiff.errors import DataError
 
@@ -58,6 +66,8 @@ class ImportSettings:
     up: str = "auto"
     rig: Rig | None = None  # None: the built-in rig that fits
     test_subjects: tuple[str, ...] | None = None  # None: a deterministic fifth of the subjects
+    val_subjects: tuple[str, ...] | None = None  # None: one training subject where there are three or more
+    allow_stretch: bool = False  # skip the skeleton's checks (bone lengths, height)
 
 
 def given_scale(units: str) -> tuple[float, str] | None:
@@ -117,6 +127,10 @@ def convert_clip(
     landmarks = placed.positions(positions, ends, roles) * scale[0]
     up = up_axis(settings.up, landmarks, roles, clip.path)
     landmarks = landmarks @ np.array(UP_TO_Z[up], dtype=np.float64).T
+    body = measure_body(dict(zip(roles, landmarks.transpose(1, 0, 2), strict=True)))
+    if not settings.allow_stretch:
+        check_bones(clip, positions, placed.places["pelvis"][0], scale[0], body.leg)
+        check_height(clip, body, scale[1])
     record = {
         "rig": placed.rig.name,
         "units": scale[1],
@@ -125,6 +139,7 @@ def convert_clip(
         "rate": round(clip.rate, 4),
         "frames": clip.frames,
         "frames_out": len(landmarks),
+        "body_m": {key: None if value is None else round(value, 4) for key, value in asdict(body).items()},
     }
     return landmarks.astype(np.float32), record
 
@@ -151,6 +166,10 @@ def find_clips(src: Path) -> list[tuple[str, str, Path]]:
     return clips
 
 
+def _by_name_hash(subjects: list[str]) -> list[str]:
+    return sorted(subjects, key=lambda s: hashlib.sha256(s.encode()).hexdigest())
+
+
 def choose_test_subjects(subjects: list[str], given: tuple[str, ...] | None) -> tuple[str, ...]:
     """The given test subjects, checked, or a fifth of the subjects (at least one) picked by a hash
     of their names: the same subjects whatever order the files were found in."""
@@ -161,12 +180,28 @@ def choose_test_subjects(subjects: list[str], given: tuple[str, ...] | None) -> 
         )
     if given is None:
         count = max(1, round(len(subjects) / 5))
-        return tuple(sorted(sorted(subjects, key=lambda s: hashlib.sha256(s.encode()).hexdigest())[:count]))
+        return tuple(sorted(_by_name_hash(subjects)[:count]))
     unknown = [name for name in given if name not in subjects]
     if unknown:
         raise DataError(f"--test-subjects: no subject {', '.join(unknown)} (subjects: {', '.join(subjects)})")
     if set(given) == set(subjects):
         raise DataError("--test-subjects: every subject is a test subject; leave some to train on")
+    return tuple(sorted(set(given)))
+
+
+def choose_validation_subjects(training: list[str], given: tuple[str, ...] | None) -> tuple[str, ...]:
+    """The given validation subjects, checked to be training subjects, or, where three or more
+    subjects train, one of them held out whole (the first by name hash); with fewer, none (the
+    loaders then hold out each sequence's tail)."""
+    if given is None:
+        return tuple(_by_name_hash(training)[:1]) if len(training) >= 3 else ()
+    unknown = [name for name in given if name not in training]
+    if unknown:
+        raise DataError(
+            f"--val-subjects: no training subject {', '.join(unknown)} (training subjects: {', '.join(training)})"
+        )
+    if set(given) == set(training):
+        raise DataError("--val-subjects: every training subject is held out; leave some to train on")
     return tuple(sorted(set(given)))
 
 
@@ -227,6 +262,7 @@ def import_mocap(src: Path, out: Path, settings: ImportSettings, *, progress: bo
     clips = find_clips(src)
     subjects = sorted({subject for subject, _, _ in clips})
     test = choose_test_subjects(subjects, settings.test_subjects)
+    val = choose_validation_subjects([s for s in subjects if s not in test], settings.val_subjects)
     clips_read = [
         (subject, sequence, path, read_bvh(path))
         for subject, sequence, path in tqdm(clips, desc="read bvh", unit="clip", disable=not progress)
@@ -244,7 +280,8 @@ def import_mocap(src: Path, out: Path, settings: ImportSettings, *, progress: bo
         converted[subject, sequence] = landmarks
         files.append({
             "file": str(path.relative_to(src)), "subject": subject, "sequence": sequence,
-            "split": "test" if subject in test else "train", "sha256": file_digest(path), **record,
+            "split": "test" if subject in test else "val" if subject in val else "train",
+            "sha256": file_digest(path), **record,
         })  # fmt: skip
     manifest = {
         "format": MANIFEST_FORMAT,
@@ -254,9 +291,23 @@ def import_mocap(src: Path, out: Path, settings: ImportSettings, *, progress: bo
         "source": str(src.resolve()),
         "rate": dataset_config(settings.layout).fps,
         "split": {
-            "train": [s for s in subjects if s not in test],
+            "train": [s for s in subjects if s not in test and s not in val],
+            "val": list(val),
             "test": list(test),
             "chosen": "given" if settings.test_subjects else "default: a fifth of the subjects by name hash",
+            "val_chosen": "given" if settings.val_subjects is not None else (
+                "default: one training subject by name hash" if val
+                else "default: fewer than three training subjects, so the tail of each training sequence"
+            ),
+        },
+        "conventions": {
+            "position_channels": "the joint's whole local translation: they replace its OFFSET (Blender's reading)",
+            "head_top": f"where the rig has no head End Site of non-zero length: along neck -> head, "
+            f"{HEAD_TOP_OF_LEG} of the median hip-to-ankle length beyond the head joint",
+            "skeleton_checks": "skipped (--allow-stretch)" if settings.allow_stretch else (
+                f"bones below the pelvis within {STRETCH_TOLERANCE:.0%} (+{STRETCH_FLOOR:.0%} of the leg) of "
+                f"their rest length; height {PLAUSIBLE_HEIGHT_M[0]}-{PLAUSIBLE_HEIGHT_M[1]} m"
+            ),
         },
         "rigs": rigs,
         "files": files,

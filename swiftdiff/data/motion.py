@@ -112,8 +112,10 @@ class MotionData:
         sources: Sequence[Path],
         fingerprint: str,
         skipped: dict[str, int] | None = None,
+        validation: str = "",
     ) -> None:
         self.config = config
+        self.validation = validation  # how the validation split was made, in words
         self.splits = splits
         self.sources = tuple(sources)
         self.fingerprint = fingerprint
@@ -168,6 +170,7 @@ class MotionData:
             "sequences": {split: len(self.splits[split]) for split in SPLITS},
             "frames": {split: sum(len(s.frames) for s in self.splits[split]) for split in SPLITS},
             "windows": counts,
+            "validation": self.validation,
             "skipped_short": self.skipped,
         }
 
@@ -189,7 +192,8 @@ class MotionData:
             raise DataError(
                 f"the data ({self.sources[0]}) has no validation windows: its training sequences are too short "
                 "to give up their last part and too few to hold one out whole; raise the validation fraction "
-                "(--val-fraction, or validation.fraction in a spec) or add sequences"
+                "(--val-fraction, or validation.fraction in a spec), hold out a whole subject (--val-subjects, "
+                "or validation.subjects) or add sequences"
             )
 
 
@@ -224,6 +228,28 @@ def hold_out_validation(
     train.extend(sequence for sequence in whole if sequence.source not in held_out)
     val.extend(sequence for sequence in whole if sequence.source in held_out)
     return train, val
+
+
+def split_validation(
+    sequences: list[MotionSequence], config: DatasetConfig, fraction: float, subjects: tuple[str, ...]
+) -> tuple[list[MotionSequence], list[MotionSequence], str]:
+    """(train, val, how) from the training sequences: the named subjects held out whole, so that
+    validation, like the test, is of people the model has not seen; with no subjects named, the
+    tail of each sequence (`hold_out_validation`)."""
+    if not subjects:
+        train, val = hold_out_validation(sequences, config, fraction)
+        return train, val, f"the last {fraction:g} of each training sequence"
+    present = list(dict.fromkeys(sequence.group for sequence in sequences))
+    unknown = [name for name in subjects if name not in present]
+    if unknown:
+        raise DataError(
+            f"validation subjects: no training subject {', '.join(unknown)} (training subjects: {', '.join(present)})"
+        )
+    if set(subjects) == set(present):
+        raise DataError("validation subjects: every training subject is held out; leave some to train on")
+    train = [sequence for sequence in sequences if sequence.group not in subjects]
+    val = [sequence for sequence in sequences if sequence.group in subjects]
+    return train, val, f"whole subjects {', '.join(subjects)}"
 
 
 def long_enough(

@@ -45,6 +45,10 @@ LAYOUT_ROLES = {
 }  # fmt: skip
 BUILTIN_RIG_FOLDER = Path(__file__).resolve().parent.parent / "assets" / "rigs"
 NOMINAL_LEG_M = 0.85  # hip to ankle of an adult, for --units auto
+# A derived head top's distance from the head joint, as a share of the hip-to-ankle length: where
+# the Bandai Namco studio rig gives its head an End Site of its own, it lies 10 cm beyond the head
+# joint on a 0.80 m leg; in its clips whose head End Site has zero length the derived one matches it.
+HEAD_TOP_OF_LEG = 0.125
 
 
 def canonical(name: str) -> str:
@@ -121,15 +125,30 @@ class PlacedRig:
 def derive_missing(placed: dict[str, np.ndarray]) -> None:
     """The optional roles a rig does not place, from those it does (in place):
     spine and chest a third and two thirds of the way from the pelvis to the neck, the upper chest
-    halfway from the chest to the neck, the head top one neck-to-head length above the head, a
-    collar halfway from the neck to its shoulder."""
+    halfway from the chest to the neck, the head top along neck -> head, `HEAD_TOP_OF_LEG` times
+    the median hip-to-ankle length beyond the head, a collar halfway from the neck to its shoulder."""
     pelvis, neck, head = placed["pelvis"], placed["neck"], placed["head"]
     placed.setdefault("spine", pelvis + (neck - pelvis) / 3)
     placed.setdefault("chest", pelvis + 2 * (neck - pelvis) / 3)
     placed.setdefault("upper_chest", (placed["chest"] + neck) / 2)
-    placed.setdefault("head_top", head + (head - neck))
+    if "head_top" not in placed:
+        legs = [
+            np.linalg.norm(placed[f"knee_{s}"] - placed[f"hip_{s}"], axis=-1)
+            + np.linalg.norm(placed[f"ankle_{s}"] - placed[f"knee_{s}"], axis=-1)
+            for s in SIDES
+        ]
+        along = head - neck
+        along = along / np.maximum(np.linalg.norm(along, axis=-1, keepdims=True), 1e-12)
+        placed["head_top"] = head + HEAD_TOP_OF_LEG * float(np.median(legs)) * along
     for side in SIDES:
         placed.setdefault(f"collar_{side}", (neck + placed[f"shoulder_{side}"]) / 2)
+
+
+def has_end_site(clip: BvhClip, index: int) -> bool:
+    """Whether the joint ends in an End Site that is a point of its own: one of zero length (a
+    rig that ends every chain with `OFFSET 0 0 0`) sits on the joint and places nothing."""
+    end = clip.joints[index].end_site
+    return end is not None and bool(np.any(end != 0))
 
 
 def _place(rig: Rig, clip: BvhClip) -> tuple[dict[str, tuple[int, bool]], list[str]]:
@@ -140,17 +159,17 @@ def _place(rig: Rig, clip: BvhClip) -> tuple[dict[str, tuple[int, bool]], list[s
     places, missing = {}, []
     for role, source in rig.joints.items():
         index = exact.get(source.joint, loose.get(canonical(source.joint)))
-        if index is not None and (not source.end_site or clip.joints[index].end_site is not None):
+        if index is not None and (not source.end_site or has_end_site(clip, index)):
             places[role] = (index, source.end_site)
         elif role in REQUIRED_ROLES:
             missing.append(f"{role} ({source.joint}{' end site' if source.end_site else ''})")
     missing += [role for role in REQUIRED_ROLES if role not in rig.joints]
     head = places.get("head")
-    if "head_top" not in places and head and clip.joints[head[0]].end_site is not None:
+    if "head_top" not in places and head and has_end_site(clip, head[0]):
         places["head_top"] = (head[0], True)
     for side in SIDES:
         ankle = places.get(f"ankle_{side}")
-        if f"toe_{side}" not in places and ankle and clip.joints[ankle[0]].end_site is not None:
+        if f"toe_{side}" not in places and ankle and has_end_site(clip, ankle[0]):
             places[f"toe_{side}"] = (ankle[0], True)
     return places, missing
 

@@ -20,7 +20,7 @@ def _positions(tmp_path, rig, motion, frame_time=0.02):
 
 def test_forward_kinematics_by_hand_with_channel_orders_position_channels_and_end_sites(tmp_path):
     # Upper: X 90 then Y 90, intrinsic Rx(90) Ry(90). Lower: Y 90 then X 90 (the other order).
-    # Slider: position channels add (0.5, 2) to its offset.
+    # Slider: its position channels (0.5, 2) replace x and y of its offset (1, 0, 0); z stays 0.
     motion = [[3, 0, 0, 0, 0, 0, 90, 90, 0, 90, 90, 0.5, 2]]
     positions, ends = _positions(tmp_path, ARM, motion)
     upper_rotation = np.array([[0, 0, 1], [1, 0, 0], [0, 1, 0]])  # Rx(90) @ Ry(90), worked out by hand
@@ -28,7 +28,7 @@ def test_forward_kinematics_by_hand_with_channel_orders_position_channels_and_en
     expected_upper = np.array([4, 0, 0])
     expected_lower = expected_upper + upper_rotation @ [1, 0, 0]  # (4, 1, 0)
     both = upper_rotation @ lower_rotation
-    expected_slider = expected_lower + both @ [1.5, 2, 0]
+    expected_slider = expected_lower + both @ [0.5, 2, 0]
     np.testing.assert_allclose(positions[0, 1], expected_upper, atol=1e-9)
     np.testing.assert_allclose(positions[0, 2], [4, 1, 0], atol=1e-9)
     np.testing.assert_allclose(positions[0, 2], expected_lower, atol=1e-9)
@@ -53,6 +53,55 @@ def test_small_rig_pose_by_hand(tmp_path):
     np.testing.assert_allclose(ends[1, clip.index("Head")], [0.5, 160, 0], atol=1e-9)
     rest, _ = rest_pose(clip.joints)
     np.testing.assert_allclose(rest[clip.index("Foot_L")], [10, -85, 0])
+
+
+SIX_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
+
+
+def _with_position_channels_everywhere(rig):
+    return tuple((name, parent, offset, SIX_CHANNELS, end) for name, parent, offset, _, end in rig)
+
+
+def _spread(rotations_only_rig, motion, six_rig):
+    """The same motion in the six-channel rig: each joint's position channels hold its OFFSET."""
+    out, source = [], 0
+    for (_, _, offset, channels, _), _six in zip(rotations_only_rig, six_rig, strict=True):
+        values = dict(zip(channels, motion[:, source : source + len(channels)].T, strict=True))
+        source += len(channels)
+        for axis, name in enumerate(("Xposition", "Yposition", "Zposition")):
+            out.append(values.get(name, np.full(len(motion), float(offset[axis]))))
+        out.extend(values.get(name, np.zeros(len(motion))) for name in SIX_CHANNELS[3:])
+    return np.stack(out, axis=1)
+
+
+def test_position_channels_on_every_joint_equal_to_the_offsets_read_as_rotations_only(tmp_path):
+    motion = standing(SMALL_RIG, 3)
+    motion[1:, column(SMALL_RIG, "Hips", "Yrotation")] = 90
+    motion[2, column(SMALL_RIG, "LowerArm_L", "Zrotation")] = 45
+    motion[2, column(SMALL_RIG, "UpperLeg_R", "Xrotation")] = -30
+    six = _with_position_channels_everywhere(SMALL_RIG)
+    plain, _ = _positions(tmp_path / "plain", SMALL_RIG, motion)
+    everywhere, _ = _positions(tmp_path / "six", six, _spread(SMALL_RIG, motion, six))
+    np.testing.assert_allclose(everywhere, plain, atol=1e-9)
+    # the bones keep their rest lengths (a reader adding the channels to the OFFSETs doubles them)
+    clip = read_bvh(tmp_path / "six" / "clip.bvh")
+    knee, ankle = clip.index("LowerLeg_L"), clip.index("Foot_L")
+    np.testing.assert_allclose(np.linalg.norm(everywhere[:, ankle] - everywhere[:, knee], axis=1), 40, atol=1e-9)
+
+
+def test_a_child_whose_position_channels_move_stretches_its_bone(tmp_path):
+    rig = (
+        ("Root", None, (5, 5, 5), SIX_CHANNELS, None),
+        ("Arm", "Root", (2, 0, 0), SIX_CHANNELS, (1, 0, 0)),
+    )
+    # frame 0: the root at (0, 1, 0), the arm at its rest translation (2, 0, 0);
+    # frame 1: the root turned 90 degrees about Z (x -> y), the arm's channels say (3, 0, 1)
+    motion = np.array([[0, 1, 0, 0, 0, 0, 2, 0, 0, 0, 0, 0], [0, 1, 0, 90, 0, 0, 3, 0, 1, 0, 0, 0]], dtype=float)
+    positions, ends = _positions(tmp_path, rig, motion)
+    np.testing.assert_allclose(positions[:, 0], [[0, 1, 0], [0, 1, 0]], atol=1e-9)  # the OFFSET (5, 5, 5) replaced
+    np.testing.assert_allclose(positions[0, 1], [2, 1, 0], atol=1e-9)
+    np.testing.assert_allclose(positions[1, 1], [0, 4, 1], atol=1e-9)  # (0, 1, 0) + Rz(90) (3, 0, 1)
+    np.testing.assert_allclose(ends[1, 1], [0, 5, 1], atol=1e-9)
 
 
 def test_resampling_slerps_rotations_the_short_way(tmp_path):

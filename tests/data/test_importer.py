@@ -7,7 +7,7 @@ from swiftdiff.data import load_dataset
 from swiftdiff.data.importer import IMPORT_MANIFEST, ImportSettings, import_mocap
 from swiftdiff.data.npz import read_npz
 from swiftdiff.errors import DataError
-from tests.data.small_rig import SMALL_RIG, column, standing, write_bvh
+from tests.data.small_rig import ROOT_CHANNELS, SMALL_RIG, column, standing, write_bvh
 
 # H36M file joints (of 32) of some kept joints
 L_HIP, THORAX, HEAD_TOP, L_ELBOW, L_WRIST = 6, 13, 15, 18, 19
@@ -47,7 +47,12 @@ def test_h36m_positions_against_hand_computed_kinematics(tmp_path):
     record = manifest["files"][0]
     assert (record["rig"], record["units"], record["up"]) == ("generic", "auto: cm", "auto: y")
     assert record["frames"] == record["frames_out"] == 150 and record["split"] == "train"
-    assert manifest["split"] == {"train": ["A"], "test": ["B"], "chosen": "given"}
+    assert manifest["split"] == {
+        "train": ["A"], "val": [], "test": ["B"], "chosen": "given",
+        "val_chosen": "default: fewer than three training subjects, so the tail of each training sequence",
+    }  # fmt: skip
+    assert "replace its OFFSET" in manifest["conventions"]["position_channels"]
+    assert record["body_m"]["leg"] == pytest.approx(0.85) and record["body_m"]["head_top_above_head"] == 0.15
     assert manifest["rigs"]["generic"]["shoulder_l"] == "UpperArm_L"
     assert json.loads((tmp_path / "out" / IMPORT_MANIFEST).read_text()) == manifest
 
@@ -96,11 +101,73 @@ def test_default_test_subjects_a_fifth_at_least_one(tmp_path, count, tests):
     src = _subjects(tmp_path / "src", names)
     manifest = import_mocap(src, tmp_path / "out", ImportSettings("h36m"), progress=False)
     chosen = manifest["split"]["test"]
-    assert len(chosen) == tests and set(chosen) | set(manifest["split"]["train"]) == set(names)
+    split = manifest["split"]
+    assert len(chosen) == tests and set(chosen) | set(split["train"]) | set(split["val"]) == set(names)
     data = load_dataset("h36m", tmp_path / "out")
     assert sorted({s.group for s in data.sequences("test")}) == chosen
     again = import_mocap(src, tmp_path / "again", ImportSettings("h36m"), progress=False)
     assert again["split"]["test"] == chosen
+
+
+def test_validation_holds_out_a_whole_training_subject_where_three_or_more_train(tmp_path):
+    src = _subjects(tmp_path / "src", ["A", "B", "C", "D"], frames=300)
+    manifest = import_mocap(src, tmp_path / "out", ImportSettings("h36m", test_subjects=("D",)), progress=False)
+    split = manifest["split"]
+    assert len(split["val"]) == 1 and split["val"][0] in "ABC" and split["val"][0] not in split["train"]
+    assert split["val_chosen"] == "default: one training subject by name hash"
+    held = split["val"][0]
+    assert [r["split"] for r in manifest["files"] if r["subject"] == held] == ["val"]
+    data = load_dataset("h36m", tmp_path / "out")
+    assert {s.group for s in data.sequences("val")} == {held}
+    assert {s.group for s in data.sequences("train")} == set("ABC") - {held}
+    assert len(data.sequences("val")[0].frames) == 300  # the whole sequence, not a tail
+    assert data.validation == f"whole subjects {held}"
+    # the tail split instead (as --val-subjects none says), and another subject named
+    tail = load_dataset("h36m", tmp_path / "out", val_fraction=0.5, val_subjects=())
+    assert {s.group for s in tail.sequences("val")} == set("ABC") and tail.fingerprint != data.fingerprint
+    other = next(name for name in "ABC" if name != held)
+    assert {s.group for s in load_dataset("h36m", tmp_path / "out", val_subjects=(other,)).sequences("val")} == {other}
+    with pytest.raises(DataError, match="no training subject D"):
+        load_dataset("h36m", tmp_path / "out", val_subjects=("D",))
+    given = import_mocap(src, tmp_path / "given", ImportSettings("h36m", test_subjects=("D",), val_subjects=("A", "B")),
+                         progress=False)  # fmt: skip
+    assert given["split"]["val"] == ["A", "B"] and given["split"]["train"] == ["C"]
+    assert "no training subject D" in _error(
+        tmp_path, src, ImportSettings("h36m", test_subjects=("D",), val_subjects=("D",)), out="bad"
+    )
+
+
+def _six_channel_rig(scale: float):
+    """SMALL_RIG with position channels on every joint holding `scale` times its OFFSET."""
+    six = tuple((name, parent, offset, ROOT_CHANNELS, end) for name, parent, offset, _, end in SMALL_RIG)
+    motion = np.zeros((150, 6 * len(six)))
+    for index, (_, parent, offset, _, _) in enumerate(six):
+        motion[:, 6 * index : 6 * index + 3] = np.asarray(offset) * (1.0 if parent is None else scale)
+    motion[:, 1] = 90.0  # the root 90 cm up
+    return six, motion
+
+
+def test_a_rig_with_position_channels_on_every_joint_keeps_its_bones(tmp_path):
+    six, motion = _six_channel_rig(1.0)
+    src = _subjects(tmp_path / "src", ["A", "B"], rig=six, motion=motion)
+    manifest = import_mocap(src, tmp_path / "out", ImportSettings("h36m"), progress=False)
+    body = manifest["files"][0]["body_m"]
+    assert body["leg"] == pytest.approx(0.85) and body["torso"] == pytest.approx(0.45)  # 10 + 15 + 20 cm
+    assert body["height"] == pytest.approx(0.85 + 0.45 + 0.10 + 0.15)
+
+
+def test_a_doubled_skeleton_or_a_giant_is_refused_in_one_line(tmp_path):
+    six, doubled = _six_channel_rig(2.0)  # the animation says every bone is twice its rest length
+    src = _subjects(tmp_path / "src", ["A", "B"], rig=six, motion=doubled)
+    message = _error(tmp_path, src)
+    assert "A/walk.bvh: bone Hips -> UpperLeg_L is 0.200 m in the animation against 0.100 m in the rest pose" in message
+    assert "--allow-stretch" in message and not (tmp_path / "out").exists()
+    stretched = import_mocap(src, tmp_path / "stretched", ImportSettings("h36m", allow_stretch=True), progress=False)
+    assert stretched["conventions"]["skeleton_checks"] == "skipped (--allow-stretch)"
+    plain = _subjects(tmp_path / "plain", ["A", "B"])
+    assert "the person is 155.00 m tall (m; standing, along the body), outside 1.0-2.3 m" in _error(
+        tmp_path, plain, ImportSettings("h36m", units="m")
+    )
 
 
 def test_files_directly_in_src_are_one_subject_named_after_it(tmp_path):

@@ -124,3 +124,18 @@ def test_derived_roles_where_a_rig_has_none(tmp_path):
     # pelvis at (0, 90, 0); the neck, now on the spine, at (0, 120, 0): the chest two thirds of the way
     np.testing.assert_allclose(at["chest"], [0, 110, 0])
     np.testing.assert_allclose(at["upper_chest"], [0, 115, 0])
+
+
+def test_a_zero_length_end_site_is_no_head_top(tmp_path):
+    # the head's End Site at OFFSET 0 0 0, as in rigs that end every chain so: it sits on the head
+    # joint, so the head top is derived along neck -> head, 0.125 of the leg (85 cm) beyond the head
+    flat_head = tuple(
+        (name, parent, offset, channels, (0, 0, 0) if name == "Head" else end)
+        for name, parent, offset, channels, end in SMALL_RIG
+    )
+    clip = _clip(tmp_path, flat_head)
+    placed = place_rig(clip, "h36m")
+    assert placed.describe(clip, ("head_top",)) == {"head_top": "derived"}
+    at = dict(zip(LAYOUT_ROLES["h36m"], _landmarks(placed, clip, "h36m")[0], strict=True))
+    np.testing.assert_allclose(at["head"], [0, 145, 0])  # the root 90 up, then 10 + 15 + 20 + 10
+    np.testing.assert_allclose(at["head_top"], [0, 145 + 0.125 * 85, 0], atol=1e-9)
