@@ -43,6 +43,14 @@ class Preset:
     timing_runs: int = 10  # runs averaged into Time of eq. 13 (after warm-up)
     synthetic_data: str | None = None  # folder of the synthetic dataset this preset generates if absent
     notes: tuple[str, ...] = field(default=())
+    smoke_test: bool = False  # learns nothing: its numbers say the pipeline runs, not how well
+
+    def warning(self) -> str | None:
+        """The line to show wherever the preset trains or is reported, where it is a smoke test."""
+        if not self.smoke_test:
+            return None
+        return (f"preset '{self.name}' is a smoke test that learns nothing (every stage in seconds); "
+                "its numbers only show that the pipeline runs: use --preset tiny or larger to learn")  # fmt: skip
 
 
 # The paper does not give the teacher's own training schedule; these follow the TransFusion
@@ -102,6 +110,7 @@ MICRO = replace(
     acc_samples=2,
     eval_samples=4,
     notes=("every stage in seconds, learning nothing: for smoke runs, tests and benchmarks of the service",),
+    smoke_test=True,
 )
 
 PRESETS = {preset.name: preset for preset in (TINY, H36M, AMASS, MICRO)}

@@ -60,9 +60,14 @@ def model_row(
 
 
 def write_tables(
-    results: list[dict], out_dir: Path, stem: str = "evaluation", figures: Sequence[Path] = ()
+    results: list[dict],
+    out_dir: Path,
+    stem: str = "evaluation",
+    figures: Sequence[Path] = (),
+    notes: Sequence[str] = (),
 ) -> tuple[Path, Path]:
-    """CSV and Markdown; the Markdown embeds `figures` (files in `out_dir`) under the table."""
+    """CSV and Markdown; the Markdown opens with `notes` and embeds `figures` (files in `out_dir`)
+    under the table."""
     out_dir.mkdir(parents=True, exist_ok=True)
     csv_path, md_path = out_dir / f"{stem}.csv", out_dir / f"{stem}.md"
     with written_whole(csv_path) as partial, partial.open("w", newline="") as handle:
@@ -76,5 +81,5 @@ def write_tables(
             ])  # fmt: skip
     embedded = "".join(f"\n![{path.stem}]({path.relative_to(out_dir)})\n" for path in figures)
     with written_whole(md_path) as partial:
-        partial.write_text(format_markdown(results) + embedded)
+        partial.write_text("".join(f"> {note}\n\n" for note in notes) + format_markdown(results) + embedded)
     return csv_path, md_path

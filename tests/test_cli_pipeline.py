@@ -37,6 +37,7 @@ def built(workspace):
 def test_build_then_hit(built):
     root, _data, common, quick, first, key = built
     assert first.stdout.startswith("built:")
+    assert "note: preset 'micro' is a smoke test that learns nothing" in first.stdout
     second = run("teacher", "build", "--preset", "micro", *common, *quick)
     assert second.returncode == 0 and second.stdout.startswith("cache hit:") and key in second.stdout
     listing = run("teacher", "show", "--home", str(root / "home"))

@@ -35,6 +35,10 @@ def test_import_then_info_counts_the_short_clip(tmp_path, cmu_source, capsys):
     assert main(["data", "info", str(out), "--val-fraction", "0.2", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["windows"] == {"train": 32, "val": 5, "test": 4} and summary["skipped_short"]["train"] == 1
+    # the body in metres: the legs scaled to an adult's by --units auto, the CMU head End Site 10 cm up
+    body = summary["body_m"]
+    assert 0.85 < body["leg"] < 0.95 and 1.3 < body["height"] < 1.9 and body["head_top_above_head"] > 0.05
+    assert summary["validation"] == "the last 0.2 of each training sequence"
 
 
 def test_bad_imports_are_one_line(tmp_path, cmu_source, capsys):
@@ -75,6 +79,10 @@ def test_empty_validation_is_refused_before_any_training(tmp_path, cmu_source, c
     create = ["create", "--spec", str(spec), "--storage", storage, "--home", str(home), "--quiet"]
     assert_one_line_error(capsys, create, "no validation windows")
     assert not (home / "teachers").exists() and not (tmp_path / "db.sqlite").exists()
+    # the shipped spec for imported data, the folder given on the command line
+    shipped = ["create", "--spec", "studies/mocap.yaml", "--data", str(data), "--storage", storage, *create[5:]]
+    assert_one_line_error(capsys, shipped, f"the data ({data.resolve()}", "no validation windows")
+    assert not (home / "teachers").exists() and not (tmp_path / "db.sqlite").exists()
 
 
 @pytest.mark.slow  # trains a micro teacher and runs a study through subprocesses
@@ -110,4 +118,7 @@ def test_the_whole_pipeline_on_the_cmu_clips(tmp_path, cmu_source):
         states = [row[0] for row in db.execute("SELECT state FROM trials")]
     assert states == ["COMPLETE"] * 3
     report = (tmp_path / "report" / "report.md").read_text()
+    assert report.startswith("> preset 'micro' is a smoke test that learns nothing")
+    assert "note: preset 'micro' is a smoke test" in outputs[5]
+    assert "body         median leg" in outputs[1]
     assert "One-step TransFusion" in report and "SwiftDiff, balance (cmu)" in report

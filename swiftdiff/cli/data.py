@@ -3,7 +3,7 @@ any dataset."""
 
 import argparse
 import json
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from swiftdiff.cli.common import (
@@ -15,7 +15,10 @@ from swiftdiff.cli.common import (
     print_notices,
 )
 from swiftdiff.data import DATASETS, MotionData, load_dataset
+from swiftdiff.data.body import measure_sequences
 from swiftdiff.data.importer import LAYOUTS, import_mocap
+from swiftdiff.data.motion import SPLITS
+from swiftdiff.data.rigs import LAYOUT_ROLES
 from swiftdiff.data.synthetic import FORMATS, write_synthetic
 
 
@@ -57,8 +60,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def describe(data: MotionData) -> dict[str, object]:
-    """The dataset's summary with the multimodal ground truth of its test windows."""
+    """The dataset's summary with the body it holds and the multimodal ground truth of its test windows."""
     summary = data.summary()
+    sequences = [sequence.frames for split in SPLITS for sequence in data.sequences(split)]
+    summary["body_m"] = {
+        key: None if value is None else round(value, 3)
+        for key, value in asdict(measure_sequences(sequences, LAYOUT_ROLES[data.config.name])).items()
+    }
     sizes = data.multimodal_gt("test").sizes()
     summary["multimodal_gt_test"] = {
         "mean_members": round(float(sizes.mean()), 2),
@@ -74,6 +82,12 @@ def _print_summary(summary: dict[str, object]) -> None:
     for split in ("train", "val", "test"):
         sequences, frames = summary["sequences"][split], summary["frames"][split]
         print(f"{split:<12} {sequences:>5} sequences {frames:>8} frames {summary['windows'][split]:>6} windows")
+    print(f"validation   {summary['validation']}")
+    body = summary["body_m"]
+    top = body["head_top_above_head"]
+    above = "" if top is None else f", head top {top:.3f} m above the head"
+    print(f"body         median leg {body['leg']:.3f} m, torso {body['torso']:.3f} m, "
+          f"arm span {body['arm_span']:.3f} m, height {body['height']:.3f} m (standing, along the body){above}")
     mm = summary["multimodal_gt_test"]
     share = 100 * mm["windows_with_more_than_one"]
     print(f"multimodal   {mm['mean_members']} futures per test window on average; {share:.1f}% have more than one")

@@ -3,6 +3,7 @@
 import argparse
 import json
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -58,6 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     create.add_argument("--study", help="study name (default: the spec's name, suffixed by the case if it differs)")
     create.add_argument("--resume", action="store_true", help="reopen the study if it exists")
     create.add_argument("--no-build", action="store_true", help="do not build the teacher; fail if it is not cached")
+    create.add_argument("--data", type=Path, help="dataset folder replacing the spec's data (one `data import` wrote)")
     add_storage(create)
     for add in (add_home, add_device, add_quiet):
         add(create)
@@ -137,6 +139,8 @@ def _default_devices() -> list[str]:
 
 def run_create(args: argparse.Namespace) -> int:
     spec = load_spec(args.spec)
+    if args.data is not None:  # absolute, so that workers started from any folder find it
+        spec = replace(spec, data=str(args.data.resolve()))
     case = args.case or spec.case
     name = args.study or (spec.name if case == spec.case else f"{spec.name}-{case}")
     session = session_from(args)
@@ -263,6 +267,8 @@ def run_report(args: argparse.Namespace) -> int:
 
 
 def _print_report(report: StudyReport) -> None:
+    for note in report.notes:
+        print(f"note: {note}")
     print(format_text(report.results))
     csv_path, md_path = report.tables
     names = ", ".join(path.name for path in report.figures)

@@ -81,6 +81,8 @@ def run_build(args: argparse.Namespace) -> int:
     validation = teacher.validation
     print(f"Acc_t = {teacher.acc_teacher:.4f} m: best-of-{validation.acc_samples} ADE of the one-step teacher "
           f"on {len(validation.windows)} validation windows")  # fmt: skip
+    if preset.warning():
+        print(f"note: {preset.warning()}")
     return 0
 
 

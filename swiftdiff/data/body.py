@@ -32,13 +32,6 @@ class Body:
     height: float
     head_top_above_head: float | None  # None where the layout has no head top
 
-    def describe(self) -> str:
-        top = "" if self.head_top_above_head is None else f", head top {self.head_top_above_head:.3f} above the head"
-        return (
-            f"leg {self.leg:.3f} m, torso {self.torso:.3f} m, arm span {self.arm_span:.3f} m, "
-            f"height {self.height:.3f} m{top}"
-        )
-
 
 def _length(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.linalg.norm(a - b, axis=-1)
@@ -60,6 +53,15 @@ def measure_body(landmarks: dict[str, np.ndarray]) -> Body:
         height=float(np.median(leg + _chain(landmarks, *upper))),
         head_top_above_head=None if head_top is None else float(np.median(_length(head_top, landmarks["head"]))),
     )
+
+
+def measure_sequences(frames: list[np.ndarray], roles: tuple[str, ...]) -> Body:
+    """The body of a loader's (F, J, 3) root-relative frames, the root dropped (as `MotionData`
+    holds them), `roles` the layout's joints root first (`rigs.LAYOUT_ROLES`)."""
+    stacked = np.concatenate(frames).astype(np.float64)  # (sum F, J, 3)
+    root = np.zeros((len(stacked), 1, 3))
+    joints = np.concatenate([root, stacked], axis=1).transpose(1, 0, 2)
+    return measure_body(dict(zip(roles, joints, strict=True)))
 
 
 def descendants(clip: BvhClip, ancestor: int) -> list[int]:

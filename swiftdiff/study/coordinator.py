@@ -113,7 +113,8 @@ def teacher_preset(spec: StudySpec) -> Preset:
 
 def spec_data(spec: StudySpec) -> MotionData:
     preset = get_preset(spec.preset)
-    return preset_data(preset, Path(spec.data) if spec.data else None, spec.validation.fraction)
+    validation = spec.validation
+    return preset_data(preset, Path(spec.data) if spec.data else None, validation.fraction, validation.subjects)
 
 
 def build_command(spec: StudySpec) -> str:
@@ -130,6 +131,8 @@ def build_command(spec: StudySpec) -> str:
         parts += ["--seed", str(spec.teacher.seed)]
     if spec.validation.fraction != DEFAULT_VAL_FRACTION:
         parts += ["--val-fraction", str(spec.validation.fraction)]
+    if spec.validation.subjects is not None:
+        parts += ["--val-subjects", *(spec.validation.subjects or ["none"])]
     return " ".join(parts)
 
 

@@ -16,6 +16,7 @@ from swiftdiff.figures import save_figure
 from swiftdiff.figures.predictions import most_multimodal_window, prediction_grid, sample_futures, write_gif
 from swiftdiff.figures.progress import progress_figure, study_progress
 from swiftdiff.prediction import Predictor
+from swiftdiff.presets import get_preset
 from swiftdiff.report import model_row, write_tables
 from swiftdiff.study.coordinator import StudyError, open_study, spec_data, study_teacher
 from swiftdiff.study.reading import export_trial, has_completed, is_multi_objective, reported_trials
@@ -90,6 +91,7 @@ class StudyReport:
     results: list[dict]  # the table's rows
     tables: tuple[Path, Path]  # report.csv, report.md
     figures: list[Path]
+    notes: list[str]  # what a reader must know first (a smoke-test preset)
 
 
 def write_report(
@@ -123,5 +125,7 @@ def write_report(
     if not results:
         raise SwiftDiffError(f"no swiftdiff study with a completed trial in {session.masked}")
     figures = [path for path in draw_progress(studies, out_dir) + drawn if path.suffix == ".png"]
-    return StudyReport(results=results, tables=write_tables(results, out_dir, stem="report", figures=figures),
-                       figures=figures)  # fmt: skip
+    presets = dict.fromkeys(record["spec"]["preset"] for _, record in studies)
+    notes = [warning for name in presets if (warning := get_preset(name).warning())]
+    tables = write_tables(results, out_dir, stem="report", figures=figures, notes=notes)
+    return StudyReport(results=results, tables=tables, figures=figures, notes=notes)

@@ -54,7 +54,8 @@ class Validation:
 
     pairs: int | None = None
     acc_samples: int | None = None
-    fraction: float = DEFAULT_VAL_FRACTION
+    fraction: float = DEFAULT_VAL_FRACTION  # the tail split's share, where no subject is held out
+    subjects: tuple[str, ...] | None = None  # held out whole; None: the import's choice; (): the tail split
 
     @property
     def given(self) -> bool:
@@ -154,7 +155,7 @@ SECTIONS = {
 _REQUIRED = ("name", "dataset", "preset", "case", "search_space", "budget")
 _OPTIONAL = (*(name for name in SECTIONS if name != "budget"), "pruner", "data")
 _POSITIVE = {"training", "validation", "timing", "budget", "heartbeat"}
-_NOT_POSITIVE = {"weight_decay", "dropout", "precision"}  # may be zero, or are not numbers
+_NOT_POSITIVE = {"weight_decay", "dropout", "precision", "subjects"}  # may be zero, or are not numbers
 
 
 def check_positive(where: str, value: float | None) -> None:
@@ -188,6 +189,9 @@ def _section(source: str, name: str, raw: object) -> object:
         if value is None and type(None) in getattr(hints[key], "__args__", ()):
             values[key] = None
             continue
+        if key == "subjects":
+            values[key] = _names(f"{where}.{key}", value)
+            continue
         values[key] = _typed(f"{where}.{key}", value, kinds[key])
         if key == "precision" and value not in PRECISIONS:
             raise SpecError(f"{where}.{key}: '{value}' is not one of {', '.join(PRECISIONS)}")
@@ -195,10 +199,23 @@ def _section(source: str, name: str, raw: object) -> object:
             check_positive(f"{where}.{key}", values[key])
         if key == "fraction" and values[key] >= 1:
             raise SpecError(f"{where}.{key}: a share of the training data, below 1; got {value}")
-    missing = [f.name for f in fields(section) if f.default is MISSING and f.name not in values]
-    if missing:
-        raise SpecError(f"{where}.{missing[0]}: missing")
     return section(**values)
+
+
+def _names(where: str, value: object) -> tuple[str, ...]:
+    if not isinstance(value, list | tuple) or not all(isinstance(name, str) and name for name in value):
+        raise SpecError(f"{where}: expected a list of subject names ([] for the tail split), got {value!r}")
+    return tuple(value)
+
+
+def missing_fields(raw: dict) -> list[str]:
+    """Every required field a spec lacks, its sections' included, so a new user hears of all at once."""
+    missing = [key for key in _REQUIRED if key not in raw]
+    for name, section in SECTIONS.items():
+        given = raw.get(name, {})
+        if isinstance(given, dict):
+            missing += [f"{name}.{f.name}" for f in fields(section) if f.default is MISSING and f.name not in given]
+    return missing
 
 
 def _field_kind(hint: object) -> type:
@@ -257,9 +274,9 @@ def parse_spec(raw: object, source: str = "spec") -> StudySpec:
     for key in raw:
         if key not in allowed:
             raise SpecError(f"{source}: {key}: unknown field (allowed: {', '.join(sorted(allowed))})")
-    for key in _REQUIRED:
-        if key not in raw:
-            raise SpecError(f"{source}: {key}: missing")
+    missing = missing_fields(raw)
+    if missing:
+        raise SpecError(f"{source}: missing {'field' if len(missing) == 1 else 'fields'}: {', '.join(missing)}")
     name = _typed(f"{source}: name", raw["name"], str)
     dataset = _typed(f"{source}: dataset", raw["dataset"], str)
     if dataset not in ("h36m", "amass"):

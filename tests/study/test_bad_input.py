@@ -63,6 +63,8 @@ SPEC_CASES = {
         "sampler.start_with_preset: the preset's latent_dim 16 lies outside search_space.latent_dim",
     ),
     "unknown precision": ({"timing": {"precision": "half"}}, "timing.precision: 'half' is not one of float32"),
+    "validation subjects not a list": ({"validation": {"subjects": "S1"}}, "validation.subjects: expected a list"),
+    "unknown validation subject": ({"validation": {"subjects": ["S99"]}}, "no training subject S99"),
     "missing dataset": (lambda tmp: {"data": str(tmp / "nowhere")}, "not found"),
     "dataset of the wrong layout": (lambda tmp: {"data": str(wrong_layout(tmp / "wrong"))}, "expected (frames, 32, 3)"),
     "corrupted checkpoint": (
@@ -88,6 +90,15 @@ def test_create_refuses_and_writes_nothing(case, micro_spec, home, tmp_path, cap
         message,
     )  # fmt: skip
     assert not database.exists()
+
+
+def test_a_spec_missing_fields_names_them_all_at_once(tmp_path, home, capsys):
+    spec = tmp_path / "new.yaml"
+    spec.write_text("dataset: h36m\npreset: micro\nbudget: {parallel: 1}\n")
+    assert_one_line_error(
+        capsys, ["create", "--spec", str(spec), "--storage", f"sqlite:///{tmp_path / 'new.db'}", "--home", str(home)],
+        "missing fields: name, case, search_space, budget.trials",
+    )  # fmt: skip
 
 
 NO_BUILD_CASES = {

@@ -118,7 +118,8 @@ def test_spec_files_in_studies_load():
     from swiftdiff.study.spec import load_spec
 
     specs = {path.stem: load_spec(path) for path in Path("studies").glob("*.yaml")}
-    assert set(specs) == {"demo", "h36m-mse", "h36m-balance", "amass-mse", "amass-balance"}
+    assert set(specs) == {"demo", "mocap", "h36m-mse", "h36m-balance", "amass-mse", "amass-balance"}
+    assert specs["mocap"].validation.subjects is None  # the import's whole-subject validation
     h36m = specs["h36m-balance"]
     assert (h36m.search_space["lr"].low, h36m.search_space["lr"].high, h36m.search_space["lr"].log) == (
         1e-4,

@@ -1,0 +1,23 @@
+# A balance study on your own motion capture, as `data import` wrote it (the H36M layout):
+#   swiftdiff-study data import SRC --out data/mocap --layout h36m
+#   swiftdiff-study create --spec studies/mocap.yaml --data data/mocap
+#   swiftdiff-study launch --study mocap -n 2
+# Validation holds out the subjects the import chose (one whole training subject where three or
+# more train: people the model has not seen, as in the test); `validation: {subjects: [NAME]}`
+# names others, `subjects: []` takes the tail of each training sequence instead.
+name: mocap
+dataset: h36m
+preset: tiny                      # stages 0-1 train here: about 80 min on a 2-core CPU, once per data set
+data: data/mocap                  # the folder `data import --out` wrote; `create --data DIR` replaces it
+case: balance
+weights: {a: 15, b: 15, c: 1}
+search_space:
+  lr: {low: 3.0e-3, high: 5.0e-2, log: true}
+  num_layers: {low: 1, high: 4}
+  latent_dim: {low: 64, high: 256, step: 32}
+training: {epochs: 25}            # stage-2 epochs per trial, batches of 32 as the tiny preset
+validation: {pairs: 128, acc_samples: 10}
+timing: {samples: 50, runs: 10}
+budget: {trials: 8, parallel: 2}
+sampler: {n_startup_trials: 3, seed: 0, start_with_preset: true}
+heartbeat: {interval: 10, grace_period: 30, max_retry: 2}
