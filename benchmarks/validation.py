@@ -1,0 +1,122 @@
+"""Which validation split ranks students as the test does: whole held-out subjects, or the tail of
+each training sequence. For each split the tiny preset's teacher is built (cached in --home), the
+same students are distilled against it as the search's trials are (stage 2, 25 epochs), scored on
+that split's validation set as the search scores them (balance, eq. 14) and evaluated on the test
+split (new people, K = 50). The Spearman rank correlation of the validation balance with the test
+ADE-B says which split the search can trust; holding the last pose on each validation set beside
+the teacher's Acc_t says whether that split can tell a model from standing still.
+
+    python -m benchmarks.validation --data DIR [--val-subjects NAME ...] [--home DIR] [--smoke]
+
+DIR is a folder `data import` wrote (its manifest names the validation subjects) or any H36M
+layout with --val-subjects naming training subjects.
+"""
+
+import argparse
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+from scipy.stats import spearmanr
+
+from benchmarks.machine import RESULTS, append_results, describe, markdown_table
+from swiftdiff.data import preset_data
+from swiftdiff.data.synthetic import write_synthetic
+from swiftdiff.distill import distill_student
+from swiftdiff.errors import SwiftDiffError
+from swiftdiff.objectives import balance
+from swiftdiff.prediction import evaluate, last_pose_metrics
+from swiftdiff.presets import MICRO, TINY
+from swiftdiff.scoring import StudentScorer
+from swiftdiff.teacher_cache import build_teacher
+
+CPU = torch.device("cpu")
+# (layers, width, lr): the demo's search space, corners and middle, the preset's student first
+STUDENTS = (
+    (2, 256, 4e-2), (1, 64, 3e-3), (1, 256, 1.5e-2), (4, 256, 5e-3),
+    (3, 128, 1e-2), (2, 128, 2.5e-2), (4, 64, 4e-2), (1, 128, 5e-2),
+)  # fmt: skip
+EPOCHS = 25
+SMOKE_STUDENTS = ((1, 16, 1e-3), (2, 16, 1e-3), (1, 32, 3e-3))
+
+
+def measure_split(preset, data, home: Path, students, epochs: int) -> tuple[list[list[str]], float, str]:
+    """Rows for one validation split, the Spearman correlation over the students that trained, and
+    the split's line on holding the last pose."""
+    started = time.perf_counter()
+    teacher, hit = build_teacher(preset, data, home, device=CPU, progress=False)
+    still = last_pose_metrics(data, "val")["ADE-B"]
+    built = f"teacher {teacher.key[:8]} ({'cached' if hit else f'built in {time.perf_counter() - started:.0f} s'})"
+    line = (f"{data.validation}: {len(data.windows('val'))} validation windows, last pose ADE {still:.4f} m "
+            f"against the teacher's Acc_t {teacher.acc_teacher:.4f} m; {built}")  # fmt: skip
+    print(line, flush=True)
+    rows, values, tests = [], [], []
+    for layers, width, lr in students:
+        settings = replace(preset.stage2, lr=lr, epochs=epochs)
+        begun = time.perf_counter()
+        try:
+            result = distill_student(teacher, data, settings, num_layers=layers, latent_dim=width, device=CPU,
+                                     progress=False, scorer=StudentScorer(teacher, CPU))  # fmt: skip
+        except SwiftDiffError as error:  # a diverged student: no value to rank
+            rows.append([data.validation, f"{layers} x {width}", f"{lr:g}", "-", "-", "-", str(error)[:60]])
+            continue
+        terms = result.terms
+        value = balance(terms.ratio_err, terms.ratio_acc, terms.ratio_inf)
+        test = evaluate(result.predictor, data, samples=preset.eval_samples, progress=False)["ADE-B"]
+        values.append(value)
+        tests.append(test)
+        rows.append([data.validation, f"{layers} x {width}", f"{lr:g}", f"{time.perf_counter() - begun:.0f}",
+                     f"{value:.3f}", f"{terms.ratio_acc:.4f}", f"{test:.4f}"])  # fmt: skip
+        print(" | ".join(rows[-1]), flush=True)
+    correlation = spearmanr(values, tests).statistic if len(values) > 2 else float("nan")
+    return rows, float(correlation), line
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--data", type=Path, help="the dataset folder (required unless --smoke)")
+    parser.add_argument("--val-subjects", nargs="+", metavar="NAME", help="default: those the import chose")
+    parser.add_argument("--home", type=Path, help="where the teachers are cached (default: a temporary folder)")
+    parser.add_argument("--smoke", action="store_true", help="the micro preset on a small synthetic dataset")
+    parser.add_argument("--results", type=Path, default=RESULTS)
+    parser.add_argument("--no-record", action="store_true")
+    args = parser.parse_args(argv)
+    if not args.smoke and args.data is None:
+        parser.error("--data is required (or --smoke)")
+    print(describe(), flush=True)
+    torch.set_num_threads(2)
+    started = time.perf_counter()
+    preset, students, epochs = (MICRO, SMOKE_STUDENTS, 1) if args.smoke else (TINY, STUDENTS, EPOCHS)
+    with tempfile.TemporaryDirectory() as scratch:
+        home = args.home or Path(scratch) / "home"
+        path, subjects = args.data, tuple(args.val_subjects) if args.val_subjects else None
+        if args.smoke:
+            path, subjects = Path(scratch) / "data", ("S8",)
+            write_synthetic(path, "h36m", seconds=26, per_subject=1)
+        rows, lines, correlations = [], [], []
+        for split_subjects in (subjects, ()):  # whole subjects, then the tail of each sequence
+            data = preset_data(preset, path, val_subjects=split_subjects)
+            if split_subjects is None and not data.validation.startswith("whole subjects"):
+                parser.error(f"{path}: its import chose no validation subject; name some with --val-subjects")
+            split_rows, correlation, line = measure_split(preset, data, home, students, epochs)
+            rows += split_rows
+            lines.append(line)
+            correlations.append(f"{data.validation}: {correlation:.3f}")
+    headers = ["validation", "student", "lr", "seconds", "validation balance", "Ratio_acc", "test ADE-B (m)"]
+    table = markdown_table(headers, rows)
+    print("\n" + table + "\nSpearman, validation balance vs test ADE-B: " + "; ".join(correlations))
+    if not args.no_record:
+        notes = (f"`python -m benchmarks.validation --data {path if not args.smoke else 'SYNTHETIC'}`; "
+                 f"{preset.name} preset, {epochs} stage-2 epochs a student, test split K = {preset.eval_samples}. "
+                 + " ".join(f"{line}." for line in lines)
+                 + f" Spearman rank correlation of the validation balance and the test ADE-B: "
+                 f"{'; '.join(correlations)}. {time.perf_counter() - started:.0f} s in all.")  # fmt: skip
+        append_results("Validation splits" + (" (smoke)" if args.smoke else ""), table, notes, args.results)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
