@@ -6,10 +6,12 @@ split (new people, K = 50). The Spearman rank correlation of the validation bala
 ADE-B says which split the search can trust; holding the last pose on each validation set beside
 the teacher's Acc_t says whether that split can tell a model from standing still.
 
-    python -m benchmarks.validation --data DIR [--val-subjects NAME ...] [--home DIR] [--smoke]
+    python -m benchmarks.validation --data DIR [--val-subjects NAME ...] [--home DIR] [--teacher CKPT] [--smoke]
 
 DIR is a folder `data import` wrote (its manifest names the validation subjects) or any H36M
-layout with --val-subjects naming training subjects.
+layout with --val-subjects naming training subjects. --teacher starts both splits' stage 1 from
+one S-step teacher (`teacher build --teacher`), so only stage 1 runs twice: that teacher then saw
+the tails the tail split validates on, which flatters the tail split, not the subject one.
 """
 
 import argparse
@@ -43,11 +45,13 @@ EPOCHS = 25
 SMOKE_STUDENTS = ((1, 16, 1e-3), (2, 16, 1e-3), (1, 32, 3e-3))
 
 
-def measure_split(preset, data, home: Path, students, epochs: int) -> tuple[list[list[str]], float, str]:
+def measure_split(
+    preset, data, home: Path, students, epochs: int, start: Path | None
+) -> tuple[list[list[str]], float, str]:
     """Rows for one validation split, the Spearman correlation over the students that trained, and
     the split's line on holding the last pose."""
     started = time.perf_counter()
-    teacher, hit = build_teacher(preset, data, home, device=CPU, progress=False)
+    teacher, hit = build_teacher(preset, data, home, device=CPU, teacher_checkpoint=start, progress=False)
     still = last_pose_metrics(data, "val")["ADE-B"]
     built = f"teacher {teacher.key[:8]} ({'cached' if hit else f'built in {time.perf_counter() - started:.0f} s'})"
     line = (f"{data.validation}: {len(data.windows('val'))} validation windows, last pose ADE {still:.4f} m "
@@ -80,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", type=Path, help="the dataset folder (required unless --smoke)")
     parser.add_argument("--val-subjects", nargs="+", metavar="NAME", help="default: those the import chose")
     parser.add_argument("--home", type=Path, help="where the teachers are cached (default: a temporary folder)")
+    parser.add_argument("--teacher", type=Path, help="an S-step teacher checkpoint both splits' stage 1 start from")
     parser.add_argument("--smoke", action="store_true", help="the micro preset on a small synthetic dataset")
     parser.add_argument("--results", type=Path, default=RESULTS)
     parser.add_argument("--no-record", action="store_true")
@@ -101,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
             data = preset_data(preset, path, val_subjects=split_subjects)
             if split_subjects is None and not data.validation.startswith("whole subjects"):
                 parser.error(f"{path}: its import chose no validation subject; name some with --val-subjects")
-            split_rows, correlation, line = measure_split(preset, data, home, students, epochs)
+            split_rows, correlation, line = measure_split(preset, data, home, students, epochs, args.teacher)
             rows += split_rows
             lines.append(line)
             correlations.append(f"{data.validation}: {correlation:.3f}")
@@ -109,7 +114,8 @@ def main(argv: list[str] | None = None) -> int:
     table = markdown_table(headers, rows)
     print("\n" + table + "\nSpearman, validation balance vs test ADE-B: " + "; ".join(correlations))
     if not args.no_record:
-        notes = (f"`python -m benchmarks.validation --data {path if not args.smoke else 'SYNTHETIC'}`; "
+        start = f" --teacher {args.teacher}" if args.teacher else ""
+        notes = (f"`python -m benchmarks.validation --data {path if not args.smoke else 'SYNTHETIC'}{start}`; "
                  f"{preset.name} preset, {epochs} stage-2 epochs a student, test split K = {preset.eval_samples}. "
                  + " ".join(f"{line}." for line in lines)
                  + f" Spearman rank correlation of the validation balance and the test ADE-B: "

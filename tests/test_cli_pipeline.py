@@ -139,3 +139,13 @@ def test_distill_refuses_overrides_the_spec_would_refuse(built, tmp_path, capsys
     given = float(value) if option == "--lr" else int(value)
     assert code == 2 and error == f"swiftdiff-study: error: {option}: must be positive, got {given}"
     assert not out.exists()
+
+
+def test_a_student_that_diverges_is_one_line_and_no_file(built, tmp_path, capsys):
+    _root, _data, common, _, _, key = built
+    out = tmp_path / "s.pt"
+    code = main(["distill", "--teacher", key, "--preset", "micro", "--lr", "5", "--epochs", "4", "--out", str(out),
+                 *common])  # fmt: skip
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(lines) == 1 and "training diverged" in lines[0], lines
+    assert "try a lower learning rate than 5" in lines[0] and not out.exists()

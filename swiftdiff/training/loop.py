@@ -26,7 +26,16 @@ from swiftdiff.presets import TrainSettings
 
 
 class DivergedError(SwiftDiffError):
-    """The loss became NaN or infinite: the run is stopped rather than reporting a NaN objective."""
+    """The loss became NaN or infinite, or ran away from its best (`LossWatch`): the run is stopped
+    rather than reporting what a blown-up model scores."""
+
+
+# A run has diverged when its epoch's mean loss stays above DIVERGED_FACTOR times the best epoch's
+# mean for DIVERGED_EPOCHS epochs in a row: an exploding run climbs by orders of magnitude and stays
+# there (a stage-2 run on real motion went from 0.61 to 717), while a healthy one's epoch means
+# wander by a few per cent, and a spike of one epoch recovers.
+DIVERGED_FACTOR = 10.0
+DIVERGED_EPOCHS = 2
 
 
 class StopTraining(Exception):
@@ -65,6 +74,22 @@ class TrainState:
     step: int = 0  # optimiser steps taken
     epoch_loss: float = float("nan")  # mean loss of the last finished epoch
     last_loss: float = float("nan")
+    best_loss: float = float("inf")  # the lowest epoch mean so far
+    best_epoch: int = 0
+    epochs_above: int = 0  # epochs in a row above DIVERGED_FACTOR times the best
+
+
+def watch_loss(state: TrainState, lr: float) -> None:
+    """After each epoch: track the best epoch mean and raise `DivergedError` once the loss has run
+    away from it (`DIVERGED_FACTOR`, `DIVERGED_EPOCHS`)."""
+    if state.epoch_loss < state.best_loss:
+        state.best_loss, state.best_epoch = state.epoch_loss, state.epoch
+    state.epochs_above = state.epochs_above + 1 if state.epoch_loss > DIVERGED_FACTOR * state.best_loss else 0
+    if state.epochs_above >= DIVERGED_EPOCHS:
+        raise DivergedError(
+            f"training diverged at epoch {state.epoch}: loss {state.epoch_loss:.4g} against {state.best_loss:.4g} "
+            f"at epoch {state.best_epoch}; try a lower learning rate than {lr:g}"
+        )
 
 
 class Callback:
@@ -124,6 +149,7 @@ class TrainingRun:
                 self._trigger("on_step")
             self.state.epoch += 1
             self.state.epoch_loss = total / settings.steps_per_epoch
+            watch_loss(self.state, settings.lr)
             try:
                 self._trigger("on_epoch_end")
             except StopTraining:
@@ -138,7 +164,8 @@ class TrainingRun:
         if not math.isfinite(value):
             raise DivergedError(
                 f"training diverged: the loss became {value} at epoch {self.state.epoch + 1}, "
-                f"step {self.state.step + 1} (learning rate {self.scheduler.get_last_lr()[0]:.3g})"
+                f"step {self.state.step + 1} (learning rate {self.scheduler.get_last_lr()[0]:.3g}); "
+                f"try a lower learning rate than {self.settings.lr:g}"
             )
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -162,6 +189,9 @@ class TrainingRun:
             "epoch": self.state.epoch,
             "step": self.state.step,
             "epoch_loss": self.state.epoch_loss,
+            "best_loss": self.state.best_loss,
+            "best_epoch": self.state.best_epoch,
+            "epochs_above": self.state.epochs_above,
             "rng": self.rng.bit_generator.state,
             "torch_rng": self.torch_rng.get_state(),
         }
@@ -172,7 +202,11 @@ class TrainingRun:
             self.ema.model.load_state_dict(saved["ema"])
         self.optimizer.load_state_dict(saved["optimizer"])
         self.scheduler.load_state_dict(saved["scheduler"])
-        self.state = TrainState(epoch=saved["epoch"], step=saved["step"], epoch_loss=saved["epoch_loss"])
+        self.state = TrainState(
+            epoch=saved["epoch"], step=saved["step"], epoch_loss=saved["epoch_loss"],
+            best_loss=saved.get("best_loss", float("inf")), best_epoch=saved.get("best_epoch", 0),
+            epochs_above=saved.get("epochs_above", 0),
+        )  # fmt: skip
         self.rng.bit_generator.state = saved["rng"]
         self.torch_rng.set_state(saved["torch_rng"])
 

@@ -77,3 +77,27 @@ def test_ema_follows_the_weights():
     run.fit()
     assert not torch.equal(run.final_model.weight, run.model.weight)
     assert torch.allclose(run.final_model.weight, run.model.weight, atol=0.1)
+
+
+def _scripted(losses):
+    """A run whose epoch means are `losses` (one step an epoch), the model kept trainable."""
+
+    def loss(run):
+        return run.model(torch.zeros(1, 3)).sum() * 0 + losses[run.state.epoch]
+
+    settings = TrainSettings(epochs=len(losses), lr=4e-2, batch_size=8, windows_per_epoch=8)
+    return TrainingRun(nn.Linear(3, 1), settings, loss, seed=0)
+
+
+def test_a_loss_that_runs_away_from_its_best_for_two_epochs_is_divergence():
+    run = _scripted([1.0, 0.61, 0.7, 5.0, 717.0, 900.0])
+    with pytest.raises(DivergedError) as caught:
+        run.fit()
+    assert str(caught.value) == (
+        "training diverged at epoch 6: loss 900 against 0.61 at epoch 2; try a lower learning rate than 0.04"
+    )
+
+
+def test_one_spike_or_a_slow_rise_is_not_divergence():
+    state = _scripted([1.0, 0.5, 8.0, 0.6, 4.0, 4.9, 4.5]).fit()  # 16x once, then under 10x
+    assert state.epoch == 7 and state.best_loss == 0.5 and state.best_epoch == 2
