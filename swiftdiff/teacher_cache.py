@@ -51,7 +51,7 @@ from swiftdiff.checkpoint import (
 from swiftdiff.data import MotionData
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import content_digest, read_json, written_whole
-from swiftdiff.prediction import Predictor, best_of_k_ade, outputs_on_pairs
+from swiftdiff.prediction import Predictor, best_of_k_ade, last_pose_metrics, outputs_on_pairs
 from swiftdiff.presets import Preset, TrainSettings
 from swiftdiff.training.stages import distill_one_step, train_teacher
 
@@ -322,6 +322,40 @@ def _validation_set(
     return validation, acc
 
 
+CLEARLY_BETTER = 0.10  # Acc_t at least 10 % below holding the last pose, or validation cannot rank
+
+
+@dataclass(frozen=True)
+class ValidationCheck:
+    """Whether a validation split can tell a model from standing still: the one-step teacher's
+    Acc_t (best-of-K ADE, eq. 12) beside the ADE of holding the last pose on the same windows."""
+
+    acc_teacher: float
+    last_pose: float
+
+    @property
+    def gain(self) -> float:
+        return 1.0 - self.acc_teacher / self.last_pose
+
+    @property
+    def can_rank(self) -> bool:
+        return self.gain >= CLEARLY_BETTER
+
+    def describe(self) -> str:
+        return (f"Acc_t {self.acc_teacher:.4f} m against {self.last_pose:.4f} m for holding the last pose on the "
+                f"validation windows (the teacher {100 * self.gain:.0f} % better)")  # fmt: skip
+
+    def advice(self, data: MotionData) -> str:
+        return (f"the validation split ({data.validation}) cannot rank students: {self.describe()}, less than "
+                f"{CLEARLY_BETTER:.0%}; hold out whole subjects (--val-subjects, or validation.subjects in a spec) "
+                "or a larger --val-fraction")  # fmt: skip
+
+
+def check_validation(teacher: "CachedTeacher", data: MotionData) -> ValidationCheck:
+    still = last_pose_metrics(data, "val")["ADE-B"]
+    return ValidationCheck(acc_teacher=teacher.acc_teacher, last_pose=float(still))
+
+
 def build_teacher(
     preset: Preset,
     data: MotionData,
@@ -418,6 +452,7 @@ def _build_one_step(
         "stage1": {**asdict(stage1), "seed": seed, "final_loss": one_step.meta.get("final_loss")},
         "validation": {**validation_config, "windows": len(validation.windows)},
         "acc_teacher": acc,
+        "last_pose_val": float(last_pose_metrics(data, "val")["ADE-B"]),
         "build_seconds": round(time.time() - started, 1),
     }
     manifest["digest"] = content_digest(manifest)

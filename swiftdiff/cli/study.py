@@ -59,6 +59,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     create.add_argument("--study", help="study name (default: the spec's name, suffixed by the case if it differs)")
     create.add_argument("--resume", action="store_true", help="reopen the study if it exists")
     create.add_argument("--no-build", action="store_true", help="do not build the teacher; fail if it is not cached")
+    create.add_argument(
+        "--weak-validation", action="store_true",
+        help="create the study even where the teacher is not 10 %% better than holding the last pose on validation",
+    )  # fmt: skip
     create.add_argument("--data", type=Path, help="dataset folder replacing the spec's data (one `data import` wrote)")
     add_storage(create)
     for add in (add_home, add_device, add_quiet):
@@ -147,6 +151,7 @@ def run_create(args: argparse.Namespace) -> int:
     _, existed = create_study(
         spec, case=case, session=session, name=name, resume=args.resume, home=args.home,
         device=device_from(args), build=not args.no_build, progress=not args.quiet, on_data=print_notices,
+        weak_validation=args.weak_validation,
     )  # fmt: skip
     print(f"{'reopened' if existed else 'created'} study '{name}' ({case}) in {session.masked}")
     launch_command = f"swiftdiff-study launch --study {name} -n {spec.budget.parallel}"

@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import torch
@@ -23,7 +24,7 @@ from swiftdiff.diffusion import ddim_timesteps
 from swiftdiff.models import TransFusionConfig, build_denoiser
 from swiftdiff.presets import PRESETS, get_preset
 from swiftdiff.study.spec import check_positive
-from swiftdiff.teacher_cache import build_teacher, list_teachers, open_teacher, teacher_folder
+from swiftdiff.teacher_cache import build_teacher, check_validation, list_teachers, open_teacher, teacher_folder
 from swiftdiff.training.stages import train_teacher
 
 
@@ -81,6 +82,10 @@ def run_build(args: argparse.Namespace) -> int:
     validation = teacher.validation
     print(f"Acc_t = {teacher.acc_teacher:.4f} m: best-of-{validation.acc_samples} ADE of the one-step teacher "
           f"on {len(validation.windows)} validation windows")  # fmt: skip
+    check = check_validation(teacher, data)
+    print(f"validation: {data.validation}; {check.describe()}")
+    if not check.can_rank and not preset.smoke_test:
+        print(f"warning: {check.advice(data)}", file=sys.stderr)
     if preset.warning():
         print(f"note: {preset.warning()}")
     return 0

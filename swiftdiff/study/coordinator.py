@@ -18,7 +18,14 @@ from swiftdiff.errors import SwiftDiffError
 from swiftdiff.presets import Preset, get_preset
 from swiftdiff.study.spec import StudySpec, spec_from_dict
 from swiftdiff.study.storage import StorageSession
-from swiftdiff.teacher_cache import CachedTeacher, TeacherCacheError, build_teacher, find_teacher, open_teacher
+from swiftdiff.teacher_cache import (
+    CachedTeacher,
+    TeacherCacheError,
+    build_teacher,
+    check_validation,
+    find_teacher,
+    open_teacher,
+)
 
 RECORD = "swiftdiff"  # the study user attribute holding everything a worker needs
 
@@ -167,10 +174,14 @@ def create_study(
     build: bool = True,
     progress: bool = True,
     on_data: Callable[[MotionData], None] | None = None,
+    weak_validation: bool = False,
 ) -> tuple[optuna.Study, bool]:
     """Create the study (or reopen it with resume=True). Everything that can fail is checked before
     the storage is written to, the data's windows first; `on_data` sees the data once it is loaded
-    (the CLI prints its notices). Returns the study and whether it already existed."""
+    (the CLI prints its notices). A validation split on which the teacher is not clearly better than
+    holding the last pose is refused unless `weak_validation` (or the preset is a smoke test, which
+    learns nothing anyway). Returns the study and whether it
+    already existed."""
     spec = spec.with_case(case)
     if name in session.study_names():
         if not resume:
@@ -181,6 +192,9 @@ def create_study(
         on_data(data)
     data.check_trainable()
     teacher = ensure_teacher(spec, data, home, device=device, build=build, progress=progress)
+    check = check_validation(teacher, data)
+    if not check.can_rank and not weak_validation and not get_preset(spec.preset).smoke_test:
+        raise StudyError(f"{check.advice(data)}; or pass --weak-validation to search on it anyway")
     with session.failures("create a study in"):  # the first write: everything that can fail has been checked
         study = optuna.create_study(
             storage=session.storage, study_name=name, directions=["minimize"] * len(spec.objectives),
@@ -200,6 +214,7 @@ def create_study(
         "sampler": {"name": spec.sampler.type, **asdict(spec.sampler)},
         "teacher_key": teacher.key,
         "data_fingerprint": data.fingerprint,
+        "validation": {"split": data.validation, "acc_teacher": check.acc_teacher, "last_pose": check.last_pose},
     })  # fmt: skip
     return study, False
 

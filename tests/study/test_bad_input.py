@@ -101,6 +101,27 @@ def test_a_spec_missing_fields_names_them_all_at_once(tmp_path, home, capsys):
     )  # fmt: skip
 
 
+def test_a_validation_split_where_the_last_pose_rivals_the_teacher_is_refused(
+    synthetic_h36m, home, tmp_path, capsys, monkeypatch
+):
+    # the demo's spec on the synthetic default (its bundled teacher: Acc_t 0.568 m), holding the last
+    # pose made to score 0.60 m on validation: the teacher only 5 % better
+    import swiftdiff.teacher_cache
+
+    spec = tmp_path / "demo.yaml"
+    spec.write_text(Path("studies/demo.yaml").read_text().replace("storage/data/synthetic", str(synthetic_h36m)))
+    monkeypatch.setattr(swiftdiff.teacher_cache, "last_pose_metrics", lambda data, split: {"ADE-B": 0.60})
+    database = tmp_path / "new.db"
+    create = ["create", "--spec", str(spec), "--storage", f"sqlite:///{database}", "--home", str(home), "--quiet"]
+    assert_one_line_error(
+        capsys, create, "the validation split (the last 0.1 of each training sequence) cannot rank students",
+        "Acc_t 0.5684 m against 0.6000 m for holding the last pose", "(the teacher 5 % better)", "--weak-validation",
+    )  # fmt: skip
+    assert not database.exists()
+    code, out, _ = cli(capsys, *create, "--weak-validation")
+    assert code == 0 and "created study 'demo'" in out
+
+
 NO_BUILD_CASES = {
     "other validation pairs": ({"validation": {"pairs": 8}}, "validation pairs 16 (wanted 8)", "create without"),
     "other acc samples": ({"validation": {"acc_samples": 3}}, "acc_samples 2 (wanted 3)", "create without"),
