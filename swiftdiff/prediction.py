@@ -243,13 +243,24 @@ def evaluate(
     return averager.mean()
 
 
-def last_pose_metrics(data: MotionData, split: str = "test") -> dict[str, float]:
-    """The trivial predictor: the last observed pose held over the whole future (K = 1)."""
+def _extrapolation_metrics(data: MotionData, split: str, velocity: bool) -> dict[str, float]:
     windows = data.windows(split)
     gt_multi = data.multimodal_gt(split)
-    t_his = data.config.t_his
+    t_his, steps = data.config.t_his, np.arange(1, data.config.t_pred + 1)[None, :, None]  # (1, T, 1)
     averager = MetricAverager()
     for index, window in enumerate(windows):
-        still = np.repeat(window[None, t_his - 1 : t_his], data.config.t_pred, axis=1)  # (1, T, D)
-        averager.update(still, window[t_his:], gt_multi[index])
+        last = window[None, t_his - 1 : t_his]  # (1, 1, D)
+        motion = window[None, t_his - 1 : t_his] - window[None, t_his - 2 : t_his - 1] if velocity else 0.0
+        averager.update(last + steps * motion, window[t_his:], gt_multi[index])  # (1, T, D)
     return averager.mean()
+
+
+def last_pose_metrics(data: MotionData, split: str = "test") -> dict[str, float]:
+    """The trivial predictor: the last observed pose held over the whole future (K = 1)."""
+    return _extrapolation_metrics(data, split, velocity=False)
+
+
+def constant_velocity_metrics(data: MotionData, split: str = "test") -> dict[str, float]:
+    """The last observed pose carried on at the velocity of the last two observed frames (K = 1):
+    frame k of the future is x_(t_his-1) + k (x_(t_his-1) - x_(t_his-2)), joint by joint."""
+    return _extrapolation_metrics(data, split, velocity=True)

@@ -86,3 +86,22 @@ def test_shape_errors_are_clear():
         compute_all_metrics(PRED, GT, np.zeros((0, 2, 2)))
     with pytest.raises(ValueError, match="no windows"):
         average_metrics([])
+
+
+def test_the_extrapolating_baselines_on_a_steady_walk_by_hand():
+    from swiftdiff.data import H36M_CONFIG, MotionData, MotionSequence
+    from swiftdiff.prediction import constant_velocity_metrics, last_pose_metrics
+
+    # every joint moves 3 mm a frame along x and 4 mm along y: 5 mm a frame, and the whole pose
+    # vector (16 joints) 5 * 4 = 20 mm a frame
+    frames = 400
+    t = np.arange(frames, dtype=np.float32)[:, None, None]
+    walk = np.zeros((frames, 16, 3), np.float32) + t * np.array([0.003, 0.004, 0.0], np.float32)
+    sequence = MotionSequence("S9/walk", "S9", walk)
+    data = MotionData(H36M_CONFIG, {"train": [sequence], "val": [], "test": [sequence]}, [], "hand")
+    # holding still, future frame k is k * 20 mm off: ADE the mean over k = 1..100, 1.01 m; FDE 2 m
+    still = last_pose_metrics(data)
+    assert still["ADE-B"] == pytest.approx(0.02 * 101 / 2, rel=1e-4)
+    assert still["FDE-B"] == pytest.approx(0.02 * 100, rel=1e-4)
+    moving = constant_velocity_metrics(data)
+    assert moving["ADE-B"] == pytest.approx(0.0, abs=1e-4) and moving["FDE-B"] == pytest.approx(0.0, abs=1e-4)

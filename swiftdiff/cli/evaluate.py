@@ -10,7 +10,7 @@ from swiftdiff.cli.common import add_data, add_device, add_home, add_precision, 
 from swiftdiff.data import load_dataset, preset_data
 from swiftdiff.distill import distill_student
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.prediction import Predictor, last_pose_metrics
+from swiftdiff.prediction import Predictor, constant_velocity_metrics, last_pose_metrics
 from swiftdiff.presets import PRESETS, get_preset
 from swiftdiff.report import format_text, model_row, write_tables
 from swiftdiff.scoring import StudentScorer
@@ -27,7 +27,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--steps", type=int, help="DDIM steps for teacher checkpoints (default: the teacher's own)")
     ev.add_argument("--samples", type=int, default=50, help="K predictions per observation (default: 50)")
     ev.add_argument("--seed", type=int, default=0)
-    ev.add_argument("--baseline", action="store_true", help="add the last-observed-pose predictor as a row")
+    ev.add_argument("--baseline", action="store_true", help="add the last observed pose and its constant-velocity extrapolation as rows")
     ev.add_argument("--out-dir", type=Path, help="where the CSV and Markdown go (default: HOME/reports)")
     ev.add_argument("--name", action="append", help="row names, in the order of --checkpoint")
     add_precision(ev, "how SwiftDiff checkpoints run (TransFusion ones always run float32)")
@@ -83,6 +83,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
         )
     if args.baseline:
         results.append({"name": "Last observed pose", "steps": 0, "params": 0, "metrics": last_pose_metrics(data)})
+        results.append({"name": "Constant velocity (last two observed frames)", "steps": 0, "params": 0,
+                        "metrics": constant_velocity_metrics(data)})  # fmt: skip
     print(format_text(results))
     csv_path, md_path = write_tables(results, args.out_dir or args.home / "reports")
     print(f"wrote {csv_path} and {md_path}")
