@@ -27,7 +27,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev.add_argument("--steps", type=int, help="DDIM steps for teacher checkpoints (default: the teacher's own)")
     ev.add_argument("--samples", type=int, default=50, help="K predictions per observation (default: 50)")
     ev.add_argument("--seed", type=int, default=0)
-    ev.add_argument("--baseline", action="store_true", help="add the last observed pose and its constant-velocity extrapolation as rows")
+    ev.add_argument(
+        "--baseline", action="store_true",
+        help="add the last observed pose and its constant-velocity extrapolation as rows",
+    )  # fmt: skip
     ev.add_argument("--out-dir", type=Path, help="where the CSV and Markdown go (default: HOME/reports)")
     ev.add_argument("--name", action="append", help="row names, in the order of --checkpoint")
     add_precision(ev, "how SwiftDiff checkpoints run (TransFusion ones always run float32)")
