@@ -6,34 +6,49 @@ split (new people, K = 50). The Spearman rank correlation of the validation bala
 ADE-B says which split the search can trust; holding the last pose on each validation set beside
 the teacher's Acc_t says whether that split can tell a model from standing still.
 
-    python -m benchmarks.validation --data DIR [--val-subjects NAME ...] [--home DIR] [--teacher CKPT] [--smoke]
+    python -m benchmarks.validation --data DIR [--val-subjects NAME ...] [--home DIR] [--own-teachers] [--smoke]
 
 DIR is a folder `data import` wrote (its manifest names the validation subjects) or any H36M
-layout with --val-subjects naming training subjects. --teacher starts both splits' stage 1 from
-one S-step teacher (`teacher build --teacher`), so only stage 1 runs twice: that teacher then saw
-the tails the tail split validates on, which flatters the tail split, not the subject one.
+layout with --val-subjects naming training subjects. By default the one-step teacher is built
+once, on the subject split, and the tail split gets its own validation set (pairs, F_t, Acc_t)
+of that same teacher: stages 0 and 1 then saw the tails the tail split validates on, which can
+only flatter the tail split; its students still train without the tails. --own-teachers builds
+each split's teacher from scratch instead (stages 0 and 1 twice).
 """
 
 import argparse
+import json
+import shutil
 import sys
 import tempfile
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import torch
 from scipy.stats import spearmanr
 
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
+from swiftdiff.checkpoint import save_torch_file
 from swiftdiff.data import preset_data
 from swiftdiff.data.synthetic import write_synthetic
 from swiftdiff.distill import distill_student
 from swiftdiff.errors import SwiftDiffError
+from swiftdiff.files import content_digest, written_whole
 from swiftdiff.objectives import balance
 from swiftdiff.prediction import evaluate, last_pose_metrics
 from swiftdiff.presets import MICRO, TINY
 from swiftdiff.scoring import StudentScorer
-from swiftdiff.teacher_cache import build_teacher
+from swiftdiff.teacher_cache import (
+    MANIFEST,
+    ONE_STEP,
+    VALIDATION,
+    CachedTeacher,
+    _validation_set,
+    build_teacher,
+    content_key,
+    teacher_folder,
+)
 
 CPU = torch.device("cpu")
 # (layers, width, lr): the demo's search space, corners and middle, the preset's student first
@@ -45,15 +60,35 @@ EPOCHS = 25
 SMOKE_STUDENTS = ((1, 16, 1e-3), (2, 16, 1e-3), (1, 32, 3e-3))
 
 
+def revalidated(teacher: CachedTeacher, preset, data, home: Path) -> CachedTeacher:
+    """`teacher`'s one-step model as a cached entry for another validation split of its data: the
+    weights as they are, the validation set and Acc_t of that split."""
+    key = content_key("revalidated", teacher.key, data.fingerprint)
+    folder = teacher_folder(home) / key
+    if not (folder / MANIFEST).exists():
+        work = folder.with_name(f".building-{key}")
+        shutil.rmtree(work, ignore_errors=True)
+        work.mkdir(parents=True)
+        shutil.copyfile(teacher.folder / ONE_STEP, work / ONE_STEP)
+        validation, acc = _validation_set(teacher.predictor(CPU), data, pairs=preset.validation_pairs,
+                                          acc_samples=preset.acc_samples, seed=0)  # fmt: skip
+        save_torch_file(work / VALIDATION, asdict(validation))
+        manifest = {key_: value for key_, value in teacher.manifest.items() if key_ != "digest"}
+        manifest |= {"key": key, "data_fingerprint": data.fingerprint, "acc_teacher": acc, "revalidated": teacher.key,
+                     "validation": {**manifest["validation"], "windows": len(validation.windows)}}  # fmt: skip
+        manifest["digest"] = content_digest(manifest)
+        with written_whole(work / MANIFEST) as partial:
+            partial.write_text(json.dumps(manifest, indent=2))
+        work.rename(folder)
+    return CachedTeacher(folder)
+
+
 def measure_split(
-    preset, data, home: Path, students, epochs: int, start: Path | None
+    preset, data, teacher: CachedTeacher, built: str, students, epochs: int
 ) -> tuple[list[list[str]], float, str]:
     """Rows for one validation split, the Spearman correlation over the students that trained, and
     the split's line on holding the last pose."""
-    started = time.perf_counter()
-    teacher, hit = build_teacher(preset, data, home, device=CPU, teacher_checkpoint=start, progress=False)
     still = last_pose_metrics(data, "val")["ADE-B"]
-    built = f"teacher {teacher.key[:8]} ({'cached' if hit else f'built in {time.perf_counter() - started:.0f} s'})"
     line = (f"{data.validation}: {len(data.windows('val'))} validation windows, last pose ADE {still:.4f} m "
             f"against the teacher's Acc_t {teacher.acc_teacher:.4f} m; {built}")  # fmt: skip
     print(line, flush=True)
@@ -84,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", type=Path, help="the dataset folder (required unless --smoke)")
     parser.add_argument("--val-subjects", nargs="+", metavar="NAME", help="default: those the import chose")
     parser.add_argument("--home", type=Path, help="where the teachers are cached (default: a temporary folder)")
-    parser.add_argument("--teacher", type=Path, help="an S-step teacher checkpoint both splits' stage 1 start from")
+    parser.add_argument("--own-teachers", action="store_true", help="build each split's teacher (stages 0-1 twice)")
     parser.add_argument("--smoke", action="store_true", help="the micro preset on a small synthetic dataset")
     parser.add_argument("--results", type=Path, default=RESULTS)
     parser.add_argument("--no-record", action="store_true")
@@ -101,12 +136,21 @@ def main(argv: list[str] | None = None) -> int:
         if args.smoke:
             path, subjects = Path(scratch) / "data", ("S8",)
             write_synthetic(path, "h36m", seconds=26, per_subject=1)
-        rows, lines, correlations = [], [], []
+        rows, lines, correlations, first = [], [], [], None
         for split_subjects in (subjects, ()):  # whole subjects, then the tail of each sequence
             data = preset_data(preset, path, val_subjects=split_subjects)
             if split_subjects is None and not data.validation.startswith("whole subjects"):
                 parser.error(f"{path}: its import chose no validation subject; name some with --val-subjects")
-            split_rows, correlation, line = measure_split(preset, data, home, students, epochs, args.teacher)
+            begun = time.perf_counter()
+            if first is None or args.own_teachers:
+                teacher, hit = build_teacher(preset, data, home, device=CPU, progress=False)
+                built = f"teacher {teacher.key[:8]} ({'cached' if hit else 'built'})"
+                first = first or teacher
+            else:
+                teacher = revalidated(first, preset, data, home)
+                built = f"teacher {first.key[:8]}'s one-step model, validated on this split"
+            built += f", {time.perf_counter() - begun:.0f} s"
+            split_rows, correlation, line = measure_split(preset, data, teacher, built, students, epochs)
             rows += split_rows
             lines.append(line)
             correlations.append(f"{data.validation}: {correlation:.3f}")
@@ -114,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     table = markdown_table(headers, rows)
     print("\n" + table + "\nSpearman, validation balance vs test ADE-B: " + "; ".join(correlations))
     if not args.no_record:
-        start = f" --teacher {args.teacher}" if args.teacher else ""
+        start = " --own-teachers" if args.own_teachers else ""
         notes = (f"`python -m benchmarks.validation --data {path if not args.smoke else 'SYNTHETIC'}{start}`; "
                  f"{preset.name} preset, {epochs} stage-2 epochs a student, test split K = {preset.eval_samples}. "
                  + " ".join(f"{line}." for line in lines)
