@@ -133,6 +133,7 @@ def convert_clip(
         check_height(clip, body, scale[1])
     record = {
         "rig": placed.rig.name,
+        "head_top": placed.describe(clip, ("head_top",))["head_top"],
         "units": scale[1],
         "metres_per_unit": scale[0],
         "up": up if settings.up == up else f"auto: {up}",

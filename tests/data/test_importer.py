@@ -53,6 +53,7 @@ def test_h36m_positions_against_hand_computed_kinematics(tmp_path):
     }  # fmt: skip
     assert "replace its OFFSET" in manifest["conventions"]["position_channels"]
     assert record["body_m"]["leg"] == pytest.approx(0.85) and record["body_m"]["head_top_above_head"] == 0.15
+    assert record["head_top"] == "Head end site"
     assert manifest["rigs"]["generic"]["shoulder_l"] == "UpperArm_L"
     assert json.loads((tmp_path / "out" / IMPORT_MANIFEST).read_text()) == manifest
 
