@@ -7,7 +7,15 @@ from PIL import Image
 
 from swiftdiff.data import AMASS_CONFIG, H36M_CONFIG
 from swiftdiff.figures import save_figure
-from swiftdiff.figures.predictions import ModelFutures, joints, prediction_grid, project, write_gif
+from swiftdiff.figures.predictions import (
+    FRONT_TURN_DEG,
+    ModelFutures,
+    facing_view,
+    joints,
+    prediction_grid,
+    project,
+    write_gif,
+)
 from swiftdiff.figures.progress import best_so_far, progress_figure, study_progress
 
 
@@ -27,6 +35,25 @@ def test_projection_by_hand():
     assert project(point, vertical_axis=2, view_deg=0).tolist() == [2.0, 3.0]  # seen from the front: y across
     assert project(point, vertical_axis=2, view_deg=90) == pytest.approx([-1.0, 3.0])  # from the side
     assert project(point, vertical_axis=2, view_deg=45) == pytest.approx([(2 - 1) / np.sqrt(2), 3.0])
+
+
+@pytest.mark.parametrize("turned_deg", [0.0, 60.0, 145.0, -100.0])
+def test_the_view_faces_the_person(turned_deg):
+    # a person facing +x with the left side along +y (x forward, y left, z up), turned about z:
+    # from the front their left is the image's right, and a point ahead of them is on the centre line
+    names = H36M_CONFIG.skeleton.joint_names
+    turn = np.deg2rad(turned_deg)
+    rotation = np.array([[np.cos(turn), -np.sin(turn), 0], [np.sin(turn), np.cos(turn), 0], [0, 0, 1]])
+    pose = np.zeros((len(names), 3))
+    for side, sign in (("l", 1.0), ("r", -1.0)):
+        pose[names.index(f"{side}_hip")] = [0.0, 0.12 * sign, 0.0]
+        pose[names.index(f"{side}_shoulder")] = [0.0, 0.18 * sign, 0.5]
+    pose = pose @ rotation.T
+    window = np.repeat(pose[None, 1:].reshape(1, -1), H36M_CONFIG.t_total, axis=0)
+    front = facing_view(window, H36M_CONFIG) - FRONT_TURN_DEG
+    left, ahead = rotation @ [0.0, 1.0, 0.0], rotation @ [1.0, 0.0, 0.0]
+    assert project(left, 2, front) == pytest.approx([1.0, 0.0], abs=1e-9)
+    assert project(ahead, 2, front) == pytest.approx([0.0, 0.0], abs=1e-9)
 
 
 PROPOSED_BY = ["the tiny preset's own", "random (startup)"]  # then the GP

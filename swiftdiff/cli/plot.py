@@ -29,6 +29,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     predictions.add_argument("--samples", type=int, default=3, help="futures drawn per model (default: 3)")
     predictions.add_argument("--seed", type=int, default=0, help="noise seed, the same for every model")
     predictions.add_argument("--gif", action="store_true", help="also write an animated GIF")
+    predictions.add_argument(
+        "--view", type=float, metavar="DEG",
+        help="a fixed camera angle about the vertical axis (default: facing the person in the last observed frame)",
+    )  # fmt: skip
     _common(predictions)
     for add in (add_device, add_quiet):
         add(predictions)
@@ -58,6 +62,7 @@ def run_predictions(args: argparse.Namespace) -> int:
     paths = draw_predictions(
         study, record, trial, args.home, args.out_dir or args.home / "figures", device=device_from(args),
         window=args.window, samples=args.samples, seed=args.seed, gif=args.gif, progress=not args.quiet,
+        view_deg=args.view,
     )  # fmt: skip
     for path in paths:
         print(f"wrote {path}")

@@ -23,7 +23,9 @@ from swiftdiff.prediction import Predictor
 
 OBSERVED_COLOUR, TRUTH_COLOUR = "#7f7f7f", "#2e2e2e"
 MODEL_COLOURS = ("#1f5fa8", "#e08214", "#2ca02c", "#9467bd", "#c0392b")
-VIEW_DEG = 35.0  # the camera's angle about the vertical axis: legs and arms both stay readable
+# The camera looks at the person from the front, turned this far about the vertical axis towards
+# their left: a raised arm shows its length, and a step forward still shows as one.
+FRONT_TURN_DEG = 30.0
 
 
 @dataclass(frozen=True)
@@ -55,8 +57,22 @@ def joints(flat: np.ndarray) -> np.ndarray:
     return np.concatenate([root, points], axis=-2)
 
 
-def project(points: np.ndarray, vertical_axis: int, view_deg: float = VIEW_DEG) -> np.ndarray:
-    """(..., 3) -> (..., 2): the two ground axes seen at `view_deg`, and the vertical one."""
+def facing_view(window: np.ndarray, config: DatasetConfig) -> float:
+    """The view angle (for `project`) that faces the person in the window's last observed frame,
+    turned by FRONT_TURN_DEG: the body's left, from the right hip and shoulder to the left ones,
+    becomes the image's rightward axis, as when one stands in front of someone."""
+    names = config.skeleton.joint_names
+    pose = joints(window[config.t_his - 1])  # (J + 1, 3)
+    across = sum(pose[names.index(f"l_{part}")] - pose[names.index(f"r_{part}")] for part in ("hip", "shoulder"))
+    ground = [axis for axis in range(3) if axis != config.vertical_axis]
+    # project's image x is (-sin a, cos a) on the ground axes: make it point along `across`
+    front = np.rad2deg(np.arctan2(-across[ground[0]], across[ground[1]]))
+    return float(front + FRONT_TURN_DEG)
+
+
+def project(points: np.ndarray, vertical_axis: int, view_deg: float) -> np.ndarray:
+    """(..., 3) -> (..., 2): the two ground axes seen at `view_deg` about the vertical axis (the
+    image's x is cos(a) along the second ground axis minus sin(a) along the first), and the vertical."""
     ground = [axis for axis in range(3) if axis != vertical_axis]
     angle = np.deg2rad(view_deg)
     horizontal = np.cos(angle) * points[..., ground[1]] - np.sin(angle) * points[..., ground[0]]
@@ -83,17 +99,20 @@ def _frames_shown(config: DatasetConfig, future_frames: int) -> tuple[list[int],
 
 
 def prediction_grid(
-    window: np.ndarray, config: DatasetConfig, models: list[ModelFutures], *, title: str, future_frames: int = 6
-) -> Figure:
+    window: np.ndarray, config: DatasetConfig, models: list[ModelFutures], *, title: str, future_frames: int = 6,
+    view_deg: float | None = None,
+) -> Figure:  # fmt: skip
     """Rows: the ground truth, then each sample of each model; in every row three observed poses
-    (grey) then `future_frames` future poses at even steps to the horizon."""
+    (grey) then `future_frames` future poses at even steps to the horizon; every row seen from
+    `view_deg` (None: facing the person, `facing_view`)."""
     observed_frames, future_frames_shown = _frames_shown(config, future_frames)
-    truth = project(joints(window), config.vertical_axis)  # (T, J + 1, 2)
+    view = facing_view(window, config) if view_deg is None else view_deg
+    truth = project(joints(window), config.vertical_axis, view)  # (T, J + 1, 2)
     rows = [("ground truth", TRUTH_COLOUR, truth[config.t_his :])]
     for index, model in enumerate(models):
         colour = MODEL_COLOURS[index % len(MODEL_COLOURS)]
         for k, future in enumerate(model.futures):
-            rows.append((f"{model.name}, sample {k + 1}", colour, project(joints(future), config.vertical_axis)))
+            rows.append((f"{model.name}, sample {k + 1}", colour, project(joints(future), config.vertical_axis, view)))
     everything = np.concatenate([truth.reshape(-1, 2), *(row[2].reshape(-1, 2) for row in rows)])
     width = np.ptp(everything[:, 0]) + 0.15
     low, high = everything[:, 1].min() - 0.05, everything[:, 1].max() + 0.05
@@ -123,16 +142,18 @@ def prediction_grid(
 
 def write_gif(
     window: np.ndarray, config: DatasetConfig, models: list[ModelFutures], path: Path, *,
-    samples_each: int = 1, every: int = 2, progress: bool = True,
+    samples_each: int = 1, every: int = 2, progress: bool = True, view_deg: float | None = None,
 ) -> Path:  # fmt: skip
     """An animation of the whole window: the ground truth and the first `samples_each` samples
-    of each model side by side, the observed frames in grey, every `every`-th frame."""
-    truth = project(joints(window), config.vertical_axis)
+    of each model side by side, the observed frames in grey, every `every`-th frame, seen as
+    `prediction_grid` sees them."""
+    view = facing_view(window, config) if view_deg is None else view_deg
+    truth = project(joints(window), config.vertical_axis, view)
     panels = [("ground truth", TRUTH_COLOUR, truth[config.t_his :])]
     for index, model in enumerate(models):
         colour = MODEL_COLOURS[index % len(MODEL_COLOURS)]
         for k, future in enumerate(model.futures[:samples_each]):
-            panels.append((f"{model.name} #{k + 1}", colour, project(joints(future), config.vertical_axis)))
+            panels.append((f"{model.name} #{k + 1}", colour, project(joints(future), config.vertical_axis, view)))
     everything = np.concatenate([truth.reshape(-1, 2), *(panel[2].reshape(-1, 2) for panel in panels)])
     (x_low, y_low), (x_high, y_high) = everything.min(axis=0) - 0.05, everything.max(axis=0) + 0.05
     figure = Figure(figsize=(1.7 * len(panels), 2.6), layout="constrained")

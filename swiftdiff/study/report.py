@@ -53,7 +53,7 @@ def draw_progress(studies: list[tuple[optuna.Study, dict]], out_dir: Path) -> li
 def draw_predictions(
     study: optuna.Study, record: dict, trial: optuna.trial.FrozenTrial, home: Path, out_dir: Path, *,
     device: torch.device, window: int | None = None, samples: int = 3, seed: int = 0, gif: bool = False,
-    progress: bool = True,
+    progress: bool = True, view_deg: float | None = None,
 ) -> list[Path]:  # fmt: skip
     """The teacher (S steps, where its checkpoint can be found), the one-step TransFusion and the
     trial's SwiftDiff on one test window."""
@@ -80,9 +80,11 @@ def draw_predictions(
     models = sample_futures(predictors, windows[index], data.config, samples=samples, seed=seed)
     stem = out_dir / f"predictions-{safe_name(study.study_name)}"
     title = f"{study.study_name} ({record['case']}): {data.config.name} test window {index}"
-    paths = save_figure(prediction_grid(windows[index], data.config, models, title=title), stem)
+    grid = prediction_grid(windows[index], data.config, models, title=title, view_deg=view_deg)
+    paths = save_figure(grid, stem)
     if gif:
-        paths.append(write_gif(windows[index], data.config, models, stem.with_suffix(".gif"), progress=progress))
+        gif_path = stem.with_suffix(".gif")
+        paths.append(write_gif(windows[index], data.config, models, gif_path, progress=progress, view_deg=view_deg))
     return paths
 
 
