@@ -8,14 +8,26 @@ from swiftdiff.data import MotionData
 from swiftdiff.files import written_whole
 from swiftdiff.metrics import METRIC_NAMES
 from swiftdiff.models import parameter_count
-from swiftdiff.prediction import Predictor, evaluate, time_predictions
+from swiftdiff.prediction import Predictor, evaluate, last_pose_metrics, time_predictions
 
 GROUPS = ("ADE", "FDE", "MMADE", "MMFDE")
 
 
+def against_still(result: dict) -> str:
+    """A model's ADE-B as a ratio to holding the last pose on the same windows, marked where it is
+    not below it: a model worse than standing still is never just a row of numbers."""
+    still = result.get("last_pose_ade")
+    if still is None:
+        return "-"
+    ratio = result["metrics"]["ADE-B"] / still
+    return f"{ratio:.2f}x" + (" WORSE than holding still" if ratio >= 1.0 else "")
+
+
 def table_rows(results: list[dict]) -> tuple[list[str], list[list[str]]]:
-    """One row a model: name, steps, parameters, inference time, APD, then each metric's B / M / W."""
-    header = ["Model", "Steps", "Parameters", "Inference time (s)", "APD (m)", *(f"{g}-B/M/W (m)" for g in GROUPS)]
+    """One row a model: name, steps, parameters, inference time, APD, each metric's B / M / W, then
+    ADE-B against holding the last pose."""
+    header = ["Model", "Steps", "Parameters", "Inference time (s)", "APD (m)", *(f"{g}-B/M/W (m)" for g in GROUPS),
+              "ADE-B / last pose"]  # fmt: skip
     rows = []
     for result in results:
         metrics = result["metrics"]
@@ -23,7 +35,7 @@ def table_rows(results: list[dict]) -> tuple[list[str], list[list[str]]]:
         time = result.get("inference_time")
         rows.append([
             result["name"], str(result["steps"]), f"{result['params'] / 1e6:.2f}M",
-            f"{time:.4g}" if time is not None else "-", f"{metrics['APD']:.3f}", *triples,
+            f"{time:.4g}" if time is not None else "-", f"{metrics['APD']:.3f}", *triples, against_still(result),
         ])  # fmt: skip
     return header, rows
 
@@ -50,12 +62,13 @@ def format_markdown(results: list[dict]) -> str:
 def model_row(
     name: str, predictor: Predictor, data: MotionData, *, samples: int, seed: int = 0, progress: bool = True
 ) -> dict:
-    """One model's row: its sampling steps, size, mean time for `samples` futures of one observation
-    and the metrics on the test windows."""
+    """One model's row: its sampling steps, size, mean time for `samples` futures of one observation,
+    the metrics on the test windows and the ADE of holding the last pose on them."""
     return {
         "name": name, "steps": predictor.sampler.num_steps, "params": parameter_count(predictor.model),
         "inference_time": time_predictions(predictor, samples=samples).mean,
         "metrics": evaluate(predictor, data, samples=samples, seed=seed, progress=progress),
+        "last_pose_ade": last_pose_metrics(data)["ADE-B"],
     }  # fmt: skip
 
 
@@ -72,12 +85,13 @@ def write_tables(
     csv_path, md_path = out_dir / f"{stem}.csv", out_dir / f"{stem}.md"
     with written_whole(csv_path) as partial, partial.open("w", newline="") as handle:
         writer = csv.writer(handle)
-        writer.writerow(["model", "steps", "params", "inference_time_s", *METRIC_NAMES])
+        writer.writerow(["model", "steps", "params", "inference_time_s", *METRIC_NAMES, "ade_b_over_last_pose"])
         for result in results:
-            time = result.get("inference_time")
+            time, still = result.get("inference_time"), result.get("last_pose_ade")
             writer.writerow([
                 result["name"], result["steps"], result["params"], "" if time is None else f"{time:.6g}",
                 *(f"{result['metrics'][name]:.6f}" for name in METRIC_NAMES),
+                "" if still is None else f"{result['metrics']['ADE-B'] / still:.6f}",
             ])  # fmt: skip
     embedded = "".join(f"\n![{path.stem}]({path.relative_to(out_dir)})\n" for path in figures)
     with written_whole(md_path) as partial:

@@ -3,6 +3,7 @@ and one stage-2 run against a cached teacher."""
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from swiftdiff.checkpoint import load_checkpoint, save_checkpoint
@@ -110,5 +111,9 @@ def run_distill(args: argparse.Namespace) -> int:
     )  # fmt: skip
     save_checkpoint(args.out, result.checkpoint)
     print(json.dumps({name: round(value, 6) for name, value in result.terms.as_dict().items()}, indent=2))
+    still = scorer.last_pose_terms()
+    if result.terms.ratio_acc >= still["ratio_acc"]:
+        print(f"warning: the student's best-of-K ADE on validation ({result.terms.ade_b:.4f} m) is not below "
+              "holding the last pose's: it predicts worse than standing still", file=sys.stderr)  # fmt: skip
     print(f"wrote {args.out}")
     return 0
