@@ -195,8 +195,8 @@ class MotionPredictor:
             )
         if not np.isfinite(batch_history).all():
             raise SwiftDiffError("history holds NaN or infinite positions")
-        if samples < 1:
-            raise SwiftDiffError(f"samples must be at least 1, got {samples}")
+        if isinstance(samples, bool) or not isinstance(samples, int | np.integer) or samples < 1:
+            raise SwiftDiffError(f"samples must be a whole number of at least 1, got {samples!r}")
         batch = len(batch_history)
         eps_shape, noise_shape = self.noise_shapes(batch, samples)
         generator = torch.Generator()

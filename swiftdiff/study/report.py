@@ -102,6 +102,8 @@ def write_report(
 ) -> StudyReport:  # fmt: skip
     """The named studies (default: every swiftdiff study with a completed trial) evaluated on their
     test windows with K = `samples`, beside their one-step teachers, with the figures."""
+    if samples < 1:
+        raise SwiftDiffError(f"--samples must be at least 1, got {samples}")
     studies = swiftdiff_studies(session, names)
     if not names:  # named studies must have a completed trial; of the rest, those that have one
         studies = [(study, record) for study, record in studies if has_completed(study)]

@@ -165,6 +165,7 @@ def test_commands_on_a_study_refuse_and_write_nothing(existing, tmp_path, capsys
         (["launch", "--study", "svc", "--devices", "tpu:0", *common], "unknown device 'tpu:0'"),
         (["status", "--study", "svc", "--storage", unreachable], "cannot open storage", "postgres:***@127.0.0.1:1"),
         (["best", "--study", "svc", "--storage", url], "no completed trial"),
+        (["report", "--study", "svc", "--samples", "0", *common], "--samples must be at least 1, got 0"),
         (["export", "--study", "svc", "--trial", "7", "--out", str(tmp_path / "x.pt"), *common], "trial 7"),
         (["evaluate", "--checkpoint", str(corrupted_checkpoint(tmp_path / "bad.pt")), "--quiet"], "not a readable"),
     ]
