@@ -1,6 +1,6 @@
 """Which validation split ranks students as the test does: whole held-out subjects, or the tail of
 each training sequence. For each split the tiny preset's teacher is built (cached in --home), the
-same students are distilled against it as the search's trials are (stage 2, 25 epochs), scored on
+same students are distilled against it as the search's trials are (stage 2, 25 epochs by default), scored on
 that split's validation set as the search scores them (balance, eq. 14) and evaluated on the test
 split (new people, K = 50). The Spearman rank correlation of the validation balance with the test
 ADE-B says which split the search can trust; holding the last pose on each validation set beside
@@ -119,6 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", type=Path, help="the dataset folder (required unless --smoke)")
     parser.add_argument("--val-subjects", nargs="+", metavar="NAME", help="default: those the import chose")
     parser.add_argument("--home", type=Path, help="where the teachers are cached (default: a temporary folder)")
+    parser.add_argument("--epochs", type=int, default=EPOCHS, help=f"stage-2 epochs a student (default: {EPOCHS})")
     parser.add_argument("--own-teachers", action="store_true", help="build each split's teacher (stages 0-1 twice)")
     parser.add_argument("--smoke", action="store_true", help="the micro preset on a small synthetic dataset")
     parser.add_argument("--results", type=Path, default=RESULTS)
@@ -129,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     print(describe(), flush=True)
     torch.set_num_threads(2)
     started = time.perf_counter()
-    preset, students, epochs = (MICRO, SMOKE_STUDENTS, 1) if args.smoke else (TINY, STUDENTS, EPOCHS)
+    preset, students, epochs = (MICRO, SMOKE_STUDENTS, 1) if args.smoke else (TINY, STUDENTS, args.epochs)
     with tempfile.TemporaryDirectory() as scratch:
         home = args.home or Path(scratch) / "home"
         path, subjects = args.data, tuple(args.val_subjects) if args.val_subjects else None
@@ -158,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     table = markdown_table(headers, rows)
     print("\n" + table + "\nSpearman, validation balance vs test ADE-B: " + "; ".join(correlations))
     if not args.no_record:
-        start = " --own-teachers" if args.own_teachers else ""
+        start = (" --own-teachers" if args.own_teachers else "") + (f" --epochs {epochs}" if epochs != EPOCHS else "")
         notes = (f"`python -m benchmarks.validation --data {path if not args.smoke else 'SYNTHETIC'}{start}`; "
                  f"{preset.name} preset, {epochs} stage-2 epochs a student, test split K = {preset.eval_samples}. "
                  + " ".join(f"{line}." for line in lines)
