@@ -38,7 +38,7 @@ from swiftdiff.data.bvh import BvhClip, forward_kinematics, read_bvh, rest_pose
 from swiftdiff.data.config import dataset_config
 from swiftdiff.data.h36m import H36M_FILE, H36M_KEY, load_h36m
 from swiftdiff.data.imported import IMPORT_MANIFEST, MANIFEST_FORMAT
-from swiftdiff.data.motion import file_digest
+from swiftdiff.data.motion import check_held_out, file_digest
 from swiftdiff.data.rigs import HEAD_TOP_OF_LEG, LAYOUT_ROLES, NOMINAL_LEG_M, PlacedRig, Rig, leg_length, place_rig
 from swiftdiff.data.skeleton import H36M_DROPPED_ANCHORS, H36M_FILE_JOINTS, H36M_KEPT_JOINTS
 from swiftdiff.errors import DataError
@@ -196,13 +196,7 @@ def choose_validation_subjects(training: list[str], given: tuple[str, ...] | Non
     loaders then hold out each sequence's tail)."""
     if given is None:
         return tuple(_by_name_hash(training)[:1]) if len(training) >= 3 else ()
-    unknown = [name for name in given if name not in training]
-    if unknown:
-        raise DataError(
-            f"--val-subjects: no training subject {', '.join(unknown)} (training subjects: {', '.join(training)})"
-        )
-    if set(given) == set(training):
-        raise DataError("--val-subjects: every training subject is held out; leave some to train on")
+    check_held_out("--val-subjects", given, training)
     return tuple(sorted(set(given)))
 
 

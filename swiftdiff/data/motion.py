@@ -230,6 +230,15 @@ def hold_out_validation(
     return train, val
 
 
+def check_held_out(where: str, held: tuple[str, ...], training: list[str]) -> None:
+    """Subjects to hold out for validation must be training subjects, and leave one to train on."""
+    unknown = [name for name in held if name not in training]
+    if unknown:
+        raise DataError(f"{where}: no training subject {', '.join(unknown)} (training subjects: {', '.join(training)})")
+    if set(held) == set(training):
+        raise DataError(f"{where}: every training subject is held out; leave some to train on")
+
+
 def split_validation(
     sequences: list[MotionSequence], config: DatasetConfig, fraction: float, subjects: tuple[str, ...]
 ) -> tuple[list[MotionSequence], list[MotionSequence], str]:
@@ -239,14 +248,7 @@ def split_validation(
     if not subjects:
         train, val = hold_out_validation(sequences, config, fraction)
         return train, val, f"the last {fraction:g} of each training sequence"
-    present = list(dict.fromkeys(sequence.group for sequence in sequences))
-    unknown = [name for name in subjects if name not in present]
-    if unknown:
-        raise DataError(
-            f"validation subjects: no training subject {', '.join(unknown)} (training subjects: {', '.join(present)})"
-        )
-    if set(subjects) == set(present):
-        raise DataError("validation subjects: every training subject is held out; leave some to train on")
+    check_held_out("validation subjects", subjects, list(dict.fromkeys(sequence.group for sequence in sequences)))
     train = [sequence for sequence in sequences if sequence.group not in subjects]
     val = [sequence for sequence in sequences if sequence.group in subjects]
     return train, val, f"whole subjects {', '.join(subjects)}"
