@@ -2,7 +2,7 @@
 that runs the whole pipeline on a 2-core CPU in minutes on the synthetic dataset."""
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 
 from swiftdiff.errors import SwiftDiffError
 
@@ -16,6 +16,12 @@ class TrainSettings:
     weight_decay: float = 0.01  # AdamW's default
     warmup_fraction: float = 0.1  # linear warm-up over the first 10 % of epochs, then cosine annealing
     augment: bool = False
+    grad_clip: float | None = None  # the largest global gradient norm a step takes; None: no clipping
+
+    def recorded(self) -> dict:
+        """The settings as cache keys and manifests hold them: a field at its 'off' default left out,
+        so that adding such a field leaves every earlier key (and the bundled teachers) valid."""
+        return {key: value for key, value in asdict(self).items() if not (key == "grad_clip" and value is None)}
 
     @property
     def steps_per_epoch(self) -> int:

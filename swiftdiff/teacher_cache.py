@@ -204,7 +204,7 @@ def find_teacher(
     wanted = {
         "algorithm": ONE_STEP_ALGORITHM,
         "preset": preset.name,
-        "stage-1 settings": asdict(preset.stage1),
+        "stage-1 settings": preset.stage1.recorded(),
         "validation pairs": preset.validation_pairs,
         "validation acc_samples": preset.acc_samples,
         "seed": seed,
@@ -254,13 +254,13 @@ def check_teacher_checkpoint(teacher: Checkpoint, data: MotionData, source: str)
 def stage0_key(preset: Preset, data: MotionData, *, settings: TrainSettings, seed: int) -> str:
     """Names the S-step teacher stage 0 trains from these inputs with today's algorithm."""
     return content_key("stage0", STAGE0_ALGORITHM, data.fingerprint, preset.teacher, preset.teacher_steps,
-                       asdict(settings), preset.cond_drop, preset.ema_decay, seed)  # fmt: skip
+                       settings.recorded(), preset.cond_drop, preset.ema_decay, seed)  # fmt: skip
 
 
 def one_step_key(data: MotionData, teacher: Checkpoint, stage1: TrainSettings, validation_config: dict) -> str:
     """Names the cached one-step teacher stage 1 makes from these inputs with today's algorithm."""
     return content_key(ONE_STEP_ALGORITHM, data.fingerprint, weights_digest(teacher.state_dict),
-                       teacher.teacher_steps, asdict(stage1), validation_config)  # fmt: skip
+                       teacher.teacher_steps, stage1.recorded(), validation_config)  # fmt: skip
 
 
 def stage0_teacher(
@@ -449,7 +449,7 @@ def _build_one_step(
         "data_fingerprint": data.fingerprint,
         "data_sources": [str(path) for path in data.sources],
         "teacher": {"source": source, "digest": digest, "steps": teacher.teacher_steps, **asdict(teacher.model_config)},
-        "stage1": {**asdict(stage1), "seed": seed, "final_loss": one_step.meta.get("final_loss")},
+        "stage1": {**stage1.recorded(), "seed": seed, "final_loss": one_step.meta.get("final_loss")},
         "validation": {**validation_config, "windows": len(validation.windows)},
         "acc_teacher": acc,
         "last_pose_val": float(last_pose_metrics(data, "val")["ADE-B"]),

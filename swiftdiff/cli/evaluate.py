@@ -46,6 +46,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     distill.add_argument("--dim", type=int, help="latent dimension (default: the preset's)")
     distill.add_argument("--lr", type=float, help="peak learning rate (default: the preset's)")
     distill.add_argument("--epochs", type=int, help="epochs (default: the preset's)")
+    distill.add_argument("--grad-clip", type=float, help="largest gradient norm a step takes (default: the preset's)")
     distill.add_argument("--seed", type=int, default=0)
     distill.add_argument("--out", type=Path, required=True, help="student checkpoint file to write")
     add_precision(distill, "how the trained student is timed and its Acc measured")
@@ -96,12 +97,12 @@ def run_evaluate(args: argparse.Namespace) -> int:
 
 
 def run_distill(args: argparse.Namespace) -> int:
-    for option in ("layers", "dim", "lr", "epochs"):
-        check_positive(f"--{option}", getattr(args, option))
+    for option in ("layers", "dim", "lr", "epochs", "grad_clip"):
+        check_positive(f"--{option.replace('_', '-')}", getattr(args, option))
     preset = get_preset(args.preset)
     teacher = open_teacher(args.home, args.teacher)
     data = preset_data(preset, args.data)
-    settings = preset.stage2.with_overrides(lr=args.lr, epochs=args.epochs)
+    settings = preset.stage2.with_overrides(lr=args.lr, epochs=args.epochs, grad_clip=args.grad_clip)
     device = device_from(args)
     scorer = StudentScorer(teacher, device, timing_samples=preset.eval_samples, precision=args.precision)
     result = distill_student(

@@ -40,6 +40,7 @@ class Training:
     batch_size: int | None = None
     windows_per_epoch: int | None = None
     weight_decay: float | None = None
+    grad_clip: float | None = None
     dropout: float | None = None
 
     def overrides(self) -> dict[str, float]:

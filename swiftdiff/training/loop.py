@@ -1,7 +1,8 @@
 """One plain training loop for every stage; side effects come in as callbacks.
 
 The loop owns the optimiser (AdamW), the learning-rate schedule (linear warm-up over the first
-10 % of the steps, then cosine annealing to zero), the optional EMA of the weights, and the random
+10 % of the steps, then cosine annealing to zero), the optional clipping of the gradients' global
+norm, the optional EMA of the weights, and the random
 generators, and can save and restore all of them so an interrupted run resumes where it stopped.
 A stage provides `compute_loss(run)`, which draws its own batch from `run.rng` / `run.torch_rng`.
 Each step runs inside `step_context()`: a study worker passes its host gate's shared hold there,
@@ -169,6 +170,8 @@ class TrainingRun:
             )
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        if self.settings.grad_clip is not None:
+            nn.utils.clip_grad_norm_(self.model.parameters(), self.settings.grad_clip)
         self.optimizer.step()
         self.scheduler.step()
         if self.ema is not None:

@@ -101,3 +101,21 @@ def test_a_loss_that_runs_away_from_its_best_for_two_epochs_is_divergence():
 def test_one_spike_or_a_slow_rise_is_not_divergence():
     state = _scripted([1.0, 0.5, 8.0, 0.6, 4.0, 4.9, 4.5]).fit()  # 16x once, then under 10x
     assert state.epoch == 7 and state.best_loss == 0.5 and state.best_epoch == 2
+
+
+def test_gradients_are_clipped_to_the_global_norm():
+    def steep(run):
+        return 1000.0 * run.model(torch.ones(4, 3)).sum()  # gradient norm about 6,900
+
+    for clip, bound in ((None, 1e3), (0.5, 0.5)):
+        settings = TrainSettings(epochs=1, lr=1e-3, batch_size=8, windows_per_epoch=8, grad_clip=clip)
+        run = TrainingRun(nn.Linear(3, 1), settings, steep, seed=0)
+        run.fit()
+        norm = torch.linalg.vector_norm(torch.cat([p.grad.flatten() for p in run.model.parameters()]))
+        assert (norm <= bound + 1e-6) == (clip is not None), (clip, norm)
+
+
+def test_settings_without_clipping_keep_their_recorded_form():
+    # the cache keys hold TrainSettings.recorded(): a field added at its 'off' default changes no key
+    assert "grad_clip" not in SETTINGS.recorded() and SETTINGS.recorded()["lr"] == 0.1
+    assert TrainSettings(epochs=1, lr=0.1, grad_clip=1.0).recorded()["grad_clip"] == 1.0
