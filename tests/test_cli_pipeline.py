@@ -129,14 +129,14 @@ def test_bad_input(built, tmp_path):
 
 
 @pytest.mark.parametrize(
-    ("option", "value"), [("--lr", "-1"), ("--layers", "0"), ("--dim", "-8"), ("--epochs", "0")]
+    ("option", "value"), [("--lr", "-1"), ("--layers", "0"), ("--dim", "-8"), ("--epochs", "0"), ("--grad-clip", "0")]
 )
 def test_distill_refuses_overrides_the_spec_would_refuse(built, tmp_path, capsys, option, value):
     _root, _data, common, _, _, key = built
     out = tmp_path / "s.pt"
     code = main(["distill", "--teacher", key, "--preset", "micro", option, value, "--out", str(out), *common])
     error = capsys.readouterr().err.strip()
-    given = float(value) if option == "--lr" else int(value)
+    given = float(value) if option in ("--lr", "--grad-clip") else int(value)
     assert code == 2 and error == f"swiftdiff-study: error: {option}: must be positive, got {given}"
     assert not out.exists()
 
