@@ -5,9 +5,9 @@ a denoiser and calls it.
 Notation (paper symbol -> code):
     T = 1000            num_train_steps
     abar_t              alphas_cumprod[t]
-    S                   DDIM steps of the teacher; timesteps = range(0, T, T // S) + 1 (S + 1 of
-                        them when S does not divide T, as the reference iterates)
-    t*                  the single timestep of a one-step model, the last of the teacher's sequence
+    S                   DDIM steps of the teacher: the first S entries of range(0, T, T // S) + 1,
+                        as the reference iterates them (that sequence has more when S does not divide T)
+    t*                  the single timestep of a one-step model, the last of that whole sequence
     x0_hat              (x_t - sqrt(1 - abar_t) eps_hat) / sqrt(abar_t), the predicted clean sample
     c                   cond, (B, L, D)   the DCT of the LastFrame-padded observation
     eps                 (B, L, D)         the starting noise
@@ -50,20 +50,37 @@ def cosine_betas(num_steps: int = NUM_TRAIN_STEPS, s: float = 0.008, max_beta: f
     return torch.tensor(betas, dtype=torch.float64)
 
 
-def ddim_timesteps(num_steps: int, num_train_steps: int = NUM_TRAIN_STEPS) -> list[int]:
-    """The reference sequence: range(0, T, T // S) + 1, e.g. 1, 51, ..., 951 for S = 20. Where S does
-    not divide T it has more than S entries, as the reference's: 31 ending at 991 for S = 30. An S
-    whose sequence would reach t = T (S = 3: 1, 334, 667, 1000), past the schedule, is refused."""
+def reference_sequence(num_steps: int, num_train_steps: int = NUM_TRAIN_STEPS) -> list[int]:
+    """The reference's timestep sequence range(0, T, T // S) + 1: 1, 51, ..., 951 for S = 20, and
+    more than S entries where S does not divide T (31, ending at 991, for S = 30)."""
     if not 1 <= num_steps <= num_train_steps:
         raise ScheduleError(f"DDIM steps must lie in [1, {num_train_steps}], got {num_steps}")
-    timesteps = [t + 1 for t in range(0, num_train_steps, num_train_steps // num_steps)]
+    return [t + 1 for t in range(0, num_train_steps, num_train_steps // num_steps)]
+
+
+def ddim_timesteps(num_steps: int, num_train_steps: int = NUM_TRAIN_STEPS) -> list[int]:
+    """The S timesteps an S-step teacher runs, as the reference iterates them (`for i in
+    reversed(range(S))` over the sequence): its first S entries, so S = 30 starts at 958, not 991."""
+    timesteps = reference_sequence(num_steps, num_train_steps)[:num_steps]
     if timesteps[-1] >= num_train_steps:
-        raise ScheduleError(
-            f"{num_steps} DDIM steps: the reference sequence range(0, {num_train_steps}, "
-            f"{num_train_steps // num_steps}) + 1 ends at t = {timesteps[-1]}, past the schedule's last step "
-            f"{num_train_steps - 1}; choose another number of steps (any divisor of {num_train_steps} works)"
-        )
+        raise ScheduleError(f"{num_steps} DDIM steps would start at t = {timesteps[-1]}, past the schedule's last "
+                            f"step {num_train_steps - 1}; choose fewer steps")  # fmt: skip
     return timesteps
+
+
+def one_step_timestep(teacher_steps: int, num_train_steps: int = NUM_TRAIN_STEPS) -> int:
+    """t*, a one-step model's single timestep: the last entry of the teacher's reference sequence
+    (951 for S = 20, 981 for S = 50, 991 for S = 30). An S whose sequence ends at T (S = 3: 1, 334,
+    667, 1000) has no t* inside the schedule and is refused."""
+    last = reference_sequence(teacher_steps, num_train_steps)[-1]
+    if last >= num_train_steps:
+        raise ScheduleError(
+            f"{teacher_steps} DDIM steps: the reference sequence range(0, {num_train_steps}, "
+            f"{num_train_steps // teacher_steps}) + 1 ends at t = {last}, past the schedule's last step "
+            f"{num_train_steps - 1}, so a one-step model has no t*; choose another number of steps "
+            f"(any divisor of {num_train_steps} works)"
+        )
+    return last
 
 
 class MotionDiffusion:
@@ -145,7 +162,7 @@ class DiffusionSampler:
 
     @classmethod
     def one_step(cls, diffusion: MotionDiffusion, teacher_steps: int) -> "DiffusionSampler":
-        return cls(diffusion, ddim_timesteps(teacher_steps, diffusion.num_train_steps)[-1:], lands_on_x0=True)
+        return cls(diffusion, [one_step_timestep(teacher_steps, diffusion.num_train_steps)], lands_on_x0=True)
 
     @property
     def num_steps(self) -> int:

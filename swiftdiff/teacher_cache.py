@@ -49,6 +49,7 @@ from swiftdiff.checkpoint import (
     weights_digest,
 )
 from swiftdiff.data import MotionData
+from swiftdiff.diffusion import NUM_TRAIN_STEPS
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import content_digest, read_json, written_whole
 from swiftdiff.prediction import Predictor, best_of_k_ade, last_pose_metrics, outputs_on_pairs
@@ -258,9 +259,14 @@ def stage0_key(preset: Preset, data: MotionData, *, settings: TrainSettings, see
 
 
 def one_step_key(data: MotionData, teacher: Checkpoint, stage1: TrainSettings, validation_config: dict) -> str:
-    """Names the cached one-step teacher stage 1 makes from these inputs with today's algorithm."""
-    return content_key(ONE_STEP_ALGORITHM, data.fingerprint, weights_digest(teacher.state_dict),
-                       teacher.teacher_steps, stage1.recorded(), validation_config)  # fmt: skip
+    """Names the cached one-step teacher stage 1 makes from these inputs with today's algorithm. An S
+    that does not divide T is marked: its teacher now runs the reference's first S timesteps (it ran
+    them all before), so entries built then are other teachers; every other key is as it was."""
+    parts = [ONE_STEP_ALGORITHM, data.fingerprint, weights_digest(teacher.state_dict),
+             teacher.teacher_steps, stage1.recorded(), validation_config]  # fmt: skip
+    if NUM_TRAIN_STEPS % teacher.teacher_steps:
+        parts.append("the reference's first S timesteps")
+    return content_key(*parts)
 
 
 def stage0_teacher(

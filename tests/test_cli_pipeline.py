@@ -110,9 +110,9 @@ def test_import_of_a_released_state_dict(tmp_path):
 def test_evaluate_with_steps_the_schedule_cannot_run(built, capsys):
     root, data, *_ = built
     teacher = next((root / "home" / "teachers" / "trained").glob("*/teacher.pt"))
-    code = main(["evaluate", "--checkpoint", str(teacher), "--data", str(data), "--steps", "3", "--quiet"])
+    code = main(["evaluate", "--checkpoint", str(teacher), "--data", str(data), "--steps", "1000", "--quiet"])
     error = capsys.readouterr().err.strip()
-    assert code == 2 and len(error.splitlines()) == 1 and "ends at t = 1000" in error
+    assert code == 2 and len(error.splitlines()) == 1 and "would start at t = 1000" in error
 
 
 def test_bad_input(built, tmp_path):

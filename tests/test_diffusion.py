@@ -29,16 +29,22 @@ def test_reference_timestep_sequences():
 
 
 def test_timestep_sequences_for_steps_that_do_not_divide_1000():
-    # The reference iterates range(0, 1000, 1000 // S) + 1: for S = 30 that is 31 steps, 1 ... 991.
-    assert ddim_timesteps(30) == [1 + 33 * k for k in range(31)]
-    assert ddim_timesteps(30)[-1] == 991 and len(ddim_timesteps(7)) == 8 and ddim_timesteps(7)[-1] == 995
+    # The reference's sequence range(0, 1000, 1000 // S) + 1 has 31 entries for S = 30 (1 ... 991),
+    # and its loop `for i in reversed(range(S))` runs the first 30: from 958 = 1 + 33 * 29 down to 1.
+    assert ddim_timesteps(30) == [1 + 33 * k for k in range(30)] and ddim_timesteps(30)[-1] == 958
+    assert ddim_timesteps(7) == [1 + 142 * k for k in range(7)] and ddim_timesteps(7)[-1] == 853
+    assert ddim_timesteps(3) == [1, 334, 667]  # the sequence's 1000 is never run
     diffusion = MotionDiffusion(DCTBasis(25, 100))
-    assert DiffusionSampler.ddim(diffusion, 30).num_steps == 31
-    assert DiffusionSampler.one_step(diffusion, 30).timesteps == [991]
+    assert DiffusionSampler.ddim(diffusion, 30).num_steps == 30
+    assert DiffusionSampler.ddim(diffusion, 30).prev_timesteps == [0, *(1 + 33 * k for k in range(29))]
+    assert DiffusionSampler.one_step(diffusion, 30).timesteps == [991]  # t*: the sequence's last entry, as before
+    assert DiffusionSampler.one_step(diffusion, 7).timesteps == [995]
     with pytest.raises(ScheduleError, match="ends at t = 1000, past the schedule's last step 999"):
-        ddim_timesteps(3)  # the reference's 1, 334, 667, 1000 would index past the schedule
+        DiffusionSampler.one_step(diffusion, 3)  # no t* inside the schedule
     with pytest.raises(ScheduleError, match="must lie in"):
         ddim_timesteps(0)
+    with pytest.raises(ScheduleError, match="would start at t = 1000"):
+        ddim_timesteps(1000)
 
 
 def test_ddim_step_by_hand():

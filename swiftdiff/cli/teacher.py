@@ -20,7 +20,7 @@ from swiftdiff.cli.common import (
 )
 from swiftdiff.data import dataset_config, preset_data
 from swiftdiff.dct import N_PRE
-from swiftdiff.diffusion import ddim_timesteps
+from swiftdiff.diffusion import ddim_timesteps, one_step_timestep
 from swiftdiff.models import TransFusionConfig, build_denoiser
 from swiftdiff.presets import PRESETS, get_preset
 from swiftdiff.study.spec import check_positive
@@ -121,7 +121,8 @@ def run_import(args: argparse.Namespace) -> int:
     preset = get_preset(args.dataset)
     config = dataset_config(args.dataset)
     steps = args.steps or preset.teacher_steps
-    ddim_timesteps(steps)  # a number of steps the schedule cannot run is refused before any file is read
+    ddim_timesteps(steps)  # a number of steps the schedule cannot run, or that has no one-step t*,
+    one_step_timestep(steps)  # is refused before any file is read
     model_config = TransFusionConfig(input_feats=config.input_feats, num_frames=N_PRE, **preset.teacher)
     state_dict = _state_dict_of(args.checkpoint)
     load_weights(build_denoiser(model_config), state_dict, f"{args.checkpoint}")
