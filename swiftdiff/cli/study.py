@@ -32,6 +32,7 @@ from swiftdiff.study.reading import (
     is_multi_objective,
     objective_values,
     pareto_front,
+    run_summary,
     status,
     trial_summary,
 )
@@ -178,7 +179,10 @@ def run_launch(args: argparse.Namespace) -> int:
     for device in devices:
         resolve_device(device)
     n = opened.spec.budget.parallel if args.n is None else args.n
-    return launch(opened, n=n, devices=devices, home=args.home, progress=not args.quiet)
+    code = launch(opened, n=n, devices=devices, home=args.home, progress=not args.quiet)
+    if code == 0:
+        print("\n".join(run_summary(opened.study, opened.spec.trials)))
+    return code
 
 
 def run_status(args: argparse.Namespace) -> int:

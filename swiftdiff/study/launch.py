@@ -2,6 +2,7 @@
 do not oversubscribe the cores, the study's progress shown while they run, and Ctrl-C or SIGTERM
 stopping every worker cleanly (each fails its running trial rather than leaving it RUNNING)."""
 
+import math
 import os
 import signal
 import subprocess
@@ -60,13 +61,14 @@ def launch(opened: OpenStudy, *, n: int, devices: list[str], home: Path, progres
         command, env = worker_command(name, storage_url, device=device, threads=threads, home=home)
         workers.append((subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT), log))
 
-    bar = tqdm(total=spec.trials, initial=finished_trials(study), desc=name, unit="trial", disable=not progress)
+    bar = tqdm(total=spec.trials, initial=finished_trials(study), desc=name, unit="trial", disable=not progress,
+               bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]")  # fmt: skip
     try:
         with StopSignal() as stop:
             while any(process.poll() is None for process, _ in workers):
                 stop.sleep(1.0)
-                _update(bar, study)
-            _update(bar, study)
+                _update(bar, study, len(workers))
+            _update(bar, study, len(workers))
     except KeyboardInterrupt:
         _stop(workers)
         bar.close()
@@ -82,7 +84,19 @@ def launch(opened: OpenStudy, *, n: int, devices: list[str], home: Path, progres
     return 0
 
 
-def _update(bar: tqdm, study: optuna.Study) -> None:
+def time_left(trials: list, budget: int, workers: int) -> str:
+    """The time the budget still needs, from the finished trials' own durations (the bar's own rate
+    counts trials over wall time since `launch` began, which says nothing while the first run)."""
+    durations = [(t.datetime_complete - t.datetime_start).total_seconds() for t in trials
+                 if t.state in FINISHED and t.datetime_start and t.datetime_complete]  # fmt: skip
+    left = budget - sum(t.state in FINISHED for t in trials)
+    if not durations or left <= 0:
+        return "?" if left > 0 else "0 s"
+    seconds = sum(durations) / len(durations) * math.ceil(left / max(workers, 1))
+    return f"{seconds / 60:.0f} min" if seconds >= 120 else f"{seconds:.0f} s"
+
+
+def _update(bar: tqdm, study: optuna.Study, workers: int) -> None:
     try:
         trials = study.get_trials(deepcopy=False)
     except (sqlalchemy.exc.SQLAlchemyError, optuna.exceptions.StorageInternalError):
@@ -90,10 +104,11 @@ def _update(bar: tqdm, study: optuna.Study) -> None:
     bar.update(sum(t.state in FINISHED for t in trials) - bar.n)
     complete = [t.values for t in trials if t.state == TrialState.COMPLETE]
     running = sum(t.state == TrialState.RUNNING for t in trials)
+    left = time_left(trials, bar.total, workers)
     if is_multi_objective(study):
-        bar.set_postfix(front=len(study.best_trials) if complete else 0, running=running)
+        bar.set_postfix(front=len(study.best_trials) if complete else 0, running=running, left=left)
     else:
-        bar.set_postfix(best=f"{min(complete)[0]:.4g}" if complete else "-", running=running)
+        bar.set_postfix(best=f"{min(complete)[0]:.4g}" if complete else "-", running=running, left=left)
 
 
 def _stop(workers: list) -> None:

@@ -41,6 +41,38 @@ def status(study: optuna.Study, budget: int) -> dict:
     return out
 
 
+def run_summary(study: optuna.Study, budget: int) -> list[str]:
+    """What `launch` says when its workers are done: the trials by state, the best trial and its
+    terms (or the Pareto front's size), and the commands that look further."""
+    report = status(study, budget)
+    counts = report["counts"]
+    lines = [f"study {study.study_name}: {counts['COMPLETE']} complete, {counts['FAIL']} failed, "
+             f"{counts['PRUNED']} pruned of a budget of {budget}"]  # fmt: skip
+    failures = [t.user_attrs["failure"] for t in study.get_trials(deepcopy=False)
+                if t.state == TrialState.FAIL and "failure" in t.user_attrs]  # fmt: skip
+    if failures:
+        lines.append(f"  the last failure: {failures[-1]}")
+    if report.get("best"):
+        best = report["best"]
+        terms = trial_summary(study, best_trial(study))["terms"]
+        named = ("ratio_err", "ratio_acc", "ratio_inf")
+        shown = ", ".join(f"{name} {terms[name]:.4g}" for name in named if name in terms)
+        lines.append(f"best: trial {best['number']}, value {best['value']:.6g}, {best['params']}" +
+                     (f" ({shown})" if shown else ""))  # fmt: skip
+    elif report.get("front"):
+        lines.append(f"Pareto front: {len(report['front'])} trial(s)")
+    if counts["COMPLETE"]:
+        name = study.study_name
+        lines += [
+            "next:",
+            f"  swiftdiff-study best --study {name}                   the best trial's parameters and terms",
+            f"  swiftdiff-study export --study {name} --out best.pt   its checkpoint, for predict or ONNX",
+            f"  swiftdiff-study report --study {name}                 the test table and figures",
+            "  swiftdiff-study dashboard                              every trial in the browser",
+        ]  # fmt: skip
+    return lines
+
+
 def is_multi_objective(study: optuna.Study) -> bool:
     return len(study.directions) > 1
 
