@@ -192,7 +192,9 @@ def run_status(args: argparse.Namespace) -> int:
         print(json.dumps(report, indent=2, default=str))
         return 0
     counts = ", ".join(f"{state.lower()} {count}" for state, count in report["counts"].items() if count)
-    print(f"study {report['study']}: {report['finished']} of {report['budget']} finished ({counts or 'no trials'})")
+    diverged = f"; diverged {report['diverged']}, told the search the worst value" if report["diverged"] else ""
+    print(f"study {report['study']}: {report['finished']} of {report['budget']} finished "
+          f"({counts or 'no trials'}{diverged})")  # fmt: skip
     if report.get("best"):
         best = report["best"]
         print(f"best so far: trial {best['number']}, value {best['value']:.6g}, {best['params']}")

@@ -30,6 +30,7 @@ def status(study: optuna.Study, budget: int) -> dict:
         "budget": budget,
         "finished": counts["COMPLETE"] + counts["PRUNED"],
         "counts": counts,
+        "diverged": sum("diverged" in t.user_attrs for t in trials),
         "running": running,
     }
     if is_multi_objective(study):
@@ -41,15 +42,23 @@ def status(study: optuna.Study, budget: int) -> dict:
     return out
 
 
+def failure_reason(trial: FrozenTrial) -> str | None:
+    """Why a trial trained no usable student: its training diverged (the trial completed, with the
+    worst value), or it failed (out of memory, a checkpoint not stored); None for the others."""
+    if "diverged" in trial.user_attrs:
+        return trial.user_attrs["diverged"]
+    return trial.user_attrs.get("failure") if trial.state == TrialState.FAIL else None
+
+
 def run_summary(study: optuna.Study, budget: int) -> list[str]:
     """What `launch` says when its workers are done: the trials by state, the best trial and its
     terms (or the Pareto front's size), and the commands that look further."""
     report = status(study, budget)
     counts = report["counts"]
-    lines = [f"study {study.study_name}: {counts['COMPLETE']} complete, {counts['FAIL']} failed, "
+    diverged = f" ({report['diverged']} of them diverged)" if report["diverged"] else ""
+    lines = [f"study {study.study_name}: {counts['COMPLETE']} complete{diverged}, {counts['FAIL']} failed, "
              f"{counts['PRUNED']} pruned of a budget of {budget}"]  # fmt: skip
-    failures = [t.user_attrs["failure"] for t in study.get_trials(deepcopy=False)
-                if t.state == TrialState.FAIL and "failure" in t.user_attrs]  # fmt: skip
+    failures = [reason for t in study.get_trials(deepcopy=False) if (reason := failure_reason(t))]
     if failures:
         lines.append(f"  the last failure: {failures[-1]}")
     if report.get("best"):
@@ -109,7 +118,10 @@ def best_trial(study: optuna.Study) -> FrozenTrial:
             f"study '{study.study_name}' has two objectives and no single best; choose a trial of its Pareto front "
             f"with --trial N (front: {front})"
         )
-    return min(_completed(study), key=lambda t: t.value)
+    trained = [t for t in _completed(study) if "diverged" not in t.user_attrs]
+    if not trained:
+        raise SwiftDiffError(f"every completed trial of study '{study.study_name}' diverged; lower search_space.lr")
+    return min(trained, key=lambda t: t.value)
 
 
 def pareto_front(study: optuna.Study) -> list[FrozenTrial]:

@@ -31,6 +31,7 @@ from swiftdiff.prediction import check_precision
 from swiftdiff.presets import get_preset
 from swiftdiff.scoring import StudentScorer
 from swiftdiff.study.coordinator import OpenStudy, StudyError, open_study, spec_data, study_teacher, trial_seed
+from swiftdiff.study.reading import failure_reason
 from swiftdiff.study.spec import PARAMETERS, StudySpec
 from swiftdiff.study.stopping import StopSignal, StopWhenAsked
 from swiftdiff.study.storage import StorageError, StorageSession
@@ -98,6 +99,18 @@ class Objective:
         """What a trial that trained nothing returns: NaN for each objective, which fails it."""
         return (math.nan,) * len(self.spec.objectives)
 
+    def _diverged(self, trial: optuna.Trial, reason: str) -> tuple[float, ...]:
+        """A student whose training diverged completes with the worst value the search can be told
+        (the top of the band above holding the last pose), so the GP learns that its region is bad;
+        it has no checkpoint, and `best`, `export` and `report` pass it over. With two objectives
+        there is no such value, and the trial fails."""
+        if len(self.spec.objectives) > 1:
+            self._record(trial, failure=reason)
+            return self._no_value()
+        worst = (math.inf,) * len(self.spec.objectives)
+        self._record(trial, diverged=reason)
+        return self.scorer.searched_values(worst, self.spec.case, self.spec.weights)
+
     def _record(self, trial: optuna.Trial, **attributes: object) -> None:
         for key, value in attributes.items():
             self.session.set_user_attr(trial, key, value)
@@ -129,7 +142,9 @@ class Objective:
                 dropout=dropout, device=self.device, seed=trial_seed(self.spec.sampler.seed, trial.number),
                 callbacks=callbacks, progress=False, scorer=self.scorer,
             )  # fmt: skip
-        except (DivergedError, torch.cuda.OutOfMemoryError) as error:
+        except DivergedError as error:
+            return self._diverged(trial, str(error).splitlines()[0])
+        except torch.cuda.OutOfMemoryError as error:
             self._record(trial, failure=str(error).splitlines()[0])
             return self._no_value()
         terms = result.terms
@@ -166,12 +181,14 @@ def next_step(study: optuna.Study, budget: int) -> str:
 
 
 def check_failures(study: optuna.Study, spec: StudySpec) -> None:
-    failed = [t for t in study.get_trials(deepcopy=False, states=(TrialState.FAIL,)) if "failure" in t.user_attrs]
+    """Stop once `budget.max_failed` trials failed (out of memory, a checkpoint not stored) or diverged."""
+    failed = [t for t in study.get_trials(deepcopy=False) if failure_reason(t)]
     if len(failed) >= spec.max_failed:
         last = max(failed, key=lambda t: t.number)
+        reason = failure_reason(last)
         raise StudyError(
-            f"{len(failed)} trials of '{study.study_name}' failed (budget.max_failed is {spec.max_failed}); "
-            f"the last, trial {last.number}: {last.user_attrs['failure']}"
+            f"{len(failed)} trials of '{study.study_name}' failed or diverged (budget.max_failed is "
+            f"{spec.max_failed}); the last, trial {last.number}: {reason}"
         )
 
 

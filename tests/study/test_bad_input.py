@@ -187,20 +187,26 @@ def test_a_teacher_whose_data_changed_is_refused(micro_data, micro_spec, home, t
     assert not load(url).trials
 
 
-def test_a_diverging_trial_fails_with_its_reason_and_the_study_goes_on(micro_spec, home, tmp_path, capsys):
+def test_a_diverging_trial_is_told_the_worst_value_and_the_study_goes_on(micro_spec, home, tmp_path, capsys):
     space = {**SPACE, "lr": {"low": 1.0e-4, "high": 1.0e12, "log": True}}
     url = f"sqlite:///{tmp_path / 'study.db'}"
     common = ["--storage", url, "--home", str(home)]
     spec = micro_spec(search_space=space, training={"epochs": 3, "batch_size": 16, "windows_per_epoch": 32},
-                      budget={"trials": 1, "parallel": 1, "max_failed": 3})  # fmt: skip
+                      budget={"trials": 2, "parallel": 1, "max_failed": 3})  # fmt: skip
     assert cli(capsys, "create", "--spec", str(spec), "--no-build", "--quiet", *common)[0] == 0
     study = load(url)
     study.enqueue_trial({"lr": 1e12, "num_layers": 2, "latent_dim": 32})  # AdamW at this rate diverges
     study.enqueue_trial({"lr": 1e-3, "num_layers": 2, "latent_dim": 32})
     assert cli(capsys, "worker", "--study", "svc", *common)[0] == 0
     first, second = load(url).trials
-    assert first.state == TrialState.FAIL and "diverged" in first.user_attrs["failure"]
+    # completed, so the GP learns the region is bad, with the top of the band above holding still
+    assert first.state == TrialState.COMPLETE and "training diverged" in first.user_attrs["diverged"]
+    assert "artifact_id" not in first.user_attrs and first.value > second.value
     assert second.state == TrialState.COMPLETE
+    code, out, _ = cli(capsys, "best", "--study", "svc", "--storage", url)
+    assert code == 0 and out.startswith("best trial 1 of 'svc'")
+    code, out, _ = cli(capsys, "status", "--study", "svc", "--storage", url)
+    assert code == 0 and "diverged 1, told the search the worst value" in out
 
 
 def test_too_many_failures_stop_the_workers(micro_spec, home, tmp_path, capsys):
@@ -210,8 +216,12 @@ def test_too_many_failures_stop_the_workers(micro_spec, home, tmp_path, capsys):
     spec = micro_spec(search_space=space, training={"epochs": 3, "batch_size": 16, "windows_per_epoch": 32},
                       budget={"trials": 4, "parallel": 1, "max_failed": 2})  # fmt: skip
     assert cli(capsys, "create", "--spec", str(spec), "--no-build", "--quiet", *common)[0] == 0
-    assert_one_line_error(capsys, ["worker", "--study", "svc", *common], "2 trials of 'svc' failed", "max_failed")
-    assert [trial.state for trial in load(url).trials] == [TrialState.FAIL, TrialState.FAIL]
+    assert_one_line_error(
+        capsys, ["worker", "--study", "svc", *common], "2 trials of 'svc' failed or diverged", "max_failed"
+    )
+    trials = load(url).trials
+    assert len(trials) == 2 and all("diverged" in trial.user_attrs for trial in trials)
+    assert_one_line_error(capsys, ["best", "--study", "svc", "--storage", url], "every completed trial", "diverged")
 
 
 def test_a_checkpoint_file_is_never_unpickled(tmp_path, capsys):
