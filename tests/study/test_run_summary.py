@@ -26,7 +26,8 @@ def _study() -> optuna.Study:
     study.add_trial(_trial(TrialState.COMPLETE, 60, 2.5, ratio_err=0.12, ratio_acc=0.04, ratio_inf=-0.24))
     study.add_trial(_trial(TrialState.COMPLETE, 90, 2.1, ratio_err=0.10, ratio_acc=0.05, ratio_inf=-0.25))
     study.add_trial(_trial(TrialState.FAIL, 30, failure="CUDA out of memory"))
-    study.add_trial(_trial(TrialState.COMPLETE, 40, 9.9, diverged="training diverged at epoch 6: loss 900 against 0.61"))
+    diverged = "training diverged at epoch 6: loss 900 against 0.61"
+    study.add_trial(_trial(TrialState.COMPLETE, 40, 9.9, diverged=diverged))
     return study
 
 
