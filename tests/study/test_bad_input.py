@@ -207,6 +207,8 @@ def test_a_diverging_trial_is_told_the_worst_value_and_the_study_goes_on(micro_s
     assert code == 0 and out.startswith("best trial 1 of 'svc'")
     code, out, _ = cli(capsys, "status", "--study", "svc", "--storage", url)
     assert code == 0 and "diverged 1, told the search the worst value" in out
+    export = ["export", "--study", "svc", "--trial", "0", "--out", str(tmp_path / "s.pt"), *common]
+    assert_one_line_error(capsys, export, "trial 0 of 'svc' has no student: training diverged")
 
 
 def test_too_many_failures_stop_the_workers(micro_spec, home, tmp_path, capsys):
