@@ -149,9 +149,10 @@ def chosen_trial(study: optuna.Study, number: int | None) -> FrozenTrial:
     trials = study.get_trials(deepcopy=False)
     if not 0 <= number < len(trials) or trials[number].state != TrialState.COMPLETE:
         raise SwiftDiffError(f"study '{study.study_name}' has no completed trial {number}")
-    if "diverged" in trials[number].user_attrs:
-        raise SwiftDiffError(f"trial {number} of '{study.study_name}' has no student: {trials[number].user_attrs['diverged']}")
-    return trials[number]
+    trial = trials[number]
+    if "diverged" in trial.user_attrs:
+        raise SwiftDiffError(f"trial {number} of '{study.study_name}' has no student: {trial.user_attrs['diverged']}")
+    return trial
 
 
 def export_trial(study: optuna.Study, trial: FrozenTrial, home: Path, out: Path) -> Path:
