@@ -352,8 +352,10 @@ class ValidationCheck:
                 f"validation windows (the teacher {100 * self.gain:.0f} % better)")  # fmt: skip
 
     def advice(self, data: MotionData) -> str:
+        remedy = ("hold out other or more subjects" if data.validation.startswith("whole subjects")
+                  else "hold out whole subjects")  # fmt: skip
         return (f"the validation split ({data.validation}) cannot rank students: {self.describe()}, less than "
-                f"{CLEARLY_BETTER:.0%}; hold out whole subjects (--val-subjects, or validation.subjects in a spec) "
+                f"{CLEARLY_BETTER:.0%}; {remedy} (--val-subjects, or validation.subjects in a spec) "
                 "or a larger --val-fraction")  # fmt: skip
 
 
