@@ -37,7 +37,8 @@ def status(study: optuna.Study, budget: int) -> dict:
         front = pareto_front(study) if counts["COMPLETE"] else []
         out["front"] = [{"number": t.number, "values": objective_values(study, t), "params": t.params} for t in front]
     else:
-        best = best_trial(study) if counts["COMPLETE"] else None
+        trained = counts["COMPLETE"] > sum("diverged" in t.user_attrs for t in trials)
+        best = best_trial(study) if trained else None
         out["best"] = None if best is None else {"number": best.number, "value": best.value, "params": best.params}
     return out
 
@@ -70,7 +71,7 @@ def run_summary(study: optuna.Study, budget: int) -> list[str]:
                      (f" ({shown})" if shown else ""))  # fmt: skip
     elif report.get("front"):
         lines.append(f"Pareto front: {len(report['front'])} trial(s)")
-    if counts["COMPLETE"]:
+    if report.get("best") or report.get("front"):
         name = study.study_name
         lines += [
             "next:",

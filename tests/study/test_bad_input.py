@@ -224,6 +224,8 @@ def test_too_many_failures_stop_the_workers(micro_spec, home, tmp_path, capsys):
     trials = load(url).trials
     assert len(trials) == 2 and all("diverged" in trial.user_attrs for trial in trials)
     assert_one_line_error(capsys, ["best", "--study", "svc", "--storage", url], "every completed trial", "diverged")
+    code, out, _ = cli(capsys, "status", "--study", "svc", "--storage", url)
+    assert code == 0 and "diverged 2" in out and "best so far" not in out
 
 
 def test_a_checkpoint_file_is_never_unpickled(tmp_path, capsys):
