@@ -31,12 +31,11 @@ class DivergedError(SwiftDiffError):
     rather than reporting what a blown-up model scores."""
 
 
-# A run has diverged when its epoch's mean loss stays above DIVERGED_FACTOR times the best epoch's
-# mean for DIVERGED_EPOCHS epochs in a row: an exploding run climbs by orders of magnitude and stays
-# there (a stage-2 run on real motion went from 0.61 to 717), while a healthy one's epoch means
-# wander by a few per cent, and a spike of one epoch recovers.
+# A run has diverged when its last epoch's mean loss ends above DIVERGED_FACTOR times the best
+# epoch's mean: an exploded run ends orders of magnitude up (a stage-2 run on real motion ended at
+# 717 against 0.61). It is judged at the end, not on the way: the tiny preset on the synthetic
+# default spikes to 74x its best at the end of its warm-up and then converges to its best result.
 DIVERGED_FACTOR = 10.0
-DIVERGED_EPOCHS = 2
 
 
 class StopTraining(Exception):
@@ -80,13 +79,14 @@ class TrainState:
     epochs_above: int = 0  # epochs in a row above DIVERGED_FACTOR times the best
 
 
-def watch_loss(state: TrainState, lr: float) -> None:
-    """After each epoch: track the best epoch mean and raise `DivergedError` once the loss has run
-    away from it (`DIVERGED_FACTOR`, `DIVERGED_EPOCHS`)."""
+def watch_loss(state: TrainState, lr: float, final: bool) -> None:
+    """After each epoch: track the best epoch mean; after the last, raise `DivergedError` where the
+    loss ended far above it (`DIVERGED_FACTOR`)."""
     if state.epoch_loss < state.best_loss:
         state.best_loss, state.best_epoch = state.epoch_loss, state.epoch
-    state.epochs_above = state.epochs_above + 1 if state.epoch_loss > DIVERGED_FACTOR * state.best_loss else 0
-    if state.epochs_above >= DIVERGED_EPOCHS:
+    above = state.best_loss > 0 and state.epoch_loss > DIVERGED_FACTOR * state.best_loss  # losses here are >= 0
+    state.epochs_above = state.epochs_above + 1 if above else 0
+    if final and state.epochs_above:
         raise DivergedError(
             f"training diverged at epoch {state.epoch}: loss {state.epoch_loss:.4g} against {state.best_loss:.4g} "
             f"at epoch {state.best_epoch}; try a lower learning rate than {lr:g}"
@@ -150,7 +150,7 @@ class TrainingRun:
                 self._trigger("on_step")
             self.state.epoch += 1
             self.state.epoch_loss = total / settings.steps_per_epoch
-            watch_loss(self.state, settings.lr)
+            watch_loss(self.state, settings.lr, final=self.state.epoch == settings.epochs)
             try:
                 self._trigger("on_epoch_end")
             except StopTraining:

@@ -89,7 +89,7 @@ def _scripted(losses):
     return TrainingRun(nn.Linear(3, 1), settings, loss, seed=0)
 
 
-def test_a_loss_that_runs_away_from_its_best_for_two_epochs_is_divergence():
+def test_a_loss_that_ends_far_above_its_best_is_divergence():
     run = _scripted([1.0, 0.61, 0.7, 5.0, 717.0, 900.0])
     with pytest.raises(DivergedError) as caught:
         run.fit()
@@ -98,9 +98,9 @@ def test_a_loss_that_runs_away_from_its_best_for_two_epochs_is_divergence():
     )
 
 
-def test_one_spike_or_a_slow_rise_is_not_divergence():
-    state = _scripted([1.0, 0.5, 8.0, 0.6, 4.0, 4.9, 4.5]).fit()  # 16x once, then under 10x
-    assert state.epoch == 7 and state.best_loss == 0.5 and state.best_epoch == 2
+def test_a_spike_that_recovers_is_not_divergence():
+    state = _scripted([1.0, 0.5, 8.0, 40.0, 0.6, 4.0, 4.9, 4.5]).fit()  # 80x for two epochs, ending under 10x
+    assert state.epoch == 8 and state.best_loss == 0.5 and state.best_epoch == 2
 
 
 def test_gradients_are_clipped_to_the_global_norm():
