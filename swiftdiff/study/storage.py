@@ -8,6 +8,7 @@ from Optuna, turned on for a worker's session once its study's spec is read. Dat
 become `StorageError` with the URL's password masked.
 """
 
+import copy
 import os
 import shutil
 import sqlite3
@@ -29,6 +30,7 @@ DEFAULT_STORAGE = "sqlite:///storage/swiftdiff.db"
 STORAGE_ENV = "SWIFTDIFF_STORAGE"
 SQLITE_BUSY_TIMEOUT_S = 60
 OUTAGE_POLL_S = 1.0  # how often a worker asks a database that went away whether it is back
+ASKED_BEFORE_RUNNING = ("proposed_by",)  # the user attributes a trial has before it runs
 
 
 class StorageError(SwiftDiffError):
@@ -112,9 +114,7 @@ class StorageSession:
         """Optuna's RDB heartbeat for the trials this process runs, and the retry of trials whose
         worker died (`RetryHeartbeatStaleTrialCallback`); set before the process runs a trial."""
         storage = self.storage
-        with warnings.catch_warnings():  # heartbeats and their retry callback are marked experimental
-            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-            retry = optuna.storages.RetryHeartbeatStaleTrialCallback(max_retry)
+        retry = RetryWithoutResults(max_retry)
         storage.heartbeat_interval, storage.grace_period = interval, grace_period
         storage.heartbeat_stale_trial_callback = storage.failed_trial_callback = retry
 
@@ -160,6 +160,25 @@ class StorageSession:
                 )
             except OSError as error:
                 raise StorageError(f"cannot store {path.name} in {home / 'artifacts'}: {error}") from None
+
+
+class RetryWithoutResults(optuna.storages.RetryHeartbeatStaleTrialCallback):
+    """Optuna's retry of a trial whose worker died, carrying its question (parameters, who proposed
+    them, the retry history) but not what the dead run had recorded: Optuna copies every attribute,
+    so a retried trial would also show the failed run's terms and checkpoint as its own."""
+
+    def __init__(self, max_retry: int) -> None:
+        with warnings.catch_warnings():  # heartbeats and their retry callback are marked experimental
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            super().__init__(max_retry)
+
+    def __call__(self, study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        question = copy.copy(trial)
+        question.user_attrs = {key: trial.user_attrs[key] for key in ASKED_BEFORE_RUNNING if key in trial.user_attrs}
+        question.system_attrs = {
+            key: value for key, value in trial.system_attrs.items() if not key.startswith("artifacts:")
+        }
+        super().__call__(study, question)
 
 
 class WholeFileArtifactStore(optuna.artifacts.FileSystemArtifactStore):

@@ -80,6 +80,7 @@ class Objective:
             precision=spec.timing.precision, gate=self.gate,
         )  # fmt: skip
         self.worker = f"{socket.gethostname()}:{os.getpid()}"
+        self.answered: optuna.Trial | None = None  # the last trial whose value this worker returned
 
     def _surplus(self, trial: optuna.Trial) -> bool:
         earlier = [t for t in self.study.get_trials(deepcopy=False, states=LIVE) if t.number < trial.number]
@@ -116,6 +117,19 @@ class Objective:
             self.session.set_user_attr(trial, key, value)
 
     def __call__(self, trial: optuna.Trial) -> tuple[float, ...]:
+        self.answered = None
+        values = self._run(trial)
+        self.answered = trial
+        return values
+
+    def told_elsewhere(self) -> bool:
+        """Whether the trial this worker answered last was finished before its answer arrived: its
+        heartbeat came late (a starved host, the database away) and another worker failed it."""
+        if self.answered is None:
+            return False
+        return self.session.storage.get_trial(self.answered._trial_id).state.is_finished()
+
+    def _run(self, trial: optuna.Trial) -> tuple[float, ...]:
         if self._surplus(trial):
             self._record(trial, surplus="the budget was already filled by earlier trials")
             return self._no_value()
@@ -221,14 +235,16 @@ def run_worker(
                 check_failures(study, spec)
                 study.optimize(objective, n_trials=1, gc_after_trial=True)
                 ran += 1
-            except optuna.exceptions.UpdateFinishedTrialError as error:
-                # its heartbeat stopped while the database was away, so another worker failed it
-                # (and runs its parameters again): this worker's result has nowhere to go
-                print(f"{root_cause(error)}: another worker failed it while the database was away; going on")
             except Exception as error:  # Optuna lets a lost connection out as many kinds of error
-                if opened.session.reachable():
+                if not opened.session.reachable():
+                    wait_for_the_database(opened.session, error, stop)
+                elif isinstance(error, optuna.exceptions.UpdateFinishedTrialError) or objective.told_elsewhere():
+                    # its heartbeat came late, so another worker failed it (and runs its parameters
+                    # again): this worker's result has nowhere to go
+                    late = "another worker failed the trial while its heartbeat was late"
+                    print(f"{root_cause(error)}: {late}; going on", flush=True)
+                else:
                     raise
-                wait_for_the_database(opened.session, error, stop)
 
 
 def wait_for_the_database(session: StorageSession, error: Exception, stop: StopSignal) -> None:

@@ -291,25 +291,29 @@ def test_a_teacher_build_on_a_full_or_read_only_disk_is_one_line(micro_data, tmp
     assert cli(capsys, *build)[0] == 0 and len(list_teachers(home)) == 1  # with room, it builds
 
 
-def test_a_trial_failed_elsewhere_while_the_database_was_away_does_not_stop_the_worker(
-    micro_spec, home, tmp_path, capsys, monkeypatch
-):
-    """Its heartbeat stopped during an outage, so another worker failed the trial; this worker's
-    result then cannot be recorded (UpdateFinishedTrialError), and it goes on to the next."""
+@pytest.mark.parametrize("when", ["recording a term", "telling its value"])
+def test_a_trial_failed_elsewhere_does_not_stop_the_worker(when, micro_spec, home, tmp_path, capsys, monkeypatch):
+    """Its heartbeat came late (the database away, a starved host), so another worker failed the
+    trial; this worker's result then cannot be recorded (UpdateFinishedTrialError while it records
+    a term, "Cannot tell a FAIL trial" when it returns its value), and it goes on to the next."""
     url = f"sqlite:///{tmp_path / 'study.db'}"
     common = ["--storage", url, "--home", str(home)]
     spec = micro_spec(budget={"trials": 2, "parallel": 1})
     assert cli(capsys, "create", "--spec", str(spec), "--no-build", "--quiet", *common)[0] == 0
-    run_trial = Objective.__call__
+    run_trial = Objective._run
     calls = []
 
     def failed_elsewhere_once(objective, trial):
         calls.append(trial.number)
-        if len(calls) == 1:
+        if len(calls) > 1:
+            return run_trial(objective, trial)
+        if when == "recording a term":
             raise optuna.exceptions.UpdateFinishedTrialError(f"Trial#{trial.number} has already finished")
-        return run_trial(objective, trial)
+        values = run_trial(objective, trial)
+        objective.study._storage.set_trial_state_values(trial._trial_id, TrialState.FAIL)  # the other worker
+        return values
 
-    monkeypatch.setattr(Objective, "__call__", failed_elsewhere_once)
+    monkeypatch.setattr(Objective, "_run", failed_elsewhere_once)
     code, out, error = cli(capsys, "worker", "--study", "svc", *common)
-    assert code == 0 and "another worker failed it while the database was away" in out, error
+    assert code == 0 and "another worker failed the trial while its heartbeat was late" in out, error
     assert [trial.state for trial in load(url).trials] == [TrialState.FAIL, TrialState.COMPLETE, TrialState.COMPLETE]

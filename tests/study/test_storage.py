@@ -4,7 +4,7 @@ import optuna
 import pytest
 import sqlalchemy
 
-from swiftdiff.study.storage import StorageError, StorageSession, mask, open_storage
+from swiftdiff.study.storage import RetryWithoutResults, StorageError, StorageSession, mask, open_storage
 
 BACKENDS = ["sqlite", "postgresql", "mariadb"]
 
@@ -70,3 +70,25 @@ def test_one_session_opens_one_storage_and_turns_heartbeats_on(storage_url, monk
     retry = session.storage.get_heartbeat_stale_trial_callback()
     assert isinstance(retry, optuna.storages.RetryHeartbeatStaleTrialCallback)
     assert optuna.load_study(study_name="svc", storage=open_storage(storage_url)).user_attrs["note"]
+
+
+def test_a_retried_trial_asks_again_without_the_dead_runs_results(storage_url, tmp_path):
+    """The retry of a trial whose worker died has its parameters and who proposed them, and
+    none of what the dead run recorded: its terms, its checkpoint's id and its artifact."""
+    session = StorageSession(storage_url)
+    study = optuna.create_study(storage=session.storage, study_name="retry")
+    study.enqueue_trial({"x": 0.5}, user_attrs={"proposed_by": "the tiny preset's own"})
+    trial = study.ask()
+    trial.suggest_float("x", 0, 1)
+    checkpoint = tmp_path / "trial-0.pt"
+    checkpoint.write_bytes(b"weights")
+    trial.set_user_attr("artifact_id", session.upload_artifact(trial, checkpoint, tmp_path / "home"))
+    trial.set_user_attr("ratio_err", 0.25)
+    study.tell(trial, state=optuna.trial.TrialState.FAIL)
+    RetryWithoutResults(max_retry=3)(study, study.trials[0])
+    retried = study.trials[1]
+    assert retried.state == optuna.trial.TrialState.WAITING and retried.params == {"x": 0.5}
+    assert retried.user_attrs == {"proposed_by": "the tiny preset's own"}
+    assert retried.system_attrs["failed_trial"] == 0 and retried.system_attrs["retry_history"] == [0]
+    assert optuna.artifacts.get_all_artifact_meta(retried, storage=study._storage) == []
+    assert len(optuna.artifacts.get_all_artifact_meta(study.trials[0], storage=study._storage)) == 1
