@@ -32,8 +32,9 @@ from swiftdiff.dct import N_PRE
 from swiftdiff.device import resolve_device
 from swiftdiff.models import SwiftDiffDenoiser, TransFusionDenoiser
 from swiftdiff.models.packed import PRECISIONS, packing_available
-from swiftdiff.prediction import Predictor, time_predictions
+from swiftdiff.prediction import Predictor
 from swiftdiff.presets import AMASS, H36M
+from swiftdiff.timing import time_predictions
 
 TARGET_REALTIME_S = 0.020  # one frame at 50 Hz
 TARGET_FLOOR_FACTOR = 2.0

@@ -1,16 +1,13 @@
 """Observations in, sampled futures out: the path `evaluate`, the teacher cache and the search all
-predict through, and its timing.
+predict through (its timing: swiftdiff/timing.py).
 
 Shapes:
     x_obs     (V, t_his, D)        V observations
     futures   (V, K, t_pred, D)    K sampled futures of each
 """
 
-import statistics
-import time
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -155,48 +152,6 @@ def outputs_on_pairs(
             noise = inpaint_noise[:, part].to(device)
             outputs.append(predictor.sampler.sample(predictor.network, cond, eps[part].to(device), noise).cpu())
     return torch.cat(outputs)
-
-
-@dataclass(frozen=True)
-class Timing:
-    """Seconds per prediction of repeated runs after warm-up; the paper's Time is their mean."""
-
-    seconds: tuple[float, ...]
-
-    @property
-    def mean(self) -> float:
-        return statistics.fmean(self.seconds)
-
-    @property
-    def median(self) -> float:
-        return statistics.median(self.seconds)
-
-
-def time_predictions(predictor: Predictor, *, samples: int, runs: int = 10, warmup: int = 3) -> Timing:
-    """Time `runs` predictions of `samples` futures of one observation, after `warmup` untimed ones."""
-    x_obs = torch.zeros(1, predictor.config.t_his, predictor.config.input_feats)
-    generator = torch.Generator().manual_seed(0)
-    synchronize = torch.cuda.synchronize if predictor.device.type == "cuda" else (lambda: None)
-    for _ in range(warmup):
-        predictor.predict(x_obs, samples, generator)
-    synchronize()
-    timings = []
-    for _ in range(runs):
-        start = time.perf_counter()
-        predictor.predict(x_obs, samples, generator)
-        synchronize()
-        timings.append(time.perf_counter() - start)
-    return Timing(tuple(timings))
-
-
-def time_against_teacher(
-    teacher: Predictor, student: Predictor, *, samples: int, runs: int = 10, gate: Gate = OPEN
-) -> tuple[Timing, Timing]:
-    """Time_t and Time_s of eq. 13, measured back to back in one exclusive hold of the host's gate,
-    so both see the same load."""
-    with gate.timing():
-        teacher_timing = time_predictions(teacher, samples=samples, runs=runs)
-        return teacher_timing, time_predictions(student, samples=samples, runs=runs)
 
 
 def best_of_k_ade(

@@ -8,7 +8,8 @@ from swiftdiff.data import MotionData
 from swiftdiff.files import written_whole
 from swiftdiff.metrics import METRIC_NAMES
 from swiftdiff.models import parameter_count
-from swiftdiff.prediction import Predictor, evaluate, last_pose_metrics, time_predictions
+from swiftdiff.prediction import Predictor, evaluate, last_pose_metrics
+from swiftdiff.timing import time_predictions
 
 GROUPS = ("ADE", "FDE", "MMADE", "MMFDE")
 

@@ -2,10 +2,10 @@
 
 Every term comes through the one form of the student's network that is timed (packed, in the
 trial's precision): F_s for eq. 10-11, the futures of Acc for eq. 12 and Time_s for eq. 13. The
-teacher's and the student's times are taken back to back in one exclusive hold of the host's gate
-in every trial, so Ratio_inf compares numbers measured under the same load; a student's time
-depends only on its architecture, so it is timed before its training starts, and Ratio_inf is
-known from the first epoch on.
+teacher's and the student's times are taken in alternation in one exclusive hold of the host's gate
+in every trial, and Ratio_inf is the median of their paired ratios (swiftdiff/timing.py), so a
+busy host does not choose the winner; a student's time depends only on its architecture, so it is
+timed before its training starts, and Ratio_inf is known from the first epoch on.
 
 While training, the objective can be estimated (`estimate`): Ratio_err on all M validation pairs,
 Ratio_acc on `ESTIMATE_WINDOWS` evenly spaced validation windows (the teacher's Acc on the same
@@ -17,7 +17,8 @@ squashed into a narrow band above (objectives.soften_above), so one exploded stu
 flatten the scale the GP standardises every other value by.
 """
 
-from dataclasses import asdict, dataclass
+import statistics
+from dataclasses import asdict, dataclass, replace
 from typing import ClassVar
 
 import numpy as np
@@ -26,8 +27,9 @@ from torch import nn
 
 from swiftdiff.host_gate import OPEN, Gate
 from swiftdiff.objectives import Weights, balance, distillation_mse, error_ratio, relative_change, soften_above
-from swiftdiff.prediction import Predictor, best_of_k_ade, outputs_on_pairs, time_against_teacher
+from swiftdiff.prediction import Predictor, best_of_k_ade, outputs_on_pairs
 from swiftdiff.teacher_cache import CachedTeacher
+from swiftdiff.timing import PairedTiming, time_against_teacher
 
 ESTIMATE_WINDOWS = 32
 
@@ -42,11 +44,15 @@ class TrialTerms:
     ade_b: float  # Acc_s of eq. 12: best-of-K ADE on the validation windows
     teacher_ade_b: float  # Acc_t
     ratio_acc: float  # eq. 12
-    inference_time: float  # Time_s of eq. 13: the mean of the timed runs
-    inference_time_median: float
-    teacher_inference_time: float  # Time_t, timed back to back with Time_s
-    teacher_inference_time_median: float
-    ratio_inf: float  # eq. 13
+    inference_time: float  # Time_s of eq. 13: the median of the timed runs
+    inference_time_mean: float  # the paper's statistic, recorded beside it
+    teacher_inference_time: float  # Time_t, timed in alternation with Time_s
+    teacher_inference_time_mean: float
+    ratio_inf: float  # eq. 13 with the median of the paired ratios Time_s / Time_t
+    ratio_inf_mean: float  # eq. 13 as the paper computes it, from the means
+    timing_spread: float  # the paired ratios' IQR over their median
+    timing_noisy: bool  # still above timing.NOISY_SPREAD after every round
+    timing_ratios: tuple[float, ...]  # the paired ratios; a study pools them by architecture
     params: int
     epochs_run: int
     final_loss: float  # eq. 3 over the last epoch
@@ -59,6 +65,11 @@ class TrialTerms:
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
 
+    def pooled(self, ratios: list[float]) -> "TrialTerms":
+        """These terms with Ratio_inf the median over this student's paired ratios and `ratios`,
+        those of other runs of the same architecture (its own stay recorded as measured)."""
+        return replace(self, ratio_inf=statistics.median([*self.timing_ratios, *ratios]) - 1.0)
+
     def objective(self, case: str, weights: Weights) -> tuple[float, ...]:
         """The study's values: eq. 10 (mse), eq. 14 (balance), or (Ratio_err, Time_s in ms) (pareto)."""
         if case == "pareto":
@@ -66,6 +77,22 @@ class TrialTerms:
         if case == "mse":
             return (self.mse,)
         return (balance(self.ratio_err, self.ratio_acc, self.ratio_inf, weights),)
+
+
+def timing_terms(timing: PairedTiming) -> dict[str, object]:
+    """The TrialTerms fields of a paired timing."""
+    teacher, student = timing.teacher, timing.student
+    return {
+        "inference_time": student.median,
+        "inference_time_mean": student.mean,
+        "teacher_inference_time": teacher.median,
+        "teacher_inference_time_mean": teacher.mean,
+        "ratio_inf": timing.ratio - 1.0,
+        "ratio_inf_mean": relative_change(student.mean, teacher.mean),
+        "timing_spread": timing.spread,
+        "timing_noisy": timing.noisy,
+        "timing_ratios": timing.ratios,
+    }
 
 
 def estimate_windows(windows: torch.Tensor, count: int = ESTIMATE_WINDOWS) -> np.ndarray:
@@ -84,11 +111,13 @@ class StudentScorer:
         *,
         timing_samples: int = 50,
         timing_runs: int = 10,
+        timing_threads: int | None = None,
         precision: str = "float32",
         gate: Gate = OPEN,
     ) -> None:
         self.teacher, self.device, self.gate = teacher, device, gate
         self.timing_samples, self.timing_runs, self.precision = timing_samples, timing_runs, precision
+        self.timing_threads = timing_threads
         self.one_step = teacher.predictor(device)
         self._estimate_windows: np.ndarray | None = None
         self._estimated_acc_teacher: float | None = None
@@ -99,19 +128,14 @@ class StudentScorer:
         sampler, config = self.one_step.sampler, self.one_step.config
         return Predictor(model.eval(), sampler, config, final=True, precision=self.precision)
 
-    def time(self, model: nn.Module) -> dict[str, float]:
-        """Eq. 13 and its parts, Time = the mean of the runs (their median is recorded beside it)."""
-        teacher, student = time_against_teacher(
+    def time(self, model: nn.Module) -> dict[str, object]:
+        """Eq. 13 and its parts: Time = the median of the runs, Ratio_inf from the median of the
+        paired ratios (the paper's means recorded beside them)."""
+        timing = time_against_teacher(
             self.one_step, self.final_predictor(model), samples=self.timing_samples, runs=self.timing_runs,
-            gate=self.gate,
+            gate=self.gate, threads=self.timing_threads,
         )  # fmt: skip
-        return {
-            "inference_time": student.mean,
-            "inference_time_median": student.median,
-            "teacher_inference_time": teacher.mean,
-            "teacher_inference_time_median": teacher.median,
-            "ratio_inf": relative_change(student.mean, teacher.mean),
-        }
+        return timing_terms(timing)
 
     def validation_gap(self, predictor: Predictor) -> dict[str, float]:
         """Eq. 10 and 11 against the cached teacher outputs."""

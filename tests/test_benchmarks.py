@@ -9,7 +9,7 @@ import pytest
 pytestmark = pytest.mark.slow  # the benchmarks run as subprocesses, training and spawning workers
 
 
-@pytest.mark.parametrize("name", ["latency", "service", "search", "realtime", "stage2", "validation"])
+@pytest.mark.parametrize("name", ["latency", "service", "search", "realtime", "stage2", "validation", "timing"])
 def test_benchmark_smoke(name, tmp_path):
     results = tmp_path / "RESULTS.md"
     extra = ["--home", str(tmp_path / "home")] if name == "search" else []

@@ -17,9 +17,9 @@ from swiftdiff.teacher_cache import build_teacher
 from swiftdiff.training.loop import DivergedError
 
 CPU = torch.device("cpu")
-TERMS = {"mse", "ratio_err", "ade_b", "teacher_ade_b", "ratio_acc", "inference_time", "inference_time_median",
-         "teacher_inference_time", "teacher_inference_time_median", "ratio_inf", "params", "epochs_run",
-         "final_loss"}  # fmt: skip
+TERMS = {"mse", "ratio_err", "ade_b", "teacher_ade_b", "ratio_acc", "inference_time", "inference_time_mean",
+         "teacher_inference_time", "teacher_inference_time_mean", "ratio_inf", "ratio_inf_mean", "timing_spread",
+         "timing_noisy", "timing_ratios", "params", "epochs_run", "final_loss"}  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +64,7 @@ def test_stage2_returns_the_student_and_every_term(teacher, micro_data, micro_pr
     assert terms.ade_b == pytest.approx(student_acc, rel=1e-6)
     assert terms.teacher_ade_b == pytest.approx(teacher_acc, rel=1e-6)
     assert terms.ratio_acc == pytest.approx(student_acc / teacher_acc - 1, abs=1e-6)
-    assert terms.inference_time_median > 0 and terms.teacher_inference_time_median > 0
+    assert terms.inference_time_mean > 0 and terms.teacher_inference_time_mean > 0
 
 
 class RecordingGate:
@@ -106,10 +106,12 @@ def test_every_evaluation_runs_inside_the_gate_and_timing_comes_first(teacher, m
     scorer = StudentScorer(teacher, CPU, timing_samples=4, timing_runs=3, gate=gate)
     distill_student(teacher, micro_data, micro_preset.stage2, num_layers=1, latent_dim=16, device=CPU, progress=False,
                   scorer=scorer)  # fmt: skip
-    # Teacher and student are timed back to back in one exclusive hold (3 warm-up and 3 timed
-    # predictions each), before the student trains; everything after computes under shared holds.
+    # Teacher and student are timed in alternation in one exclusive hold (3 warm-up pairs and 3
+    # timed pairs a round, up to three rounds while the pairs disagree), before the student trains;
+    # everything after computes under shared holds.
     assert gate.log[0] == "timing" and "timing" not in gate.log[1:]
-    assert samples[:12] == ["timing"] * 12 and set(samples[12:]) == {"computing"}
+    timed = samples.index("computing")
+    assert set(samples[:timed]) == {"timing"} and timed in (12, 18, 24) and set(samples[timed:]) == {"computing"}
     steps = micro_preset.stage2.steps_per_epoch * micro_preset.stage2.epochs
     assert len(gate.log) >= 1 + steps + 2
 

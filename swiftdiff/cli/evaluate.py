@@ -111,7 +111,13 @@ def run_distill(args: argparse.Namespace) -> int:
         device=device, seed=args.seed, progress=not args.quiet, scorer=scorer,
     )  # fmt: skip
     save_checkpoint(args.out, result.checkpoint)
-    print(json.dumps({name: round(value, 6) for name, value in result.terms.as_dict().items()}, indent=2))
+    terms = result.terms
+    shown = {name: round(value, 6) if isinstance(value, float) else value for name, value in terms.as_dict().items()}
+    shown["timing_pairs"] = len(shown.pop("timing_ratios"))  # each ratio is in the checkpoint's terms
+    print(json.dumps(shown, indent=2))
+    if terms.timing_noisy:
+        print(f"warning: the timing stayed noisy (paired ratios spread {terms.timing_spread:.2f}); Ratio_inf "
+              f"{terms.ratio_inf:.4g} is their median: time again on a quiet host", file=sys.stderr)  # fmt: skip
     still = scorer.last_pose_terms()
     if result.terms.ratio_acc >= still["ratio_acc"]:
         print(f"warning: the student's best-of-K ADE on validation ({result.terms.ade_b:.4f} m) is not below "

@@ -193,8 +193,10 @@ def run_status(args: argparse.Namespace) -> int:
         return 0
     counts = ", ".join(f"{state.lower()} {count}" for state, count in report["counts"].items() if count)
     diverged = f"; diverged {report['diverged']}, told the search the worst value" if report["diverged"] else ""
+    noisy = report["timing_noisy"]
+    noisy = f"; timing noisy in trial(s) {', '.join(map(str, noisy))}" if noisy else ""
     print(f"study {report['study']}: {report['finished']} of {report['budget']} finished "
-          f"({counts or 'no trials'}{diverged})")  # fmt: skip
+          f"({counts or 'no trials'}{diverged}{noisy})")  # fmt: skip
     if report.get("best"):
         best = report["best"]
         print(f"best so far: trial {best['number']}, value {best['value']:.6g}, {best['params']}")
@@ -222,6 +224,8 @@ def _print_best(opened: OpenStudy, output: str) -> int:
     print(f"best trial {summary['number']} of '{study.study_name}' ({summary['case']}): {summary['value']:.6g}")
     for name, value in {**summary["params"], **summary["terms"]}.items():
         print(f"  {name:<16} {value:.6g}" if isinstance(value, float) else f"  {name:<16} {value}")
+    if summary["timing_note"]:
+        print(f"note: {summary['timing_note']}")
     return 0
 
 

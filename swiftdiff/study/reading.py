@@ -2,6 +2,7 @@
 terms, running trials, and exporting a trial's student checkpoint from the artifact store."""
 
 import datetime
+import math
 from pathlib import Path
 
 import optuna
@@ -31,6 +32,7 @@ def status(study: optuna.Study, budget: int) -> dict:
         "finished": counts["COMPLETE"] + counts["PRUNED"],
         "counts": counts,
         "diverged": sum("diverged" in t.user_attrs for t in trials),
+        "timing_noisy": [t.number for t in trials if t.user_attrs.get("timing_noisy")],
         "running": running,
     }
     if is_multi_objective(study):
@@ -51,6 +53,15 @@ def failure_reason(trial: FrozenTrial) -> str | None:
     return trial.user_attrs.get("failure") if trial.state == TrialState.FAIL else None
 
 
+def timing_note(trial: FrozenTrial) -> str | None:
+    """What a reader of a trial must know when its timing stayed noisy after every round."""
+    if not trial.user_attrs.get("timing_noisy"):
+        return None
+    pairs, spread = len(trial.user_attrs.get("timing_ratios", ())), trial.user_attrs.get("timing_spread", math.nan)
+    return (f"trial {trial.number}'s timing stayed noisy (its {pairs} paired ratios spread {spread:.2f}): "
+            "its Ratio_inf is a median of runs that disagreed; time it again on a quiet host")  # fmt: skip
+
+
 def run_summary(study: optuna.Study, budget: int) -> list[str]:
     """What `launch` says when its workers are done: the trials by state, the best trial and its
     terms (or the Pareto front's size), and the commands that look further."""
@@ -62,6 +73,8 @@ def run_summary(study: optuna.Study, budget: int) -> list[str]:
     failures = [reason for t in study.get_trials(deepcopy=False) if (reason := failure_reason(t))]
     if failures:
         lines.append(f"  the last failure: {failures[-1]}")
+    if report["timing_noisy"]:
+        lines.append(f"  timing stayed noisy in trial(s) {', '.join(map(str, report['timing_noisy']))}")
     if report.get("best"):
         best = report["best"]
         terms = trial_summary(study, best_trial(study))["terms"]
@@ -140,6 +153,7 @@ def trial_summary(study: optuna.Study, trial: FrozenTrial) -> dict:
         "params": trial.params,
         "proposed_by": trial.user_attrs.get("proposed_by"),
         "terms": {name: trial.user_attrs[name] for name in TERMS if name in trial.user_attrs},
+        "timing_note": timing_note(trial),
         "artifact_id": trial.user_attrs.get("artifact_id"),
     }
 

@@ -19,7 +19,7 @@ from swiftdiff.prediction import Predictor
 from swiftdiff.presets import get_preset
 from swiftdiff.report import model_row, write_tables
 from swiftdiff.study.coordinator import StudyError, open_study, spec_data, study_teacher
-from swiftdiff.study.reading import export_trial, has_completed, is_multi_objective, reported_trials
+from swiftdiff.study.reading import export_trial, has_completed, is_multi_objective, reported_trials, timing_note
 from swiftdiff.study.spec import spec_from_dict
 from swiftdiff.study.storage import StorageSession
 
@@ -107,7 +107,7 @@ def write_report(
     studies = swiftdiff_studies(session, names)
     if not names:  # named studies must have a completed trial; of the rest, those that have one
         studies = [(study, record) for study, record in studies if has_completed(study)]
-    results, teacher_rows, drawn = [], {}, []
+    results, teacher_rows, drawn, noisy = [], {}, [], []
     for study, record in studies:
         teacher = study_teacher(record, home)
         spec = spec_from_dict(record["spec"])
@@ -118,6 +118,7 @@ def write_report(
                                                   progress=progress)  # fmt: skip
             results.append(teacher_rows[teacher.key])
         trials = reported_trials(study)
+        noisy += [f"{study.study_name}: {note}" for trial in trials if (note := timing_note(trial))]
         for trial in trials:
             with tempfile.TemporaryDirectory() as folder:
                 path = export_trial(study, trial, home, Path(folder) / "chosen.pt")
@@ -130,6 +131,6 @@ def write_report(
         raise SwiftDiffError(f"no swiftdiff study with a completed trial in {session.masked}")
     figures = [path for path in draw_progress(studies, out_dir) + drawn if path.suffix == ".png"]
     presets = dict.fromkeys(record["spec"]["preset"] for _, record in studies)
-    notes = [warning for name in presets if (warning := get_preset(name).warning())]
+    notes = [warning for name in presets if (warning := get_preset(name).warning())] + noisy
     tables = write_tables(results, out_dir, stem="report", figures=figures, notes=notes)
     return StudyReport(results=results, tables=tables, figures=figures, notes=notes)

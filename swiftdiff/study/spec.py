@@ -67,8 +67,9 @@ class Validation:
 @dataclass(frozen=True)
 class Timing:
     samples: int = 50  # K of the timed predictions
-    runs: int = 10  # timed runs after warm-up, averaged into Time of eq. 13
+    runs: int = 10  # timed pairs (teacher, student) after warm-up, per round
     precision: str = "float32"
+    threads: int | None = None  # CPU threads while timing; None: all cores (the other workers wait)
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,7 @@ from swiftdiff.distill import distill_student
 from swiftdiff.host_gate import host_gate
 from swiftdiff.prediction import check_precision
 from swiftdiff.presets import get_preset
-from swiftdiff.scoring import StudentScorer
+from swiftdiff.scoring import StudentScorer, TrialTerms
 from swiftdiff.study.coordinator import OpenStudy, StudyError, open_study, spec_data, study_teacher, trial_seed
 from swiftdiff.study.reading import failure_reason
 from swiftdiff.study.spec import PARAMETERS, StudySpec
@@ -39,6 +39,7 @@ from swiftdiff.teacher_cache import CachedTeacher
 from swiftdiff.training.loop import Callback, DivergedError, TrainingRun
 
 FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
+ARCHITECTURE = ("num_layers", "latent_dim")
 LIVE = (TrialState.RUNNING, TrialState.WAITING, *FINISHED)
 WAIT_POLL_S = 1.0
 DATABASE_OUTAGE_S = 300  # how long a worker waits for its database to come back before it gives up
@@ -79,7 +80,8 @@ class Objective:
             teacher, device, timing_samples=spec.timing.samples, timing_runs=spec.timing.runs,
             precision=spec.timing.precision, gate=self.gate,
         )  # fmt: skip
-        self.worker = f"{socket.gethostname()}:{os.getpid()}"
+        self.host = socket.gethostname()
+        self.worker = f"{self.host}:{os.getpid()}"
         self.answered: optuna.Trial | None = None  # the last trial whose value this worker returned
 
     def _surplus(self, trial: optuna.Trial) -> bool:
@@ -111,6 +113,23 @@ class Objective:
         worst = (math.inf,) * len(self.spec.objectives)
         self._record(trial, diverged=reason)
         return self.scorer.searched_values(worst, self.spec.case, self.spec.weights)
+
+    def _pool_timing(self, trial: optuna.Trial, terms: TrialTerms) -> TrialTerms:
+        """Ratio_inf from this trial's paired ratios and those of the completed trials of the same
+        architecture timed on the same host and device: a student's time depends on nothing else."""
+        same = [
+            t for t in self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+            if all(t.params.get(name) == trial.params[name] for name in ARCHITECTURE)
+            and "timing_ratios" in t.user_attrs and t.user_attrs.get("device") == str(self.device)
+            and host_of(t.user_attrs.get("worker")) == self.host
+        ]  # fmt: skip
+        if same:
+            self._record(trial, timing_pooled_with=[t.number for t in same])
+            terms = terms.pooled([ratio for t in same for ratio in t.user_attrs["timing_ratios"]])
+        if terms.timing_noisy:
+            print(f"trial {trial.number}: its timing stayed noisy (paired ratios spread {terms.timing_spread:.2f} "
+                  f"over {len(terms.timing_ratios)} pairs); Ratio_inf {terms.ratio_inf:.4g} is a median", flush=True)
+        return terms
 
     def _record(self, trial: optuna.Trial, **attributes: object) -> None:
         for key, value in attributes.items():
@@ -161,7 +180,7 @@ class Objective:
         except torch.cuda.OutOfMemoryError as error:
             self._record(trial, failure=str(error).splitlines()[0])
             return self._no_value()
-        terms = result.terms
+        terms = self._pool_timing(trial, result.terms)
         self._record(trial, **terms.as_dict())
         saving = time.perf_counter()
         try:
@@ -180,6 +199,11 @@ class Objective:
         if searched != values:
             self._record(trial, softened="worse than holding the last pose: the search sees it squashed above that")
         return searched
+
+
+def host_of(worker: str | None) -> str | None:
+    """The host of a trial's `worker` attribute (host:pid)."""
+    return worker.rpartition(":")[0] if worker else None
 
 
 def next_step(study: optuna.Study, budget: int) -> str:

@@ -2,6 +2,7 @@
 workers, budget reached exactly, GP proposals, user attributes, artifacts, best, export, evaluate."""
 
 import json
+import statistics
 
 import optuna
 import pytest
@@ -66,7 +67,10 @@ def test_budget_is_reached_exactly_with_gp_proposals(finished):
         assert value == pytest.approx(15 * terms["ratio_err"] + 15 * terms["ratio_acc"] + terms["ratio_inf"])
         # the search sees it as it is, or (worse than the last pose, as micro students are) softened
         assert trial.value == value if "softened" not in terms else trial.value < value
-        assert terms["ratio_inf"] == pytest.approx(terms["inference_time"] / terms["teacher_inference_time"] - 1)
+        same = [study.trials[n] for n in terms.get("timing_pooled_with", [])]  # earlier runs of its architecture
+        pooled = [ratio for earlier in same for ratio in earlier.user_attrs["timing_ratios"]]
+        assert terms["ratio_inf"] == pytest.approx(statistics.median(terms["timing_ratios"] + pooled) - 1)
+        assert all(earlier.params["num_layers"] == trial.params["num_layers"] for earlier in same)
         artifacts = optuna.artifacts.get_all_artifact_meta(trial, storage=study._storage)
         assert len(artifacts) == 1 and (home / "artifacts" / artifacts[0].artifact_id).is_file()
     record = study.user_attrs["swiftdiff"]

@@ -1,9 +1,13 @@
+import statistics
+
 import optuna
+import pytest
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState, create_trial
 
 from swiftdiff.study.launch import worker_plan
 from swiftdiff.study.worker import next_step
+from tests.study.conftest import cli, load
 
 
 def study_with(complete: int, running: int, waiting: int = 0) -> optuna.Study:
@@ -32,3 +36,22 @@ def test_worker_plan_round_robin_and_thread_split():
     assert worker_plan(2, ["cpu"], cores=2) == [("cpu", 1), ("cpu", 1)]
     assert worker_plan(4, ["cpu"], cores=16) == [("cpu", 4)] * 4
     assert worker_plan(3, ["cpu"], cores=2) == [("cpu", 1)] * 3
+
+
+def test_trials_of_one_architecture_pool_their_timings(micro_spec, home, tmp_path, capsys):
+    """Two trials of the same 1 x 16 student (different learning rates): the second's Ratio_inf is
+    the median over both trials' paired ratios; a trial of another shape pools nothing."""
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    common = ["--storage", url, "--home", str(home)]
+    spec = micro_spec(budget={"trials": 3, "parallel": 1}, sampler={"type": "RandomSampler", "seed": 0})
+    assert cli(capsys, "create", "--spec", str(spec), "--no-build", "--quiet", *common)[0] == 0
+    study = load(url)
+    for lr, layers in ((1e-3, 1), (2e-3, 1), (1e-3, 2)):
+        study.enqueue_trial({"lr": lr, "num_layers": layers, "latent_dim": 16})
+    code, _, error = cli(capsys, "worker", "--study", "svc", *common)
+    trials = load(url).trials
+    assert code == 0 and [trial.state for trial in trials] == [TrialState.COMPLETE] * 3, error
+    first, second, other = (trial.user_attrs for trial in trials)
+    assert second["timing_pooled_with"] == [0] and "timing_pooled_with" not in other
+    assert second["ratio_inf"] == pytest.approx(statistics.median(first["timing_ratios"] + second["timing_ratios"]) - 1)
+    assert first["ratio_inf"] == pytest.approx(statistics.median(first["timing_ratios"]) - 1)

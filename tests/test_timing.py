@@ -1,0 +1,114 @@
+"""Time_t, Time_s and Ratio_inf against a fake clock: a busy host's outliers, the re-measuring of a
+noisy timing, and the thread count the timing runs on."""
+
+from types import SimpleNamespace
+
+import pytest
+import torch
+
+from swiftdiff.scoring import TrialTerms, timing_terms
+from swiftdiff.timing import NOISY_SPREAD, TIMING_ROUNDS, all_cores, spread, time_against_teacher
+
+TEACHER_S, STUDENT_S = 0.010, 0.001  # quiet: Time_s / Time_t = 0.1, Ratio_inf = -0.9
+
+
+class BusyHostClock:
+    """Seconds advance only as the fake predictors run; every `every`-th prediction (teacher or
+    student, counted together from `phase`) takes `factor` times as long, as when the host's other
+    work takes the core."""
+
+    def __init__(self, *, every: int = 0, phase: int = 0, factor: float = 50.0) -> None:
+        self.now, self.calls = 0.0, 0
+        self.every, self.phase, self.factor = every, phase, factor
+
+    def __call__(self) -> float:
+        return self.now
+
+    def run(self, seconds: float) -> None:
+        self.calls += 1
+        slow = self.every and self.calls % self.every == self.phase
+        self.now += seconds * (self.factor if slow else 1.0)
+
+
+class FakePredictor:
+    def __init__(self, clock: BusyHostClock, seconds: float | list[float]) -> None:
+        self.config = SimpleNamespace(t_his=4, input_feats=3)
+        self.device = torch.device("cpu")
+        self.clock, self.seconds, self.runs, self.threads = clock, seconds, 0, set()
+
+    def predict(self, x_obs: torch.Tensor, samples: int, generator: torch.Generator) -> torch.Tensor:
+        seconds = self.seconds[self.runs % len(self.seconds)] if isinstance(self.seconds, list) else self.seconds
+        self.runs += 1
+        self.threads.add(torch.get_num_threads())
+        self.clock.run(seconds)
+        return torch.zeros(len(x_obs), samples, 1, self.config.input_feats)
+
+
+def timed(clock: BusyHostClock, teacher_s=TEACHER_S, student_s=STUDENT_S, **options):
+    teacher, student = FakePredictor(clock, teacher_s), FakePredictor(clock, student_s)
+    timing = time_against_teacher(teacher, student, samples=5, runs=10, clock=clock, **options)
+    return timing, teacher, student
+
+
+def test_a_quiet_host_gives_the_plain_ratio_in_one_round():
+    timing, teacher, student = timed(BusyHostClock())
+    terms = timing_terms(timing)
+    assert terms["ratio_inf"] == pytest.approx(-0.9) and terms["ratio_inf_mean"] == pytest.approx(-0.9)
+    assert terms["inference_time"] == pytest.approx(STUDENT_S) and terms["teacher_inference_time"] == pytest.approx(
+        TEACHER_S
+    )
+    assert timing.rounds == 1 and len(timing.ratios) == 10 and not terms["timing_noisy"]
+    assert teacher.runs == student.runs == 3 + 10  # warm-up, then the pairs
+
+
+@pytest.mark.parametrize("phase", [1, 2], ids=["the teacher's runs slowed", "the student's runs slowed"])
+def test_one_run_in_ten_fifty_times_slower_leaves_ratio_inf_in_place(phase):
+    """Teacher and student alternate (calls 1, 3, 5 ... are the teacher's), so phase 1 slows the
+    teacher's runs, phase 2 the student's. The paper's ratio of means moves by far more than 10 %."""
+    timing, _, _ = timed(BusyHostClock(every=10, phase=phase))
+    terms = timing_terms(timing)
+    quiet = STUDENT_S / TEACHER_S
+    assert (terms["ratio_inf"] + 1) == pytest.approx(quiet, rel=0.10)
+    assert abs((terms["ratio_inf_mean"] + 1) / quiet - 1) > 0.5  # the mean would have chosen by the outlier
+    assert terms["inference_time"] == pytest.approx(STUDENT_S, rel=0.10)
+
+
+def test_pairs_that_keep_disagreeing_are_timed_again_and_marked_noisy():
+    """A student that takes 1 ms and 3 ms in turn: the spread of its pairs never falls, so every
+    round is timed and the timing says it stayed noisy; a quiet one stops after one round."""
+    timing, _, student = timed(BusyHostClock(), student_s=[0.001, 0.003])
+    assert timing.spread > NOISY_SPREAD and timing.noisy
+    assert timing.rounds == TIMING_ROUNDS and len(timing.ratios) == 10 * TIMING_ROUNDS
+    assert student.runs == 3 + 10 * TIMING_ROUNDS
+    assert timing_terms(timing)["timing_noisy"] is True
+
+
+def test_spread_is_the_interquartile_range_over_the_median():
+    # numpy's linear quantiles of 1, 2, 3, 4, 5: Q1 = 2, Q3 = 4, median 3
+    assert spread([1.0, 2.0, 3.0, 4.0, 5.0]) == pytest.approx(2 / 3)
+    assert spread([0.1] * 10) == 0.0
+
+
+def test_timing_runs_on_the_threads_asked_for_and_gives_them_back():
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)  # a worker given one core of two by launch
+        _, teacher, student = timed(BusyHostClock())
+        assert teacher.threads == student.threads == {all_cores()}  # the whole host while the gate is held
+        _, teacher, student = timed(BusyHostClock(), threads=2)
+        assert teacher.threads == student.threads == {2}
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_a_study_pools_the_pairs_of_one_architecture():
+    """The median over this run's paired ratios and those of earlier runs of the same student."""
+    timing, _, _ = timed(BusyHostClock(), student_s=[0.001, 0.001, 0.005])  # ratios 0.1, 0.1, 0.5 ...
+    terms = TrialTerms(
+        mse=0.0, ratio_err=0.0, ade_b=0.0, teacher_ade_b=1.0, ratio_acc=0.0, **timing_terms(timing), params=1,
+        epochs_run=1, final_loss=0.0,
+    )  # fmt: skip
+    assert terms.ratio_inf == pytest.approx(-0.9)  # 0.1 in most pairs
+    pooled = terms.pooled([0.5] * 30)  # another run of the same architecture, timed slower throughout
+    assert pooled.ratio_inf == pytest.approx(0.5 - 1) and pooled.timing_ratios == terms.timing_ratios
