@@ -3,7 +3,7 @@ weights: time does not depend on them) against its one-step teacher, timed `--re
 trial times it, quiet and beside processes that take the CPU in bursts (50 ms busy, 150 ms idle,
 one per core), two ways in turn:
 - the paper's way, as trials timed before: the teacher's runs, then the student's, on the threads a
-  worker of `--workers` gets (cores / N), Ratio_inf from the two means;
+  worker gets (cores / N, for N = `--workers` and N = 1), Ratio_inf from the two means;
 - as trials time now (swiftdiff/timing.py): alternated pairs on every core, the median of the
   paired ratios, more pairs while they disagree.
 Each row gives Time_s / Time_t over the repeats: median, the range (max / min) and how many repeats
@@ -16,6 +16,7 @@ import argparse
 import statistics
 import subprocess
 import sys
+from functools import partial
 from pathlib import Path
 
 import torch
@@ -67,7 +68,11 @@ def main(argv: list[str] | None = None) -> int:
                     preset.teacher_steps, cpu)  # fmt: skip
     student = build(Case("student", "swiftdiff", preset.student, 1), H36M_CONFIG, preset.teacher_steps, cpu)
     samples, runs = preset.eval_samples, 10
-    worker_threads = max(1, all_cores() // args.workers)
+    ways = {
+        f"means of two blocks, {threads} thread(s) (as 1 of {n} worker(s))": partial(paper_ratio, threads=threads)
+        for n, threads in ((args.workers, max(1, all_cores() // args.workers)), (1, all_cores()))
+    }
+    ways[f"median of alternated pairs, {all_cores()} threads (any number of workers)"] = robust_ratio
     measured: dict[tuple[str, str], list[float]] = {}
     for condition in ("quiet", "busy"):
         stealers = []
@@ -75,20 +80,18 @@ def main(argv: list[str] | None = None) -> int:
             code = BURST.format(seconds=600)
             stealers = [subprocess.Popen([sys.executable, "-c", code]) for _ in range(all_cores())]
         try:
-            for _ in range(repeats):  # the two ways in turn, so both meet the same bursts
-                paper = paper_ratio(teacher, student, samples=samples, runs=runs, threads=worker_threads)
-                measured.setdefault(("paper", condition), []).append(paper)
-                robust = robust_ratio(teacher, student, samples=samples, runs=runs)
-                measured.setdefault(("robust", condition), []).append(robust)
+            for _ in range(repeats):  # the ways in turn, so all meet the same bursts
+                for way, ratio in ways.items():
+                    measured.setdefault((way, condition), []).append(
+                        ratio(teacher, student, samples=samples, runs=runs)
+                    )
         finally:
             for stealer in stealers:
                 stealer.kill()
                 stealer.wait()
-    names = {"paper": f"means of two blocks, {worker_threads} thread(s) (1 of {args.workers} workers)",
-             "robust": f"median of alternated pairs, {all_cores()} threads"}  # fmt: skip
     rows = [
-        row(f"{names[way]}, {condition}", measured[way, condition], statistics.median(measured[way, "quiet"]))
-        for way in ("paper", "robust") for condition in ("quiet", "busy")
+        row(f"{way}, {condition}", measured[way, condition], statistics.median(measured[way, "quiet"]))
+        for way in ways for condition in ("quiet", "busy")
     ]  # fmt: skip
     header = ["timing, host", "Time_s / Time_t (median)", "max / min", "repeats > 10 % from quiet"]
     table = markdown_table(header, rows)

@@ -65,7 +65,7 @@ class Validation:
 
 
 @dataclass(frozen=True)
-class Timing:
+class TimingSettings:
     samples: int = 50  # K of the timed predictions
     runs: int = 10  # timed pairs (teacher, student) after warm-up, per round
     precision: str = "float32"
@@ -112,7 +112,7 @@ class StudySpec:
     search_space: dict[str, Parameter]
     training: Training
     validation: Validation
-    timing: Timing
+    timing: TimingSettings
     budget: Budget
     sampler: SamplerSettings
     pruner: dict[str, object] | None
@@ -151,7 +151,7 @@ class StudySpec:
 
 
 SECTIONS = {
-    "weights": Weights, "training": Training, "validation": Validation, "timing": Timing, "budget": Budget,
+    "weights": Weights, "training": Training, "validation": Validation, "timing": TimingSettings, "budget": Budget,
     "sampler": SamplerSettings, "teacher": TeacherSettings, "heartbeat": Heartbeat,
 }  # fmt: skip
 _REQUIRED = ("name", "dataset", "preset", "case", "search_space", "budget")
