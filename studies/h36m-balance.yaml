@@ -1,5 +1,5 @@
 # The paper's balanced case (eq. 11-14) on Human3.6M: 40 trials, 5 in parallel.
-# Point data at the folder holding the real files (see the README); the teacher is built from
+# Point data at the folder holding the real files (see docs/data.md); the teacher is built from
 # teacher.checkpoint (an imported TransFusion) or trained by stage 0.
 name: h36m-balance
 dataset: h36m

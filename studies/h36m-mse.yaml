@@ -1,5 +1,5 @@
 # The paper's MSE case (eq. 10) on Human3.6M: 40 trials, 5 in parallel.
-# Point data at the folder holding the real files (see the README); the teacher is built from
+# Point data at the folder holding the real files (see docs/data.md); the teacher is built from
 # teacher.checkpoint (an imported TransFusion) or trained by stage 0.
 name: h36m-mse
 dataset: h36m

@@ -1,6 +1,6 @@
 """Discrete cosine transform of motion windows, as TransFusion uses it.
 
-Notation (METHOD.md):
+Notation (docs/method.md):
     N      frames in a window, t_his + t_pred
     L      kept coefficients, n_pre = 20
     D      features per frame, 3J

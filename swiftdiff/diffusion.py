@@ -20,7 +20,7 @@ generator the caller seeds is what makes F a deterministic function of its input
 
 An S-step sampler's every step is a DDIM update, the last one from t = 1 to prev_t = 0. A one-step
 model's single step is not: it lands on x0_hat itself (no sqrt(1 - abar_0) eps_hat term, about
-0.0064 eps_hat) and inpaints once at prev_t = 0, as METHOD.md and the reference evaluation do.
+0.0064 eps_hat) and inpaints once at prev_t = 0, as docs/method.md and the reference evaluation do.
 """
 
 import math

@@ -1,4 +1,4 @@
-"""Model sizes and training settings: the paper's (METHOD.md) for H36M and AMASS, and a tiny one
+"""Model sizes and training settings: the paper's (docs/method.md) for H36M and AMASS, and a tiny one
 that runs the whole pipeline on a 2-core CPU in minutes on the synthetic dataset."""
 
 import math

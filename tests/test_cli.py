@@ -95,9 +95,9 @@ def leaf_commands(parser: argparse.ArgumentParser, path: tuple[str, ...] = ()):
         yield from leaf_commands(subparser, (*path, name))
 
 
-def test_the_readme_cli_reference_lists_every_command_and_option():
-    readme = Path(__file__).parents[1].joinpath("README.md").read_text()
-    block = readme.split("## CLI reference", 1)[1].split("```text", 1)[1].split("```", 1)[0]
+def test_the_cli_reference_lists_every_command_and_option():
+    reference = Path(__file__).parents[1].joinpath("docs", "cli.md").read_text()
+    block = reference.split("```text", 1)[1].split("```", 1)[0]
     lines = {}
     for line in block.strip().splitlines():
         words = line.split()

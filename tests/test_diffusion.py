@@ -75,7 +75,7 @@ def constant_denoiser(eps_hat: torch.Tensor):
 
 
 def test_one_step_output_is_x0_hat_inpainted_once_by_hand():
-    """METHOD.md: x0_hat = (eps - sqrt(1 - abar_t*) eps_hat) / sqrt(abar_t*), then one inpainting
+    """docs/method.md: x0_hat = (eps - sqrt(1 - abar_t*) eps_hat) / sqrt(abar_t*), then one inpainting
     at prev_t = 0 (not a DDIM update to t = 0, which adds sqrt(1 - abar_0) eps_hat)."""
     basis = DCTBasis(2, 3, n_pre=5, dtype=torch.float64)
     sampler = DiffusionSampler.one_step(MotionDiffusion(basis), 20)

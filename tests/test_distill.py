@@ -28,7 +28,7 @@ def teacher(tmp_path_factory, micro_data, micro_preset):
 
 
 def swiftdiff_params(feats: int, layers: int, dim: int, tokens: int = 21, coefficients: int = 20) -> int:
-    """The SwiftDiff MLP of METHOD.md counted by hand: condition and input projections, per block
+    """The SwiftDiff MLP of docs/method.md counted by hand: condition and input projections, per block
     two layer norms, the token MLP (21 -> 21 -> 21), the SE (21 -> 5 -> 21, no bias) and the
     channel MLP (D -> D -> D), then the output projection."""
     block = 2 * 2 * dim + 2 * (tokens * tokens + tokens) + 2 * tokens * 5 + 2 * (dim * dim + dim)
@@ -36,7 +36,7 @@ def swiftdiff_params(feats: int, layers: int, dim: int, tokens: int = 21, coeffi
 
 
 def test_parameter_count_by_hand_matches_the_paper():
-    assert round(swiftdiff_params(48, 12, 768) / 1e6, 2) == 15.04  # METHOD.md, the paper's Table I
+    assert round(swiftdiff_params(48, 12, 768) / 1e6, 2) == 15.04  # docs/method.md, the paper's Table I
     assert round(swiftdiff_params(48, 10, 768) / 1e6, 2) == 12.67
 
 

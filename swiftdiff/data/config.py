@@ -1,4 +1,4 @@
-"""The fixed settings of each benchmark dataset (METHOD.md, "Notation and shapes" and "Evaluation")."""
+"""The fixed settings of each benchmark dataset (docs/method.md, "Symbols and shapes" and "Evaluation conventions")."""
 
 from dataclasses import dataclass
 

@@ -8,7 +8,7 @@ Shapes:
     returns   (B, L, D_in)  predicted noise
 
 State-dict keys and shapes equal the reference implementation's
-(see shared/spec/swiftdiff_state_dict.tsv).
+(tests/models/reference/ holds its listing).
 """
 
 from dataclasses import dataclass

@@ -8,7 +8,7 @@ Shapes:
     returns   (B, L, D_in)  predicted noise
 
 State-dict keys and shapes equal the reference implementation's, so released checkpoints load
-with strict=True (see shared/spec/transfusion_state_dict.tsv).
+with strict=True (tests/models/reference/ holds its listing).
 """
 
 import math
