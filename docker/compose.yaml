@@ -44,14 +44,14 @@ services:
 
   worker:
     <<: *swiftdiff
-    command: ["worker", "--study", "${STUDY:-h36m}", "--device", "cuda:0"]
+    command: ["worker", "--study", "${STUDY:-h36m-balance}", "--device", "cuda:0"]
     restart: on-failure
     deploy:
       resources:
         reservations:
           devices: [{driver: nvidia, count: 1, capabilities: [gpu]}]
     healthcheck:
-      test: ["CMD", "swiftdiff-study", "status", "--study", "${STUDY:-h36m}"]
+      test: ["CMD", "swiftdiff-study", "status", "--study", "${STUDY:-h36m-balance}"]
       interval: 60s
       timeout: 20s
       retries: 3

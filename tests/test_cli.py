@@ -39,11 +39,14 @@ def test_help_lists_every_command_with_its_summary():
 
 
 
-@pytest.mark.parametrize("command", COMMANDS)
-def test_every_command_has_its_own_help(command, capsys):
-    with pytest.raises(SystemExit) as exited:
-        main([command, "--help"])
-    assert exited.value.code == 0 and capsys.readouterr().out.startswith(f"usage: swiftdiff-study {command}")
+def test_every_option_of_every_command_says_what_it_does():
+    """Each option of each runnable command has help text of its own."""
+    undocumented = []
+    for path, parser in leaf_parsers(build_parser()):
+        for action in parser._actions:
+            if action.option_strings and action.help in (None, "", argparse.SUPPRESS):
+                undocumented.append(f"{' '.join(path)} {action.option_strings[0]}")
+    assert not undocumented, undocumented
 
 
 def test_synth_writes_a_dataset_and_summarises_it(tmp_path):
@@ -85,14 +88,20 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
 SHARED_OPTIONS = {"-h", "--help", "--storage", "--home", "--device", "--quiet"}  # described once, above the block
 
 
-def leaf_commands(parser: argparse.ArgumentParser, path: tuple[str, ...] = ()):
-    """(command words, option strings) of every runnable command."""
+def leaf_parsers(parser: argparse.ArgumentParser, path: tuple[str, ...] = ()):
+    """(command words, parser) of every runnable command."""
     subcommands = [action for action in parser._actions if isinstance(action, argparse._SubParsersAction)]
     if not subcommands:
-        yield path, {option for action in parser._actions for option in action.option_strings}
+        yield path, parser
         return
     for name, subparser in subcommands[0].choices.items():
-        yield from leaf_commands(subparser, (*path, name))
+        yield from leaf_parsers(subparser, (*path, name))
+
+
+def leaf_commands(parser: argparse.ArgumentParser):
+    """(command words, option strings) of every runnable command."""
+    for path, leaf in leaf_parsers(parser):
+        yield path, {option for action in leaf._actions for option in action.option_strings}
 
 
 def test_the_cli_reference_lists_every_command_and_option():

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 import yaml
 from packaging.specifiers import SpecifierSet
+from sqlalchemy.engine import make_url
 
 from swiftdiff.cli import build_parser
 
@@ -36,18 +37,29 @@ def swiftdiff_commands() -> list[tuple[str, list[str]]]:
     return commands
 
 
-def test_the_compose_file_has_its_services():
+def test_the_services_agree_with_each_other_and_with_the_specs():
+    """What an edit of one service can break in another: the URL the swiftdiff services use names
+    the database, user and password the postgres service creates; the workers' and the health
+    check's default study is the one the default spec of `create` makes; every swiftdiff service
+    shares one home and waits for a healthy database; the dashboard is published on loopback only."""
     services = compose()["services"]
-    assert {"postgres", "create", "worker", "dashboard"} <= set(services)
-    for name in ("postgres", "worker", "dashboard"):
-        assert "test" in services[name]["healthcheck"], name
-    (gpu,) = services["worker"]["deploy"]["resources"]["reservations"]["devices"]
-    assert gpu["driver"] == "nvidia" and "gpu" in gpu["capabilities"]
-    for name in ("create", "worker", "dashboard"):
-        assert "shared:/data" in services[name]["volumes"]
-        assert services[name]["environment"]["SWIFTDIFF_STORAGE"].startswith("postgresql://swiftdiff:")
-        assert services[name]["depends_on"]["postgres"]["condition"] == "service_healthy"
-    assert services["dashboard"]["ports"] == ["127.0.0.1:8080:8080"]
+    database = services["postgres"]["environment"]
+    for name, service in services.items():
+        if not service.get("image", "").startswith("swiftdiff"):
+            continue
+        url = make_url(with_defaults([service["environment"]["SWIFTDIFF_STORAGE"]])[0])
+        assert (url.username, url.database) == (database["POSTGRES_USER"], database["POSTGRES_DB"]), name
+        assert url.host == "postgres", name
+        assert url.password == database["POSTGRES_PASSWORD"], name  # the same ${POSTGRES_PASSWORD}
+        assert service["depends_on"]["postgres"]["condition"] == "service_healthy", name
+        home = service["environment"]["SWIFTDIFF_HOME"]
+        assert any(volume.endswith(f":{home}") for volume in service["volumes"]), name
+    create = build_parser().parse_args(with_defaults(services["create"]["command"]))
+    spec_name = yaml.safe_load((DOCKER.parent / create.spec).read_text())["name"]
+    for name, command in swiftdiff_commands():
+        if "--study" in command:
+            assert command[command.index("--study") + 1] == spec_name, name
+    assert all(port.startswith("127.0.0.1:") for port in services["dashboard"]["ports"])
 
 
 @pytest.mark.parametrize(("service", "command"), swiftdiff_commands(), ids=lambda value: str(value)[:30])

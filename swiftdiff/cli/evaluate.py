@@ -27,7 +27,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     help="a teacher, one-step or SwiftDiff checkpoint; repeat to compare several")  # fmt: skip
     ev.add_argument("--steps", type=int, help="DDIM steps for teacher checkpoints (default: the teacher's own)")
     ev.add_argument("--samples", type=int, default=50, help="K predictions per observation (default: 50)")
-    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--seed", type=int, default=0, help="noise seed of the sampled futures (default: 0)")
     ev.add_argument(
         "--baseline", action="store_true",
         help="add the last observed pose and its constant-velocity extrapolation as rows",
@@ -47,7 +47,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     distill.add_argument("--lr", type=float, help="peak learning rate (default: the preset's)")
     distill.add_argument("--epochs", type=int, help="epochs (default: the preset's)")
     distill.add_argument("--grad-clip", type=float, help="largest gradient norm a step takes (default: the preset's)")
-    distill.add_argument("--seed", type=int, default=0)
+    distill.add_argument("--seed", type=int, default=0, help="seed of the initial weights and the noise (default: 0)")
     distill.add_argument("--out", type=Path, required=True, help="student checkpoint file to write")
     add_precision(distill, "how the trained student is timed and its Acc measured")
     for add in (add_data, add_home, add_device, add_quiet):

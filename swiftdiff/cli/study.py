@@ -89,12 +89,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     stat = subparsers.add_parser("status", help="trial counts by state, the best so far, running trials")
     _study(stat)
-    stat.add_argument("--json", action="store_true")
+    stat.add_argument("--json", action="store_true", help="print the status as JSON")
     stat.set_defaults(action=run_status)
 
     best = subparsers.add_parser("best", help="the best trial's parameters and terms (pareto: the whole front)")
     _study(best)
-    best.add_argument("--format", choices=("table", "json"), default="table")
+    best.add_argument("--format", choices=("table", "json"), default="table", help="output (default: table)")
     best.set_defaults(action=run_best)
 
     export = subparsers.add_parser(
@@ -113,7 +113,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     dash = subparsers.add_parser("dashboard", help="optuna-dashboard on the project's storage and artifact store")
     add_storage(dash)
     dash.add_argument("--host", default="127.0.0.1", help="address to bind (default: 127.0.0.1, this machine only)")
-    dash.add_argument("--port", type=int, default=8080)
+    dash.add_argument("--port", type=int, default=8080, help="port to listen on (default: 8080)")
     add_home(dash)
     dash.set_defaults(action=run_dashboard)
 

@@ -39,16 +39,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     build.add_argument("--teacher", type=Path, help="an S-step teacher checkpoint to start from (skips stage 0)")
     build.add_argument("--teacher-epochs", type=int, help="override the preset's stage-0 epochs")
     build.add_argument("--stage1-epochs", type=int, help="override the preset's stage-1 epochs")
-    build.add_argument("--seed", type=int, default=0)
+    build.add_argument("--seed", type=int, default=0, help="seed of stages 0 and 1 (default: 0); part of the key")
     for add in (add_data, add_val_fraction, add_home, add_device, add_quiet):
         add(build)
     build.set_defaults(action=run_build)
 
     train = commands.add_parser("train", help="stage 0 only: train a TransFusion teacher from scratch")
-    train.add_argument("--preset", choices=sorted(PRESETS), default="tiny")
+    train.add_argument("--preset", choices=sorted(PRESETS), default="tiny", help="sizes and schedule (default: tiny)")
     train.add_argument("--out", type=Path, required=True, help="checkpoint file to write")
     train.add_argument("--epochs", type=int, help="override the preset's epochs")
-    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--seed", type=int, default=0, help="seed of the weights and the windows (default: 0)")
     for add in (add_data, add_val_fraction, add_device, add_quiet):
         add(train)
     train.set_defaults(action=run_train)
@@ -62,7 +62,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     show = commands.add_parser("show", help="list the cached one-step teachers, or show one")
     show.add_argument("key", nargs="?", help="a cached teacher's key (or its first characters)")
-    show.add_argument("--json", action="store_true")
+    show.add_argument("--json", action="store_true", help="print the manifest as JSON")
     add_home(show)
     show.set_defaults(action=run_show)
 

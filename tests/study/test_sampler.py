@@ -34,7 +34,7 @@ def test_parallel_workers_draw_different_starts_and_the_same_ones_again(tmp_path
 def test_study_seeds_give_independent_streams():
     streams = {seed: [trial_seed(seed, number) for number in range(20)] for seed in range(3)}
     assert len({value for stream in streams.values() for value in stream}) == 60  # no seed replays another
-    assert trial_seed(0, 5) == trial_seed(0, 5)
+    assert trial_seed(0, 5) == 161328693  # numpy's SeedSequence([0, 5]): a study's seeds outlive upgrades
 
 
 def test_the_first_trial_can_be_the_presets_own(micro_spec, home, tmp_path, capsys):

@@ -2,14 +2,15 @@
 worker's command line; the dashboard listening beyond this machine unless told to."""
 
 import json
+import socket
+from pathlib import Path
 
 import optuna
 import pytest
 
-from swiftdiff.cli import build_parser
 from swiftdiff.study.launch import worker_command
 from swiftdiff.study.storage import STORAGE_ENV
-from tests.study.conftest import PASSWORD, cli, load
+from tests.study.conftest import PASSWORD, cli, load, swiftdiff_process, wait_for
 
 
 @pytest.mark.slow  # launches a worker
@@ -46,8 +47,31 @@ def test_a_workers_url_travels_in_its_environment(tmp_path):
     assert PASSWORD not in " ".join(command) and env[STORAGE_ENV] == url
 
 
-def test_the_dashboard_binds_loopback_by_default():
-    assert build_parser().parse_args(["dashboard"]).host == "127.0.0.1"
+def listening_addresses(port: int) -> set[str]:
+    """The IPv4 addresses a socket of this machine listens on at `port` (Linux's /proc/net/tcp)."""
+    found = set()
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        local, state = line.split()[1], line.split()[3]
+        address, local_port = local.split(":")
+        if state == "0A" and int(local_port, 16) == port:  # 0A: LISTEN
+            found.add(socket.inet_ntoa(bytes.fromhex(address)[::-1]))
+    return found
+
+
+@pytest.mark.slow  # starts the dashboard's server
+def test_the_dashboard_listens_on_loopback_only_by_default(tmp_path):
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    server = swiftdiff_process("dashboard", "--storage", url, "--home", str(tmp_path / "home"), "--port", str(port),
+                               log=tmp_path / "dashboard.log")  # fmt: skip
+    try:
+        addresses = wait_for(lambda: listening_addresses(port), 60, "the dashboard to listen")
+    finally:
+        server.terminate()
+        server.wait(timeout=30)
+    assert addresses == {"127.0.0.1"}, (tmp_path / "dashboard.log").read_text()[-1000:]
 
 
 def test_the_next_hint_is_a_command_to_paste(micro_spec, home, tmp_path, capsys):

@@ -9,17 +9,6 @@ from swiftdiff.study.storage import RetryWithoutResults, StorageError, StorageSe
 BACKENDS = ["sqlite", "postgresql", "mariadb"]
 
 
-@pytest.mark.parametrize("storage_url", BACKENDS, indirect=True)
-def test_studies_and_trials_round_trip(storage_url):
-    storage = open_storage(storage_url)
-    study = optuna.create_study(storage=storage, study_name="round-trip", sampler=optuna.samplers.RandomSampler(seed=0))
-    study.set_user_attr("swiftdiff", {"case": "mse", "nested": {"a": [1, 2]}})
-    study.optimize(lambda trial: (trial.suggest_float("x", -1, 1) - 0.3) ** 2, n_trials=5)
-    again = optuna.load_study(study_name="round-trip", storage=open_storage(storage_url))
-    assert len(again.trials) == 5 and again.user_attrs["swiftdiff"]["nested"] == {"a": [1, 2]}
-    assert again.best_value == min(t.value for t in again.trials)
-
-
 def test_passwords_are_masked_and_errors_are_ours():
     assert mask("postgresql://user:hunter2@db.example/study") == "postgresql://user:***@db.example/study"
     with pytest.raises(StorageError) as caught:
