@@ -16,7 +16,8 @@ from swiftdiff.figures.predictions import (
     project,
     write_gif,
 )
-from swiftdiff.figures.progress import best_so_far, progress_figure, study_progress
+from swiftdiff.figures.progress import best_so_far, progress_figure
+from swiftdiff.study.report import study_progress
 
 
 def test_best_so_far_is_the_running_minimum():

@@ -1,17 +1,12 @@
 """The Bayesian-optimisation progress of each study (the paper's Fig. 3): every completed trial's
 objective by trial number with the best so far, or for a two-objective study the trials in the
-objective plane with their Pareto front."""
+objective plane with their Pareto front. What is drawn comes as `StudyProgress`, read from a study
+by swiftdiff.study.reading.study_progress."""
 
 from dataclasses import dataclass
 
 import numpy as np
-import optuna
 from matplotlib.figure import Figure
-from optuna.trial import TrialState
-
-from swiftdiff.errors import SwiftDiffError
-from swiftdiff.study.reading import is_multi_objective
-from swiftdiff.study.spec import SAMPLERS
 
 STARTUP_COLOUR, PROPOSED_COLOUR, ENQUEUED_COLOUR, FRONT_COLOUR = "#9a9a9a", "#1f5fa8", "#2e8b57", "#c0392b"
 RANDOM_START = "random start"
@@ -26,33 +21,6 @@ class StudyProgress:
     values: np.ndarray  # (T, n_objectives)
     origins: tuple[str, ...]  # (T,) who chose each trial: "random start", "GPSampler proposal", an enqueued one's label
     front: np.ndarray  # (T,) True on the Pareto front (two objectives) or for the best trial (one)
-
-
-def study_progress(study: optuna.Study, case: str) -> StudyProgress:
-    complete = sorted(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)), key=lambda t: t.number)
-    if not complete:
-        raise SwiftDiffError(f"study '{study.study_name}' has no completed trial to plot")
-    values = np.array([t.values for t in complete], dtype=float)
-    proposed_by = [str(t.user_attrs.get("proposed_by", "")) for t in complete]
-    if is_multi_objective(study):
-        best = {t.number for t in study.best_trials}
-    else:
-        best = {min(complete, key=lambda t: t.value).number}
-    return StudyProgress(
-        study=study.study_name, case=case,
-        objectives=tuple(study.metric_names or [f"objective {i}" for i in range(values.shape[1])]),
-        numbers=np.array([t.number for t in complete]), values=values,
-        origins=tuple(_origin(name) for name in proposed_by),
-        front=np.array([t.number in best for t in complete]),
-    )  # fmt: skip
-
-
-def _origin(proposed_by: str) -> str:
-    if proposed_by.startswith("random"):
-        return RANDOM_START
-    if proposed_by in SAMPLERS or not proposed_by:
-        return f"{proposed_by or 'sampler'} proposal"
-    return proposed_by  # an enqueued trial's own label, as "the tiny preset's own"
 
 
 def _colour(origin: str) -> str:

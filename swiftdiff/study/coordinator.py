@@ -16,7 +16,7 @@ from swiftdiff import __version__
 from swiftdiff.data import DEFAULT_VAL_FRACTION, MotionData, preset_data
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.presets import Preset, get_preset
-from swiftdiff.study.spec import StudySpec, spec_from_dict
+from swiftdiff.study.spec import StudySpec, preset_label, spec_from_dict
 from swiftdiff.study.storage import StorageSession
 from swiftdiff.teacher_cache import (
     CachedTeacher,
@@ -205,7 +205,7 @@ def create_study(
             study.set_metric_names(list(spec.objectives))
     if spec.sampler.start_with_preset:
         with session.failures("enqueue a trial in"):
-            study.enqueue_trial(spec.preset_params(), user_attrs={"proposed_by": f"the {spec.preset} preset's own"})
+            study.enqueue_trial(spec.preset_params(), user_attrs={"proposed_by": preset_label(spec.preset)})
     session.set_user_attr(study, RECORD, {
         "version": __version__,
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

@@ -186,3 +186,4 @@ def export_trial(study: optuna.Study, trial: FrozenTrial, home: Path, out: Path)
             ) from None
         load_checkpoint(partial)
     return out
+

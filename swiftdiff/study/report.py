@@ -7,20 +7,22 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import optuna
 import torch
+from optuna.trial import TrialState
 
 from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.figures import save_figure
 from swiftdiff.figures.predictions import most_multimodal_window, prediction_grid, sample_futures, write_gif
-from swiftdiff.figures.progress import progress_figure, study_progress
+from swiftdiff.figures.progress import RANDOM_START, StudyProgress, progress_figure
 from swiftdiff.prediction import Predictor
 from swiftdiff.presets import get_preset
 from swiftdiff.report import model_row, write_tables
 from swiftdiff.study.coordinator import StudyError, open_study, spec_data, study_teacher
 from swiftdiff.study.reading import export_trial, has_completed, is_multi_objective, reported_trials, timing_note
-from swiftdiff.study.spec import spec_from_dict
+from swiftdiff.study.spec import RANDOM_STARTUP, SAMPLERS, spec_from_dict
 from swiftdiff.study.storage import StorageSession
 
 
@@ -48,6 +50,36 @@ def draw_progress(studies: list[tuple[optuna.Study, dict]], out_dir: Path) -> li
         raise SwiftDiffError("no swiftdiff study with a completed trial to plot")
     return save_figure(progress_figure([study_progress(study, record["case"]) for study, record in done]),
                        out_dir / "progress")  # fmt: skip
+
+
+def study_progress(study: optuna.Study, case: str) -> StudyProgress:
+    """What the progress figure draws of a study: its completed trials' values, who proposed each,
+    and the best trial (one objective; diverged trials are never it) or the Pareto front."""
+    complete = sorted(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)), key=lambda t: t.number)
+    if not complete:
+        raise SwiftDiffError(f"study '{study.study_name}' has no completed trial to plot")
+    values = np.array([t.values for t in complete], dtype=float)
+    if is_multi_objective(study):
+        best = {t.number for t in study.best_trials}
+    else:
+        trained = [t for t in complete if "diverged" not in t.user_attrs]
+        best = {min(trained, key=lambda t: t.value).number} if trained else set()
+    return StudyProgress(
+        study=study.study_name, case=case,
+        objectives=tuple(study.metric_names or [f"objective {i}" for i in range(values.shape[1])]),
+        numbers=np.array([t.number for t in complete]), values=values,
+        origins=tuple(trial_origin(str(t.user_attrs.get("proposed_by", ""))) for t in complete),
+        front=np.array([t.number in best for t in complete]),
+    )  # fmt: skip
+
+
+def trial_origin(proposed_by: str) -> str:
+    """The progress figure's legend entry for a trial's proposed_by."""
+    if proposed_by == RANDOM_STARTUP:
+        return RANDOM_START
+    if proposed_by in SAMPLERS or not proposed_by:
+        return f"{proposed_by or 'sampler'} proposal"
+    return proposed_by  # an enqueued trial's own label, as "the tiny preset's own"
 
 
 def draw_predictions(

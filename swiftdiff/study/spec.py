@@ -17,6 +17,13 @@ from swiftdiff.presets import PRESETS
 OBJECTIVES = {"mse": ("mse",), "balance": ("balance",), "pareto": ("ratio_err", "inference_time_ms")}
 CASES = tuple(OBJECTIVES)
 SAMPLERS = ("GPSampler", "TPESampler", "RandomSampler")  # the product's GP, and the baselines it is measured against
+RANDOM_STARTUP = "random (startup)"  # a trial's proposed_by before the GP takes over
+
+
+def preset_label(preset: str) -> str:
+    """The proposed_by of the trial `start_with_preset` enqueues."""
+    return f"the {preset} preset's own"
+
 PARAMETERS = {"lr": float, "num_layers": int, "latent_dim": int}
 
 

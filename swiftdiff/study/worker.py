@@ -32,7 +32,7 @@ from swiftdiff.presets import get_preset
 from swiftdiff.scoring import StudentScorer, TrialTerms
 from swiftdiff.study.coordinator import OpenStudy, StudyError, open_study, spec_data, study_teacher, trial_seed
 from swiftdiff.study.reading import failure_reason
-from swiftdiff.study.spec import PARAMETERS, StudySpec
+from swiftdiff.study.spec import PARAMETERS, RANDOM_STARTUP, StudySpec
 from swiftdiff.study.stopping import StopSignal, StopWhenAsked
 from swiftdiff.study.storage import StorageError, StorageSession
 from swiftdiff.teacher_cache import CachedTeacher
@@ -155,7 +155,7 @@ class Objective:
         params = self._suggest(trial)
         sampler = self.spec.sampler.type
         startup = sampler == "GPSampler" and not trial.relative_params
-        proposed_by = trial.user_attrs.get("proposed_by") or ("random (startup)" if startup else sampler)
+        proposed_by = trial.user_attrs.get("proposed_by") or (RANDOM_STARTUP if startup else sampler)
         self._record(trial, proposed_by=proposed_by, device=str(self.device), worker=self.worker)
         preset = get_preset(self.spec.preset)
         training = self.spec.training
