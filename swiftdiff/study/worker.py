@@ -42,6 +42,7 @@ FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
 ARCHITECTURE = ("num_layers", "latent_dim")
 LIVE = (TrialState.RUNNING, TrialState.WAITING, *FINISHED)
 WAIT_POLL_S = 1.0
+FAILED_ELSEWHERE = "another worker failed the trial while its heartbeat was late (it runs its parameters again)"
 DATABASE_OUTAGE_S = 300  # how long a worker waits for its database to come back before it gives up
 
 
@@ -257,18 +258,28 @@ def run_worker(
                         optuna.storages.fail_stale_trials(study)  # a dead worker's trial is failed and retried
                     continue
                 check_failures(study, spec)
-                study.optimize(objective, n_trials=1, gc_after_trial=True)
-                ran += 1
+                ran += run_one_trial(study, objective)
             except Exception as error:  # Optuna lets a lost connection out as many kinds of error
                 if not opened.session.reachable():
                     wait_for_the_database(opened.session, error, stop)
-                elif isinstance(error, optuna.exceptions.UpdateFinishedTrialError) or objective.told_elsewhere():
-                    # its heartbeat came late, so another worker failed it (and runs its parameters
-                    # again): this worker's result has nowhere to go
-                    late = "another worker failed the trial while its heartbeat was late"
-                    print(f"{root_cause(error)}: {late}; going on", flush=True)
+                elif isinstance(error, optuna.exceptions.UpdateFinishedTrialError):
+                    print(f"{root_cause(error)}: {FAILED_ELSEWHERE}; going on", flush=True)
                 else:
                     raise
+
+
+def run_one_trial(study: optuna.Study, objective: Objective) -> int:
+    """Run one trial; 1 if its value was recorded, 0 if another worker had failed it meanwhile
+    (its heartbeat came late: a starved host, the database away), so the value had nowhere to go."""
+    objective.answered = None
+    try:
+        study.optimize(objective, n_trials=1, gc_after_trial=True)
+    except (ValueError, AssertionError) as error:  # Optuna's "Cannot tell a FAIL trial.", or its
+        if not objective.told_elsewhere():  # "Should not reach." while it logs a trial failed elsewhere
+            raise
+        print(f"{root_cause(error)}: {FAILED_ELSEWHERE}; going on", flush=True)
+        return 0
+    return 1
 
 
 def wait_for_the_database(session: StorageSession, error: Exception, stop: StopSignal) -> None:
