@@ -46,7 +46,8 @@ def test_stage2_returns_the_student_and_every_term(teacher, micro_data, micro_pr
         scorer=StudentScorer(teacher, CPU, timing_samples=4, timing_runs=3),
     )  # fmt: skip
     terms = result.terms
-    assert set(terms.as_dict()) == TERMS and all(math.isfinite(v) for v in terms.as_dict().values())
+    numbers = [value for value in terms.as_dict().values() if not isinstance(value, tuple)] + list(terms.timing_ratios)
+    assert set(terms.as_dict()) == TERMS and all(math.isfinite(value) for value in numbers)
     assert terms.params == swiftdiff_params(48, 2, 16)
     assert set(result.seconds) == {"timing", "training", "scoring"} and min(result.seconds.values()) > 0
     assert result.checkpoint.role == "student" and result.checkpoint.meta["teacher_key"] == teacher.key
