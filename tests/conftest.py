@@ -1,3 +1,4 @@
+import math
 import os
 from pathlib import Path
 
@@ -90,3 +91,10 @@ def pytest_collection_modifyitems(items: list) -> None:
     alone at the end (the order within a file is kept)."""
     rank = {name: index for index, name in enumerate(LONGEST_FIRST)}
     items.sort(key=lambda item: rank.get(Path(item.path).relative_to(Path(__file__).parents[1]).as_posix(), len(rank)))
+
+
+def finite_terms(terms) -> bool:
+    """Whether every number of a student's TrialTerms is finite, the paired timing ratios included."""
+    values = terms.as_dict().values()
+    numbers = [number for value in values for number in (value if isinstance(value, tuple) else (value,))]
+    return all(math.isfinite(number) for number in numbers)

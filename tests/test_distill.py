@@ -15,6 +15,7 @@ from swiftdiff.prediction import Predictor, evaluate, last_pose_metrics, outputs
 from swiftdiff.scoring import StudentScorer
 from swiftdiff.teacher_cache import build_teacher
 from swiftdiff.training.loop import DivergedError
+from tests.conftest import finite_terms
 
 CPU = torch.device("cpu")
 TERMS = {"mse", "ratio_err", "ade_b", "teacher_ade_b", "ratio_acc", "inference_time", "inference_time_mean",
@@ -46,8 +47,7 @@ def test_stage2_returns_the_student_and_every_term(teacher, micro_data, micro_pr
         scorer=StudentScorer(teacher, CPU, timing_samples=4, timing_runs=3),
     )  # fmt: skip
     terms = result.terms
-    numbers = [value for value in terms.as_dict().values() if not isinstance(value, tuple)] + list(terms.timing_ratios)
-    assert set(terms.as_dict()) == TERMS and all(math.isfinite(value) for value in numbers)
+    assert set(terms.as_dict()) == TERMS and finite_terms(terms)
     assert terms.params == swiftdiff_params(48, 2, 16)
     assert set(result.seconds) == {"timing", "training", "scoring"} and min(result.seconds.values()) > 0
     assert result.checkpoint.role == "student" and result.checkpoint.meta["teacher_key"] == teacher.key

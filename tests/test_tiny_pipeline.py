@@ -3,7 +3,6 @@ bundled teachers are cache hits, and a stage-2 run with the preset's settings gi
 student whose ADE-B on the test windows is within 3 % of its one-step teacher's, as diverse within
 20 %, and far better than holding the last observed pose."""
 
-import math
 
 import pytest
 import torch
@@ -15,6 +14,7 @@ from swiftdiff.prediction import evaluate, last_pose_metrics
 from swiftdiff.presets import TINY
 from swiftdiff.scoring import StudentScorer
 from swiftdiff.teacher_cache import build_teacher
+from tests.conftest import finite_terms
 
 pytestmark = pytest.mark.slow  # trains the tiny preset's student for minutes
 
@@ -30,7 +30,7 @@ def test_tiny_chain_on_the_default_dataset(tmp_path):
         teacher, data, TINY.stage2, **TINY.student, device=CPU, progress=False,
         scorer=StudentScorer(teacher, CPU, timing_samples=10, timing_runs=3),
     )
-    assert all(math.isfinite(value) for value in student.terms.as_dict().values())
+    assert finite_terms(student.terms)
     assert student.terms.epochs_run == TINY.stage2.epochs and student.terms.teacher_ade_b == teacher.acc_teacher
 
     metrics = {

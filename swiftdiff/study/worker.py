@@ -137,7 +137,6 @@ class Objective:
             self.session.set_user_attr(trial, key, value)
 
     def __call__(self, trial: optuna.Trial) -> tuple[float, ...]:
-        self.answered = None
         values = self._run(trial)
         self.answered = trial
         return values
