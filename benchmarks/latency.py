@@ -29,9 +29,9 @@ from benchmarks.machine import RESULTS, append_results, describe, markdown_table
 from swiftdiff.api import LAYOUTS, MotionPredictor
 from swiftdiff.data import AMASS_CONFIG, H36M_CONFIG, DatasetConfig
 from swiftdiff.dct import N_PRE
-from swiftdiff.device import resolve_device
+from swiftdiff.device import PRECISIONS, resolve_device
 from swiftdiff.models import SwiftDiffDenoiser, TransFusionDenoiser
-from swiftdiff.models.packed import PRECISIONS, packing_available
+from swiftdiff.models.packed import packing_available
 from swiftdiff.prediction import Predictor
 from swiftdiff.presets import AMASS, H36M
 from swiftdiff.timing import time_predictions

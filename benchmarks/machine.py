@@ -8,13 +8,13 @@ from pathlib import Path
 
 import torch
 
-from swiftdiff.device import cpu_model
+from swiftdiff.device import cpu_features, cpu_model
 
 RESULTS = Path(__file__).parent / "RESULTS.md"
 
 
 def describe(device: torch.device | None = None) -> str:
-    parts = [f"{cpu_model()}, {os.cpu_count()} cores, {torch.get_num_threads()} threads"]
+    parts = [f"{cpu_model()} ({cpu_features()}), {os.cpu_count()} cores, {torch.get_num_threads()} threads"]
     if torch.cuda.is_available():
         parts.append(torch.cuda.get_device_name(device if device and device.type == "cuda" else 0))
     parts.append(f"torch {torch.__version__}, Python {platform.python_version()}")

@@ -24,7 +24,7 @@ from torch import nn
 from swiftdiff.checkpoint import Checkpoint, load_checkpoint, weights_digest
 from swiftdiff.data import DatasetConfig, dataset_config
 from swiftdiff.data.skeleton import H36M_DROPPED_ANCHORS, H36M_FILE_JOINTS, H36M_KEPT_JOINTS
-from swiftdiff.device import resolve_device
+from swiftdiff.device import RUNTIMES, resolve_device
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import written_whole
 from swiftdiff.prediction import Predictor
@@ -90,7 +90,6 @@ AMASS_LAYOUTS = (JointLayout("amass (BeLFusion, 22 joints)", 22, tuple(range(22)
 LAYOUTS = {"h36m": H36M_LAYOUTS, "amass": AMASS_LAYOUTS}
 
 
-RUNTIMES = ("auto", "torch", "onnx")
 # B x K up to which ONNX Runtime's whole graph beat the packed torch path on the 2-core CPU (paper-size
 # balance student: K = 1 4.8-5.2 against 8.0-10.0 ms, K = 2 8.6-9.1 against 10.6-12.2, K = 3 even,
 # K >= 5 torch ahead; `python -m benchmarks.latency --runtimes`, benchmarks/RESULTS.md).

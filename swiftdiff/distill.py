@@ -14,8 +14,9 @@ from swiftdiff.dct import N_PRE
 from swiftdiff.models import SwiftDiffConfig, build_denoiser, parameter_count
 from swiftdiff.prediction import Predictor
 from swiftdiff.presets import TrainSettings
-from swiftdiff.scoring import StudentScorer, TrialTerms
+from swiftdiff.scoring import StudentScorer
 from swiftdiff.teacher_cache import CachedTeacher
+from swiftdiff.terms import TrialTerms
 from swiftdiff.training.loop import Callback
 from swiftdiff.training.student import train_student
 

@@ -6,19 +6,21 @@ validation pairs (x^O_m, eps_m); a norm is over all L x D elements of one pair.
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import torch
+if TYPE_CHECKING:  # the tensors come from the caller: the objectives' module stays light for the CLI
+    import torch
 
 
-def distillation_mse(f_teacher: torch.Tensor, f_student: torch.Tensor) -> float:
+def distillation_mse(f_teacher: "torch.Tensor", f_student: "torch.Tensor") -> float:
     """Eq. 10: (1/M) sum_m ||F_t - F_s||^2."""
     return (f_teacher - f_student).double().pow(2).flatten(1).sum(dim=1).mean().item()
 
 
-def error_ratio(f_teacher: torch.Tensor, f_student: torch.Tensor) -> float:
+def error_ratio(f_teacher: "torch.Tensor", f_student: "torch.Tensor") -> float:
     """Eq. 11: (1/M) sum_m ||F_t - F_s|| / ||F_t||."""
-    difference = torch.linalg.vector_norm((f_teacher - f_student).double().flatten(1), dim=1)
-    return (difference / torch.linalg.vector_norm(f_teacher.double().flatten(1), dim=1)).mean().item()
+    difference = (f_teacher - f_student).double().flatten(1).square().sum(dim=1).sqrt()
+    return (difference / f_teacher.double().flatten(1).square().sum(dim=1).sqrt()).mean().item()
 
 
 def relative_change(student: float, teacher: float) -> float:

@@ -17,12 +17,13 @@ from tqdm import tqdm
 from swiftdiff.checkpoint import Checkpoint
 from swiftdiff.data import DatasetConfig, MotionData, dataset_config
 from swiftdiff.dct import DCTBasis
+from swiftdiff.device import PRECISIONS
 from swiftdiff.diffusion import DiffusionSampler, MotionDiffusion
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.host_gate import OPEN, Gate
 from swiftdiff.metrics import MetricAverager
 from swiftdiff.models import SwiftDiffDenoiser
-from swiftdiff.models.packed import PRECISIONS, PackedSwiftDiff, packing_available
+from swiftdiff.models.packed import PackedSwiftDiff, packing_available
 
 
 class Predictor:

@@ -17,10 +17,6 @@ squashed into a narrow band above (objectives.soften_above), so one exploded stu
 flatten the scale the GP standardises every other value by.
 """
 
-import statistics
-from dataclasses import asdict, dataclass, replace
-from typing import ClassVar
-
 import numpy as np
 import torch
 from torch import nn
@@ -32,51 +28,6 @@ from swiftdiff.teacher_cache import CachedTeacher
 from swiftdiff.timing import PairedTiming, time_against_teacher
 
 ESTIMATE_WINDOWS = 32
-
-
-@dataclass(frozen=True)
-class TrialTerms:
-    """Every quantity a student is scored by and how it was obtained; a trial records each as a
-    user attribute of the same name. Times in seconds, accuracies in metres."""
-
-    mse: float  # eq. 10
-    ratio_err: float  # eq. 11
-    ade_b: float  # Acc_s of eq. 12: best-of-K ADE on the validation windows
-    teacher_ade_b: float  # Acc_t
-    ratio_acc: float  # eq. 12
-    inference_time: float  # Time_s of eq. 13: the median of the timed runs
-    inference_time_mean: float  # the paper's statistic, recorded beside it
-    teacher_inference_time: float  # Time_t, timed in alternation with Time_s
-    teacher_inference_time_mean: float
-    ratio_inf: float  # eq. 13 with the median of the paired ratios Time_s / Time_t
-    ratio_inf_mean: float  # eq. 13 as the paper computes it, from the means
-    timing_spread: float  # the paired ratios' IQR over their median
-    timing_noisy: bool  # still above timing.NOISY_SPREAD after every round
-    timing_ratios: tuple[float, ...]  # the paired ratios; a study pools them by architecture
-    params: int
-    epochs_run: int
-    final_loss: float  # eq. 3 over the last epoch
-
-    # What `best` and `status` show of a trial.
-    SUMMARY: ClassVar[tuple[str, ...]] = (
-        "mse", "ratio_err", "ratio_acc", "ratio_inf", "ade_b", "inference_time", "params", "epochs_run",
-    )  # fmt: skip
-
-    def as_dict(self) -> dict[str, float]:
-        return asdict(self)
-
-    def pooled(self, ratios: list[float]) -> "TrialTerms":
-        """These terms with Ratio_inf the median over this student's paired ratios and `ratios`,
-        those of other runs of the same architecture (its own stay recorded as measured)."""
-        return replace(self, ratio_inf=statistics.median([*self.timing_ratios, *ratios]) - 1.0)
-
-    def objective(self, case: str, weights: Weights) -> tuple[float, ...]:
-        """The study's values: eq. 10 (mse), eq. 14 (balance), or (Ratio_err, Time_s in ms) (pareto)."""
-        if case == "pareto":
-            return self.ratio_err, self.inference_time * 1e3
-        if case == "mse":
-            return (self.mse,)
-        return (balance(self.ratio_err, self.ratio_acc, self.ratio_inf, weights),)
 
 
 def timing_terms(timing: PairedTiming) -> dict[str, object]:

@@ -6,7 +6,8 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-from swiftdiff.scoring import TrialTerms, timing_terms
+from swiftdiff.scoring import timing_terms
+from swiftdiff.terms import TrialTerms
 from swiftdiff.timing import NOISY_SPREAD, TIMING_ROUNDS, all_cores, spread, time_against_teacher
 
 TEACHER_S, STUDENT_S = 0.010, 0.001  # quiet: Time_s / Time_t = 0.1, Ratio_inf = -0.9

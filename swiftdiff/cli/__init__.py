@@ -6,10 +6,10 @@ import sys
 from collections.abc import Sequence
 
 from swiftdiff import __version__
-from swiftdiff.cli import data, evaluate, plot, predict, study, teacher
+from swiftdiff.cli import data, distill, evaluate, plot, predict, study, teacher
 from swiftdiff.errors import SwiftDiffError
 
-COMMANDS = (data, teacher, evaluate, predict, study, plot)
+COMMANDS = (data, teacher, evaluate, distill, predict, study, plot)
 PROG = "swiftdiff-study"
 
 

@@ -1,26 +1,32 @@
-"""Arguments and look-ups several commands share."""
+"""Arguments and look-ups several commands share.
+
+The command modules import only light modules at the top (argparse, constants) and the heavy ones
+(torch, Optuna, the models) inside the actions that use them, so that `--help` and the commands that
+train nothing start in well under a second (docs/development.md)."""
 
 import argparse
 import os
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
+from swiftdiff.data import DEFAULT_VAL_FRACTION
+from swiftdiff.data.units import UNITS, UP_CHOICES
+from swiftdiff.device import PRECISIONS, resolve_device
+from swiftdiff.locations import DEFAULT_HOME, DEFAULT_STORAGE, HOME_ENV, STORAGE_ENV
 
-from swiftdiff.data import DEFAULT_VAL_FRACTION, MotionData
-from swiftdiff.data.importer import UNITS, UP_CHOICES, ImportSettings
-from swiftdiff.data.rigs import load_rig
-from swiftdiff.device import resolve_device
-from swiftdiff.models.packed import PRECISIONS
-from swiftdiff.study.storage import DEFAULT_STORAGE, STORAGE_ENV, StorageSession, storage_url
+if TYPE_CHECKING:
+    import torch
 
-DEFAULT_HOME = "storage"
+    from swiftdiff.data import MotionData
+    from swiftdiff.data.importer import ImportSettings
+    from swiftdiff.study.storage import StorageSession
 
 
 def add_home(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--home", type=Path, default=Path(os.environ.get("SWIFTDIFF_HOME", DEFAULT_HOME)),
-        help="folder of cached teachers, artifacts and reports (default: $SWIFTDIFF_HOME or storage)",
+        "--home", type=Path, default=Path(os.environ.get(HOME_ENV, DEFAULT_HOME)),
+        help=f"folder of cached teachers, artifacts and reports (default: ${HOME_ENV} or {DEFAULT_HOME})",
     )  # fmt: skip
 
 
@@ -28,8 +34,10 @@ def add_storage(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--storage", help=f"database URL (default: ${STORAGE_ENV} or {DEFAULT_STORAGE})")
 
 
-def session_from(args: argparse.Namespace) -> StorageSession:
+def session_from(args: argparse.Namespace) -> "StorageSession":
     """The process's one storage session, on --storage, else $SWIFTDIFF_STORAGE, else the default."""
+    from swiftdiff.study.storage import StorageSession, storage_url
+
     return StorageSession(storage_url(args.storage))
 
 
@@ -87,12 +95,15 @@ def add_mocap_options(parser: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
-def mocap_settings(args: argparse.Namespace, layout: str) -> ImportSettings:
+def mocap_settings(args: argparse.Namespace, layout: str) -> "ImportSettings":
+    from swiftdiff.data.importer import ImportSettings
+    from swiftdiff.data.rigs import load_rig
+
     rig = load_rig(args.rig) if args.rig else None
     return ImportSettings(layout=layout, units=args.units, up=args.up, rig=rig, allow_stretch=args.allow_stretch)
 
 
-def print_notices(data: MotionData) -> None:
+def print_notices(data: "MotionData") -> None:
     for notice in data.notices():
         print(f"notice: {notice}", file=sys.stderr)
 
@@ -101,5 +112,5 @@ def add_quiet(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
-def device_from(args: argparse.Namespace) -> torch.device:
+def device_from(args: argparse.Namespace) -> "torch.device":
     return resolve_device(args.device)

@@ -15,11 +15,8 @@ from swiftdiff.cli.common import (
     print_notices,
 )
 from swiftdiff.data import DATASETS, MotionData, load_dataset
-from swiftdiff.data.body import measure_sequences
-from swiftdiff.data.importer import LAYOUTS, import_mocap
-from swiftdiff.data.motion import SPLITS
-from swiftdiff.data.rigs import LAYOUT_ROLES
-from swiftdiff.data.synthetic import FORMATS, write_synthetic
+
+FORMATS = tuple(DATASETS)  # the synthetic dataset is written in, and BVH imported into, either layout
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -44,7 +41,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     imp = commands.add_parser("import", help="convert a folder of BVH clips into a benchmark layout")
     imp.add_argument("src", type=Path, help="folder of .bvh files; its subfolders are the subjects")
     imp.add_argument("--out", type=Path, required=True, help="new folder to write the layout's files and manifest into")
-    imp.add_argument("--layout", choices=LAYOUTS, required=True, help="h36m (17 joints, 50 Hz) or amass (22, 60 Hz)")
+    imp.add_argument("--layout", choices=FORMATS, required=True, help="h36m (17 joints, 50 Hz) or amass (22, 60 Hz)")
     imp.add_argument(
         "--test-subjects", nargs="+", metavar="NAME",
         help="subjects held out for test (default: a deterministic fifth of them, at least one)",
@@ -61,6 +58,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def describe(data: MotionData) -> dict[str, object]:
     """The dataset's summary with the body it holds and the multimodal ground truth of its test windows."""
+    from swiftdiff.data.body import measure_sequences
+    from swiftdiff.data.motion import SPLITS
+    from swiftdiff.data.rigs import LAYOUT_ROLES
+
     summary = data.summary()
     sequences = [sequence.frames for split in SPLITS for sequence in data.sequences(split)]
     summary["body_m"] = {
@@ -98,6 +99,8 @@ def _print_summary(summary: dict[str, object]) -> None:
 
 
 def run_synth(args: argparse.Namespace) -> int:
+    from swiftdiff.data.synthetic import write_synthetic
+
     written = write_synthetic(args.out, args.format, args.seed, args.seconds, args.sequences)
     for path in written:
         print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
@@ -117,6 +120,8 @@ def run_info(args: argparse.Namespace) -> int:
 
 
 def run_import(args: argparse.Namespace) -> int:
+    from swiftdiff.data.importer import import_mocap
+
     test_subjects = tuple(args.test_subjects) if args.test_subjects else None
     val_subjects = named_subjects(args.val_subjects)
     settings = replace(mocap_settings(args, args.layout), test_subjects=test_subjects, val_subjects=val_subjects)

@@ -6,9 +6,6 @@ from pathlib import Path
 
 from swiftdiff.cli.common import add_device, add_home, add_quiet, add_storage, device_from, session_from
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.study.coordinator import open_study
-from swiftdiff.study.reading import chosen_trial
-from swiftdiff.study.report import draw_predictions, draw_progress, swiftdiff_studies
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -46,6 +43,8 @@ def _common(parser: argparse.ArgumentParser) -> None:
 
 
 def run_progress(args: argparse.Namespace) -> int:
+    from swiftdiff.study.report import draw_progress, swiftdiff_studies
+
     session = session_from(args)
     studies = swiftdiff_studies(session, args.study)
     if not studies:
@@ -56,6 +55,10 @@ def run_progress(args: argparse.Namespace) -> int:
 
 
 def run_predictions(args: argparse.Namespace) -> int:
+    from swiftdiff.study.coordinator import open_study
+    from swiftdiff.study.reading import chosen_trial
+    from swiftdiff.study.report import draw_predictions
+
     opened = open_study(args.study, session_from(args))
     study, record = opened.study, opened.record
     trial = chosen_trial(study, args.trial)

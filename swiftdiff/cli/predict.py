@@ -6,9 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from swiftdiff.api import RUNTIMES, load_predictor
 from swiftdiff.cli.common import add_mocap_options, add_precision, mocap_settings
-from swiftdiff.data.importer import convert_file
+from swiftdiff.device import RUNTIMES
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import written_whole
 
@@ -60,6 +59,9 @@ def read_positions(path: Path) -> np.ndarray:
 
 
 def run_predict(args: argparse.Namespace) -> int:
+    from swiftdiff.api import load_predictor
+    from swiftdiff.data.importer import convert_file
+
     if args.out.suffix != ".npz":
         raise SwiftDiffError(f"--out must be a .npz file, got {args.out}")
     if args.samples < 1:

@@ -5,11 +5,8 @@ import json
 import tempfile
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
-
-from swiftdiff.api import ONNX_OPSET, export_onnx
-from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.cli.common import (
     add_device,
     add_home,
@@ -21,25 +18,12 @@ from swiftdiff.cli.common import (
 )
 from swiftdiff.device import resolve_device
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.report import align, format_text
-from swiftdiff.study.coordinator import OpenStudy, create_study, open_study
-from swiftdiff.study.launch import launch
-from swiftdiff.study.reading import (
-    best_trial,
-    chosen_trial,
-    export_trial,
-    format_values,
-    is_multi_objective,
-    objective_values,
-    pareto_front,
-    run_summary,
-    status,
-    trial_summary,
-)
-from swiftdiff.study.report import StudyReport, write_report
+from swiftdiff.locations import STORAGE_ENV
 from swiftdiff.study.spec import CASES, PARAMETERS, load_spec
-from swiftdiff.study.storage import STORAGE_ENV, artifact_store
-from swiftdiff.study.worker import run_worker
+
+if TYPE_CHECKING:
+    from swiftdiff.study.coordinator import OpenStudy
+    from swiftdiff.study.report import StudyReport
 
 DEFAULT_SPEC = Path("studies/demo.yaml")
 
@@ -139,10 +123,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _default_devices() -> list[str]:
+    import torch
+
     return ["cuda:0"] if torch.cuda.is_available() else ["cpu"]
 
 
 def run_create(args: argparse.Namespace) -> int:
+    from swiftdiff.study.coordinator import create_study
+
     spec = load_spec(args.spec)
     if args.data is not None:  # absolute, so that workers started from any folder find it
         spec = replace(spec, data=str(args.data.resolve()))
@@ -166,6 +154,8 @@ def run_create(args: argparse.Namespace) -> int:
 
 
 def run_worker_command(args: argparse.Namespace) -> int:
+    from swiftdiff.study.worker import run_worker
+
     ran = run_worker(
         args.study, session_from(args), home=args.home, device=device_from(args), threads=args.threads
     )
@@ -174,6 +164,10 @@ def run_worker_command(args: argparse.Namespace) -> int:
 
 
 def run_launch(args: argparse.Namespace) -> int:
+    from swiftdiff.study.coordinator import open_study
+    from swiftdiff.study.launch import launch
+    from swiftdiff.study.reading import run_summary
+
     opened = open_study(args.study, session_from(args))
     devices = args.devices.split(",") if args.devices else _default_devices()
     for device in devices:
@@ -186,6 +180,9 @@ def run_launch(args: argparse.Namespace) -> int:
 
 
 def run_status(args: argparse.Namespace) -> int:
+    from swiftdiff.study.coordinator import open_study
+    from swiftdiff.study.reading import format_values, status
+
     opened = open_study(args.study, session_from(args))
     report = status(opened.study, opened.spec.trials)
     if args.json:
@@ -210,10 +207,14 @@ def run_status(args: argparse.Namespace) -> int:
 
 
 def run_best(args: argparse.Namespace) -> int:
+    from swiftdiff.study.coordinator import open_study
+
     return _print_best(open_study(args.study, session_from(args)), args.format)
 
 
-def _print_best(opened: OpenStudy, output: str) -> int:
+def _print_best(opened: "OpenStudy", output: str) -> int:
+    from swiftdiff.study.reading import best_trial, is_multi_objective, trial_summary
+
     study, record = opened.study, opened.record
     if is_multi_objective(study):
         return _print_front(study, record["case"], output)
@@ -233,6 +234,9 @@ FRONT_COLUMNS = (*PARAMETERS, "ade_b", "params")
 
 
 def _print_front(study, case: str, output: str) -> int:
+    from swiftdiff.report import align
+    from swiftdiff.study.reading import pareto_front, trial_summary
+
     front = [trial_summary(study, trial) for trial in pareto_front(study)]
     if output == "json":
         print(json.dumps({"case": case, "front": front}, indent=2))
@@ -250,6 +254,11 @@ def _print_front(study, case: str, output: str) -> int:
 
 
 def run_export(args: argparse.Namespace) -> int:
+    from swiftdiff.api import ONNX_OPSET, export_onnx
+    from swiftdiff.checkpoint import load_checkpoint
+    from swiftdiff.study.coordinator import open_study
+    from swiftdiff.study.reading import chosen_trial, export_trial, format_values, objective_values
+
     onnx = args.out.suffix == ".onnx"
     if args.checkpoint is not None:
         if not onnx:
@@ -272,6 +281,8 @@ def run_export(args: argparse.Namespace) -> int:
 
 
 def run_report(args: argparse.Namespace) -> int:
+    from swiftdiff.study.report import write_report
+
     out_dir = args.out_dir or args.home / "reports"
     report = write_report(
         session_from(args), args.study, home=args.home, out_dir=out_dir, device=device_from(args),
@@ -281,7 +292,9 @@ def run_report(args: argparse.Namespace) -> int:
     return 0
 
 
-def _print_report(report: StudyReport) -> None:
+def _print_report(report: "StudyReport") -> None:
+    from swiftdiff.report import format_text
+
     for note in report.notes:
         print(f"note: {note}")
     print(format_text(report.results))
@@ -292,6 +305,10 @@ def _print_report(report: StudyReport) -> None:
 
 def run_demo(args: argparse.Namespace) -> int:
     """The embedded default, re-runnable: a finished demo study is reopened and only reported."""
+    from swiftdiff.study.coordinator import create_study, open_study
+    from swiftdiff.study.launch import launch
+    from swiftdiff.study.report import write_report
+
     spec = load_spec(args.spec)
     session = session_from(args)
     device = resolve_device("cpu")
@@ -314,6 +331,8 @@ def run_demo(args: argparse.Namespace) -> int:
 
 def run_dashboard(args: argparse.Namespace) -> int:
     import optuna_dashboard
+
+    from swiftdiff.study.storage import artifact_store
 
     session = session_from(args)
     print(f"optuna-dashboard on http://{args.host}:{args.port}/ (storage {session.masked})")

@@ -4,10 +4,8 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import torch
-
-from swiftdiff.checkpoint import Checkpoint, CheckpointError, load_weights, read_torch_file, save_checkpoint
 from swiftdiff.cli.common import (
     add_data,
     add_device,
@@ -19,13 +17,11 @@ from swiftdiff.cli.common import (
     print_notices,
 )
 from swiftdiff.data import dataset_config, preset_data
-from swiftdiff.dct import N_PRE
-from swiftdiff.diffusion import ddim_timesteps, one_step_timestep
-from swiftdiff.models import TransFusionConfig, build_denoiser
 from swiftdiff.presets import PRESETS, get_preset
 from swiftdiff.study.spec import check_positive
-from swiftdiff.teacher_cache import build_teacher, check_validation, list_teachers, open_teacher, teacher_folder
-from swiftdiff.training.stages import train_teacher
+
+if TYPE_CHECKING:
+    import torch
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -68,6 +64,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_build(args: argparse.Namespace) -> int:
+    from swiftdiff.teacher_cache import build_teacher, check_validation
+
     check_positive("--teacher-epochs", args.teacher_epochs)
     check_positive("--stage1-epochs", args.stage1_epochs)
     preset = get_preset(args.preset)
@@ -92,6 +90,9 @@ def run_build(args: argparse.Namespace) -> int:
 
 
 def run_train(args: argparse.Namespace) -> int:
+    from swiftdiff.checkpoint import save_checkpoint
+    from swiftdiff.training.stages import train_teacher
+
     check_positive("--epochs", args.epochs)
     preset = get_preset(args.preset)
     data = preset_data(preset, args.data, args.val_fraction, named_subjects(args.val_subjects))
@@ -106,7 +107,11 @@ def run_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _state_dict_of(path: Path) -> dict[str, torch.Tensor]:
+def _state_dict_of(path: Path) -> dict[str, "torch.Tensor"]:
+    import torch
+
+    from swiftdiff.checkpoint import CheckpointError, read_torch_file
+
     loaded = read_torch_file(path)
     for candidate in (
         loaded,
@@ -118,6 +123,11 @@ def _state_dict_of(path: Path) -> dict[str, torch.Tensor]:
 
 
 def run_import(args: argparse.Namespace) -> int:
+    from swiftdiff.checkpoint import Checkpoint, load_weights, save_checkpoint
+    from swiftdiff.dct import N_PRE
+    from swiftdiff.diffusion import ddim_timesteps, one_step_timestep
+    from swiftdiff.models import TransFusionConfig, build_denoiser
+
     preset = get_preset(args.dataset)
     config = dataset_config(args.dataset)
     steps = args.steps or preset.teacher_steps
@@ -137,6 +147,8 @@ def run_import(args: argparse.Namespace) -> int:
 
 
 def run_show(args: argparse.Namespace) -> int:
+    from swiftdiff.teacher_cache import list_teachers, open_teacher, teacher_folder
+
     if args.key:
         teacher = open_teacher(args.home, args.key)
         details = teacher.manifest

@@ -7,7 +7,6 @@ from swiftdiff.data.amass import AMASS_TEST_FILE, AMASS_TRAIN_FILE, load_amass
 from swiftdiff.data.config import AMASS_CONFIG, DATASETS, H36M_CONFIG, DatasetConfig, dataset_config
 from swiftdiff.data.h36m import H36M_FILE, load_h36m
 from swiftdiff.data.motion import MotionData, MotionSequence, MultimodalGT, multimodal_ground_truth
-from swiftdiff.data.synthetic import write_synthetic
 from swiftdiff.errors import DataError, SwiftDiffError
 from swiftdiff.presets import Preset
 
@@ -59,5 +58,7 @@ def preset_data(
     synthetic = Path(preset.synthetic_data) if preset.synthetic_data else None
     path = path or synthetic
     if path == synthetic and not (path / H36M_FILE).is_file():
+        from swiftdiff.data.synthetic import write_synthetic  # scipy.signal: imported only to generate
+
         write_synthetic(path, preset.dataset)
     return load_dataset(preset.dataset, path, val_fraction, val_subjects)

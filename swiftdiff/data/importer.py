@@ -41,22 +41,12 @@ from swiftdiff.data.imported import IMPORT_MANIFEST, MANIFEST_FORMAT
 from swiftdiff.data.motion import check_held_out, file_digest
 from swiftdiff.data.rigs import HEAD_TOP_OF_LEG, LAYOUT_ROLES, NOMINAL_LEG_M, PlacedRig, Rig, leg_length, place_rig
 from swiftdiff.data.skeleton import H36M_DROPPED_ANCHORS, H36M_FILE_JOINTS, H36M_KEPT_JOINTS
+from swiftdiff.data.units import UNITS, UP_TO_Z
 from swiftdiff.errors import DataError
 
 LAYOUTS = tuple(LAYOUT_ROLES)
 LOADERS = {"h36m": load_h36m, "amass": load_amass}
-UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
 PLAUSIBLE_LEG_M = (0.6, 1.1)
-# Proper rotations taking each axis to +Z (rows: the new x, y, z in old coordinates).
-UP_TO_Z = {
-    "z": ((1, 0, 0), (0, 1, 0), (0, 0, 1)),
-    "-z": ((1, 0, 0), (0, -1, 0), (0, 0, -1)),
-    "y": ((1, 0, 0), (0, 0, -1), (0, 1, 0)),
-    "-y": ((1, 0, 0), (0, 0, 1), (0, -1, 0)),
-    "x": ((0, 0, -1), (0, 1, 0), (1, 0, 0)),
-    "-x": ((0, 0, 1), (0, 1, 0), (-1, 0, 0)),
-}
-UP_CHOICES = ("auto", *UP_TO_Z)
 
 
 @dataclass(frozen=True)

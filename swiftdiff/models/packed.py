@@ -23,11 +23,11 @@ import torch
 from torch import nn
 from torch.nn import functional
 
+from swiftdiff.device import PRECISIONS
 from swiftdiff.models.swiftdiff import MixerBlock, SwiftDiffDenoiser
 
 # How a trained network may run: float32 reproduces the module, bfloat16 products are faster where
 # the CPU has AMX or AVX-512 BF16.
-PRECISIONS = ("float32", "bfloat16")
 
 
 def packing_available(precision: str) -> bool:

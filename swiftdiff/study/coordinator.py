@@ -1,15 +1,18 @@
 """Creating and opening studies. A study records its spec, case, sampler settings and teacher key
-as a user attribute, so a worker needs nothing but the study's name and the storage URL."""
+as a user attribute, so a worker needs nothing but the study's name and the storage URL.
+
+Opening a study needs no model: the teacher cache (and torch under it) is imported by the functions
+that build or open a teacher, so that `status` and `best` start fast."""
 
 import time
 import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import optuna
-import torch
 from optuna.trial import FrozenTrial, TrialState
 
 from swiftdiff import __version__
@@ -18,14 +21,11 @@ from swiftdiff.errors import SwiftDiffError
 from swiftdiff.presets import Preset, get_preset
 from swiftdiff.study.spec import StudySpec, preset_label, spec_from_dict
 from swiftdiff.study.storage import StorageSession
-from swiftdiff.teacher_cache import (
-    CachedTeacher,
-    TeacherCacheError,
-    build_teacher,
-    check_validation,
-    find_teacher,
-    open_teacher,
-)
+
+if TYPE_CHECKING:
+    import torch
+
+    from swiftdiff.teacher_cache import CachedTeacher
 
 RECORD = "swiftdiff"  # the study user attribute holding everything a worker needs
 
@@ -144,10 +144,12 @@ def build_command(spec: StudySpec) -> str:
 
 
 def ensure_teacher(
-    spec: StudySpec, data: MotionData, home: Path, *, device: torch.device, build: bool, progress: bool
-) -> CachedTeacher:
+    spec: StudySpec, data: MotionData, home: Path, *, device: "torch.device", build: bool, progress: bool
+) -> "CachedTeacher":
     """The spec's cached teacher: built (stages 0-1 as needed), or with build=False the one a build
     would have made, or an error saying what the cached ones differ in and how to build it."""
+    from swiftdiff.teacher_cache import TeacherCacheError, build_teacher, find_teacher
+
     checkpoint = spec.teacher.checkpoint
     preset, seed = teacher_preset(spec), spec.teacher.seed
     teacher_checkpoint = Path(checkpoint) if checkpoint else None
@@ -170,7 +172,7 @@ def create_study(
     name: str,
     resume: bool,
     home: Path,
-    device: torch.device,
+    device: "torch.device",
     build: bool = True,
     progress: bool = True,
     on_data: Callable[[MotionData], None] | None = None,
@@ -182,6 +184,8 @@ def create_study(
     holding the last pose is refused unless `weak_validation` (or the preset is a smoke test, which
     learns nothing anyway). Returns the study and whether it
     already existed."""
+    from swiftdiff.teacher_cache import check_validation
+
     spec = spec.with_case(case)
     if name in session.study_names():
         if not resume:
@@ -251,7 +255,9 @@ def open_study(name: str, session: StorageSession, *, heartbeat: bool = False) -
     return OpenStudy(study=study, spec=spec, record=record, session=session)
 
 
-def study_teacher(record: dict, home: Path) -> CachedTeacher:
+def study_teacher(record: dict, home: Path) -> "CachedTeacher":
+    from swiftdiff.teacher_cache import TeacherCacheError, open_teacher
+
     try:
         return open_teacher(home, record["teacher_key"])
     except TeacherCacheError:

@@ -16,10 +16,10 @@ from optuna.trial import TrialState
 from tqdm import tqdm
 
 from swiftdiff.errors import SwiftDiffError
+from swiftdiff.locations import STORAGE_ENV
 from swiftdiff.study.coordinator import OpenStudy, study_teacher
 from swiftdiff.study.reading import is_multi_objective
 from swiftdiff.study.stopping import StopSignal
-from swiftdiff.study.storage import STORAGE_ENV
 from swiftdiff.study.worker import FINISHED, finished_trials
 
 STOP_GRACE_S = 60

@@ -8,11 +8,10 @@ from pathlib import Path
 import optuna
 from optuna.trial import FrozenTrial, TrialState
 
-from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import written_whole
-from swiftdiff.scoring import TrialTerms
 from swiftdiff.study.storage import artifact_store
+from swiftdiff.terms import TrialTerms
 
 TERMS = (*TrialTerms.SUMMARY, "device")
 
@@ -172,6 +171,8 @@ def chosen_trial(study: optuna.Study, number: int | None) -> FrozenTrial:
 
 def export_trial(study: optuna.Study, trial: FrozenTrial, home: Path, out: Path) -> Path:
     """Write the trial's student checkpoint to `out` (checked to load before it is put in place)."""
+    from swiftdiff.checkpoint import load_checkpoint  # torch: only where a model is read
+
     artifact_id = trial.user_attrs.get("artifact_id")
     if not artifact_id:
         raise SwiftDiffError(f"trial {trial.number} of '{study.study_name}' has no stored checkpoint")

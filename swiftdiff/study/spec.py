@@ -7,9 +7,9 @@ from pathlib import Path
 from typing import get_type_hints
 
 from swiftdiff.data import DEFAULT_VAL_FRACTION
+from swiftdiff.device import PRECISIONS
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import read_yaml
-from swiftdiff.models.packed import PRECISIONS
 from swiftdiff.objectives import Weights
 from swiftdiff.presets import PRESETS
 

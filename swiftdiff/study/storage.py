@@ -25,9 +25,8 @@ from sqlalchemy.engine import make_url
 
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import written_whole
+from swiftdiff.locations import DEFAULT_STORAGE, STORAGE_ENV
 
-DEFAULT_STORAGE = "sqlite:///storage/swiftdiff.db"
-STORAGE_ENV = "SWIFTDIFF_STORAGE"
 SQLITE_BUSY_TIMEOUT_S = 60
 OUTAGE_POLL_S = 1.0  # how often a worker asks a database that went away whether it is back
 ASKED_BEFORE_RUNNING = ("proposed_by",)  # the user attributes a trial has before it runs

@@ -29,13 +29,14 @@ from swiftdiff.distill import distill_student
 from swiftdiff.host_gate import host_gate
 from swiftdiff.prediction import check_precision
 from swiftdiff.presets import get_preset
-from swiftdiff.scoring import StudentScorer, TrialTerms
+from swiftdiff.scoring import StudentScorer
 from swiftdiff.study.coordinator import OpenStudy, StudyError, open_study, spec_data, study_teacher, trial_seed
 from swiftdiff.study.reading import failure_reason
 from swiftdiff.study.spec import PARAMETERS, RANDOM_STARTUP, StudySpec
 from swiftdiff.study.stopping import StopSignal, StopWhenAsked
 from swiftdiff.study.storage import StorageError, StorageSession
 from swiftdiff.teacher_cache import CachedTeacher
+from swiftdiff.terms import TrialTerms
 from swiftdiff.training.loop import Callback, DivergedError, TrainingRun
 
 FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)

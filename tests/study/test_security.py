@@ -8,8 +8,8 @@ from pathlib import Path
 import optuna
 import pytest
 
+from swiftdiff.locations import STORAGE_ENV
 from swiftdiff.study.launch import worker_command
-from swiftdiff.study.storage import STORAGE_ENV
 from tests.study.conftest import PASSWORD, cli, load, swiftdiff_process, wait_for
 
 
