@@ -25,6 +25,7 @@ from swiftdiff.api import MotionPredictor, export_onnx
 from swiftdiff.checkpoint import Checkpoint
 from swiftdiff.data import H36M_CONFIG, preset_data
 from swiftdiff.data.h36m import read_h36m_file
+from swiftdiff.locations import DEFAULT_HOME
 from swiftdiff.models import SwiftDiffConfig, build_denoiser
 from swiftdiff.models.packed import packing_available
 from swiftdiff.prediction import Predictor
@@ -98,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-record", action="store_true", help="print only")
     args = parser.parse_args(argv)
     seconds = 2.0 if args.smoke else args.seconds
-    data = preset_data(TINY, None)  # the default synthetic dataset, generated if absent
+    data = preset_data(TINY, None, home=Path(DEFAULT_HOME))  # the default synthetic dataset, generated if absent
     content = read_h36m_file(data.sources[0])
     sequences = [frames for subject in ("S9", "S11") for frames in content[subject].values()]
     checkpoint = student(args.smoke)

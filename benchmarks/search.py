@@ -65,7 +65,7 @@ class TestScores:
 
     def ratios(self, study: optuna.Study, trial) -> tuple[float, float]:
         record = study.user_attrs["swiftdiff"]
-        data = spec_data(spec_from_dict(record["spec"]))
+        data = spec_data(spec_from_dict(record["spec"]), self.home)
         if record["teacher_key"] not in self.teachers:
             teacher = study_teacher(record, self.home).predictor(CPU)
             self.teachers[record["teacher_key"]] = evaluate(teacher, data, samples=SAMPLES, progress=False)

@@ -26,6 +26,7 @@ from optuna.distributions import FloatDistribution, IntDistribution
 from optuna.trial import TrialState
 
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
+from swiftdiff.locations import DEFAULT_HOME
 from swiftdiff.study.storage import open_storage
 
 SPACE = {
@@ -175,7 +176,7 @@ def worker_footprint(size: str) -> None:
     from swiftdiff.training.stages import distillation_loss, run_training
 
     cpu = torch.device("cpu")
-    data = preset_data(TINY, None)
+    data = preset_data(TINY, None, home=Path(DEFAULT_HOME))
     if size == "demo":
         with tempfile.TemporaryDirectory() as home:
             teacher, _ = build_teacher(TINY, data, Path(home), device=cpu, progress=False)

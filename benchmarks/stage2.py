@@ -94,9 +94,9 @@ def grad_clip_arg(text: str) -> float | None:
 def teacher_and_data(preset, args: argparse.Namespace, scratch: Path):
     if args.smoke:
         write_synthetic(scratch / "data", "h36m", seconds=26, per_subject=1)
-        data = preset_data(preset, scratch / "data")
+        data = preset_data(preset, scratch / "data", home=scratch / "home")
         return build_teacher(preset, data, scratch / "home", device=CPU, progress=False)[0], data
-    data = preset_data(preset, args.data)
+    data = preset_data(preset, args.data, home=args.home)
     if args.data is None:
         return CachedTeacher(next(BUNDLED_TEACHERS.glob("*/manifest.json")).parent), data
     return find_teacher(args.home, preset, data), data

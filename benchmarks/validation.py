@@ -139,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
             write_synthetic(path, "h36m", seconds=26, per_subject=1)
         rows, lines, correlations, first = [], [], [], None
         for split_subjects in (subjects, ()):  # whole subjects, then the tail of each sequence
-            data = preset_data(preset, path, val_subjects=split_subjects)
+            data = preset_data(preset, path, val_subjects=split_subjects, home=home)
             if split_subjects is None and not data.validation.startswith("whole subjects"):
                 parser.error(f"{path}: its import chose no validation subject; name some with --val-subjects")
             begun = time.perf_counter()

@@ -4,7 +4,7 @@
 name: demo
 dataset: h36m
 preset: tiny
-data: storage/data/synthetic      # generated on first use
+# data: none given: the preset's synthetic dataset, generated in the home (--home) on first use
 case: balance
 weights: {a: 15, b: 15, c: 1}
 search_space:

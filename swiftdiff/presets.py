@@ -47,7 +47,7 @@ class Preset:
     ema_decay: float = 0.995
     eval_samples: int = 50  # K of the test tables
     timing_runs: int = 10  # runs averaged into Time of eq. 13 (after warm-up)
-    synthetic_data: str | None = None  # folder of the synthetic dataset this preset generates if absent
+    synthetic_data: str | None = None  # the synthetic dataset it generates if absent, a folder in the home
     notes: tuple[str, ...] = field(default=())
     smoke_test: bool = False  # learns nothing: its numbers say the pipeline runs, not how well
 
@@ -99,7 +99,7 @@ TINY = Preset(
     validation_pairs=128,
     acc_samples=10,
     eval_samples=50,
-    synthetic_data="storage/data/synthetic",
+    synthetic_data="data/synthetic",
 )
 
 _SECONDS = TrainSettings(epochs=1, lr=1e-3, batch_size=16, windows_per_epoch=32)

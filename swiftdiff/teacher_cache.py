@@ -1,6 +1,6 @@
 """The cached one-step teacher: stage 1's result, built once and shared by every study worker.
 
-    storage/teachers/<key>/
+    HOME/teachers/<key>/    (the home folder: storage/ unless --home says otherwise)
         manifest.json     what went in (data fingerprint, teacher weights digest, stage-1 settings)
                           and Acc_t, the teacher's best-of-K ADE on the validation windows (eq. 12)
         one_step.pt       the one-step TransFusion checkpoint
@@ -175,29 +175,29 @@ def read_manifest(path: Path) -> dict:
     return manifest
 
 
-def teacher_folder(storage: Path) -> Path:
-    return storage / "teachers"
+def teacher_folder(home: Path) -> Path:
+    return home / "teachers"
 
 
-def list_teachers(storage: Path) -> list[CachedTeacher]:
-    root = teacher_folder(storage)
+def list_teachers(home: Path) -> list[CachedTeacher]:
+    root = teacher_folder(home)
     if not root.is_dir():
         return []
     entries = [folder for folder in sorted(root.iterdir()) if not folder.name.startswith(".")]  # not builds
     return [CachedTeacher(folder) for folder in entries if (folder / MANIFEST).exists()]
 
 
-def open_teacher(storage: Path, key: str) -> CachedTeacher:
-    matches = [teacher for teacher in list_teachers(storage) if teacher.key.startswith(key)]
+def open_teacher(home: Path, key: str) -> CachedTeacher:
+    matches = [teacher for teacher in list_teachers(home) if teacher.key.startswith(key)]
     if len(matches) != 1:
-        known = ", ".join(t.key for t in list_teachers(storage)) or "none"
+        known = ", ".join(t.key for t in list_teachers(home)) or "none"
         what = "no" if not matches else "more than one"
-        raise TeacherCacheError(f"{what} cached teacher matches '{key}' in {teacher_folder(storage)} (cached: {known})")
+        raise TeacherCacheError(f"{what} cached teacher matches '{key}' in {teacher_folder(home)} (cached: {known})")
     return matches[0]
 
 
 def find_teacher(
-    storage: Path, preset: Preset, data: MotionData, *, seed: int = 0, teacher_checkpoint: Path | None = None
+    home: Path, preset: Preset, data: MotionData, *, seed: int = 0, teacher_checkpoint: Path | None = None
 ) -> CachedTeacher:
     """The newest cached teacher that `build_teacher` with these arguments would have made, without
     building: same algorithm, data, preset, stage-1 and validation settings, seed, and teacher (the
@@ -228,7 +228,7 @@ def find_teacher(
         }
 
     differences = []
-    for teacher in list_teachers(storage):
+    for teacher in list_teachers(home):
         if teacher.manifest["data_fingerprint"] != data.fingerprint:
             continue
         have = cached(teacher.manifest)
@@ -238,7 +238,7 @@ def find_teacher(
     if exact:
         return max(exact, key=lambda entry: entry[1])[2]
     if not differences:
-        raise TeacherCacheError(f"no cached teacher for this data in {teacher_folder(storage)}")
+        raise TeacherCacheError(f"no cached teacher for this data in {teacher_folder(home)}")
     _, _, closest, differing, have = min(differences, key=lambda entry: (entry[0], entry[1]))
     detail = "; ".join(f"{name} {have[name]} (wanted {wanted[name]})" for name in differing)
     raise TeacherCacheError(f"no cached teacher matches: the closest for this data, {closest.key}, differs in {detail}")
@@ -270,18 +270,18 @@ def one_step_key(data: MotionData, teacher: Checkpoint, stage1: TrainSettings, v
 
 
 def stage0_teacher(
-    preset: Preset, data: MotionData, storage: Path, *, device: torch.device, seed: int,
+    preset: Preset, data: MotionData, home: Path, *, device: torch.device, seed: int,
     settings: TrainSettings, progress: bool,
 ) -> tuple[Checkpoint, str]:  # fmt: skip
     """The S-step teacher trained from scratch, cached like the one-step one (and resumable), or
     the bundled one when the inputs are exactly those it was made from."""
     key = stage0_key(preset, data, settings=settings, seed=seed)
-    folder = teacher_folder(storage) / "trained" / key
+    folder = teacher_folder(home) / "trained" / key
     path = folder / "teacher.pt"
     bundled = BUNDLED_TEACHERS / f"{key}.pt"
     if not path.is_file() and bundled.is_file():
         return load_checkpoint(bundled), f"bundled:{key}"
-    with building(teacher_folder(storage), f"stage0-{key}", f"the stage-0 teacher {key}", progress):
+    with building(teacher_folder(home), f"stage0-{key}", f"the stage-0 teacher {key}", progress):
         if not path.is_file():  # (another process may have trained it while this one waited)
             teacher = train_teacher(
                 data, preset, device=device, seed=seed, settings=settings,
@@ -367,7 +367,7 @@ def check_validation(teacher: "CachedTeacher", data: MotionData) -> ValidationCh
 def build_teacher(
     preset: Preset,
     data: MotionData,
-    storage: Path,
+    home: Path,
     *,
     device: torch.device,
     teacher_checkpoint: Path | None = None,
@@ -381,16 +381,16 @@ def build_teacher(
     is one `TeacherCacheError`; nothing half-built is ever taken for a cached teacher."""
     try:
         return _build_teacher(
-            preset, data, storage, device=device, teacher_checkpoint=teacher_checkpoint, seed=seed,
+            preset, data, home, device=device, teacher_checkpoint=teacher_checkpoint, seed=seed,
             teacher_settings=teacher_settings, stage1_settings=stage1_settings, progress=progress,
         )  # fmt: skip
     except OSError as error:
-        raise TeacherCacheError(f"cannot write the teacher cache in {teacher_folder(storage)}: "
+        raise TeacherCacheError(f"cannot write the teacher cache in {teacher_folder(home)}: "
                                 f"{error.strerror or error}") from None  # fmt: skip
 
 
 def _build_teacher(
-    preset: Preset, data: MotionData, storage: Path, *, device: torch.device, teacher_checkpoint: Path | None,
+    preset: Preset, data: MotionData, home: Path, *, device: torch.device, teacher_checkpoint: Path | None,
     seed: int, teacher_settings: TrainSettings | None, stage1_settings: TrainSettings | None, progress: bool,
 ) -> tuple[CachedTeacher, bool]:  # fmt: skip
     if preset.dataset != data.config.name:
@@ -403,17 +403,17 @@ def _build_teacher(
         source = f"checkpoint:{teacher_checkpoint}"
     else:
         teacher, source = stage0_teacher(
-            preset, data, storage, device=device, seed=seed,
+            preset, data, home, device=device, seed=seed,
             settings=teacher_settings or preset.teacher_training, progress=progress,
         )  # fmt: skip
     digest = weights_digest(teacher.state_dict)
     validation_config = {"pairs": preset.validation_pairs, "acc_samples": preset.acc_samples, "seed": seed}
     key = one_step_key(data, teacher, stage1, validation_config)
-    with building(teacher_folder(storage), key, f"the cached teacher {key}", progress):
-        folder = teacher_folder(storage) / key
+    with building(teacher_folder(home), key, f"the cached teacher {key}", progress):
+        folder = teacher_folder(home) / key
         if (folder / MANIFEST).exists():  # built before, or by the build this one waited for
             return CachedTeacher(folder), True
-        work = teacher_folder(storage) / f".building-{key}"
+        work = teacher_folder(home) / f".building-{key}"
         bundled = BUNDLED_TEACHERS / key
         if (bundled / MANIFEST).is_file():  # the shipped result of exactly these inputs
             shutil.rmtree(work, ignore_errors=True)

@@ -38,7 +38,7 @@ def run_distill(args: argparse.Namespace) -> int:
         check_positive(f"--{option.replace('_', '-')}", getattr(args, option))
     preset = get_preset(args.preset)
     teacher = open_teacher(args.home, args.teacher)
-    data = preset_data(preset, args.data)
+    data = preset_data(preset, args.data, home=args.home)
     settings = preset.stage2.with_overrides(lr=args.lr, epochs=args.epochs, grad_clip=args.grad_clip)
     device = device_from(args)
     scorer = StudentScorer(teacher, device, timing_samples=preset.eval_samples, precision=args.precision)

@@ -45,7 +45,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train.add_argument("--out", type=Path, required=True, help="checkpoint file to write")
     train.add_argument("--epochs", type=int, help="override the preset's epochs")
     train.add_argument("--seed", type=int, default=0, help="seed of the weights and the windows (default: 0)")
-    for add in (add_data, add_val_fraction, add_device, add_quiet):
+    for add in (add_data, add_val_fraction, add_home, add_device, add_quiet):
         add(train)
     train.set_defaults(action=run_train)
 
@@ -69,7 +69,7 @@ def run_build(args: argparse.Namespace) -> int:
     check_positive("--teacher-epochs", args.teacher_epochs)
     check_positive("--stage1-epochs", args.stage1_epochs)
     preset = get_preset(args.preset)
-    data = preset_data(preset, args.data, args.val_fraction, named_subjects(args.val_subjects))
+    data = preset_data(preset, args.data, args.val_fraction, named_subjects(args.val_subjects), home=args.home)
     print_notices(data)
     teacher, hit = build_teacher(
         preset, data, args.home, device=device_from(args), teacher_checkpoint=args.teacher, seed=args.seed,
@@ -95,7 +95,7 @@ def run_train(args: argparse.Namespace) -> int:
 
     check_positive("--epochs", args.epochs)
     preset = get_preset(args.preset)
-    data = preset_data(preset, args.data, args.val_fraction, named_subjects(args.val_subjects))
+    data = preset_data(preset, args.data, args.val_fraction, named_subjects(args.val_subjects), home=args.home)
     print_notices(data)
     data.check_trainable()
     settings = preset.teacher_training.with_overrides(epochs=args.epochs)

@@ -51,11 +51,14 @@ def preset_data(
     path: Path | None,
     val_fraction: float = DEFAULT_VAL_FRACTION,
     val_subjects: tuple[str, ...] | None = None,
+    *,
+    home: Path,
 ) -> MotionData:
-    """The data a preset trains on: `path`, or the preset's synthetic dataset, generated if absent."""
+    """The data a preset trains on: `path`, or the preset's synthetic dataset in the home folder,
+    generated if absent (the same files on every host: a seeded generator)."""
     if path is None and preset.synthetic_data is None:
         raise SwiftDiffError(f"preset '{preset.name}' needs --data: the folder holding the {preset.dataset} files")
-    synthetic = Path(preset.synthetic_data) if preset.synthetic_data else None
+    synthetic = Path(home) / preset.synthetic_data if preset.synthetic_data else None
     path = path or synthetic
     if path == synthetic and not (path / H36M_FILE).is_file():
         from swiftdiff.data.synthetic import write_synthetic  # scipy.signal: imported only to generate

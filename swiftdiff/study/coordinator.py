@@ -118,10 +118,12 @@ def teacher_preset(spec: StudySpec) -> Preset:
     )
 
 
-def spec_data(spec: StudySpec) -> MotionData:
+def spec_data(spec: StudySpec, home: Path) -> MotionData:
+    """The spec's data, or without one the preset's synthetic dataset in `home`."""
     preset = get_preset(spec.preset)
     validation = spec.validation
-    return preset_data(preset, Path(spec.data) if spec.data else None, validation.fraction, validation.subjects)
+    path = Path(spec.data) if spec.data else None
+    return preset_data(preset, path, validation.fraction, validation.subjects, home=home)
 
 
 def build_command(spec: StudySpec) -> str:
@@ -191,7 +193,7 @@ def create_study(
         if not resume:
             raise StudyError(f"study '{name}' already exists in {session.masked}; add --resume to reopen it")
         return open_study(name, session).study, True
-    data = spec_data(spec)
+    data = spec_data(spec, home)
     if on_data is not None:
         on_data(data)
     data.check_trainable()

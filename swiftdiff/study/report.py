@@ -92,7 +92,7 @@ def draw_predictions(
     if samples < 1:
         raise SwiftDiffError(f"--samples must be at least 1, got {samples}")
     teacher = study_teacher(record, home)
-    data = spec_data(spec_from_dict(record["spec"]))
+    data = spec_data(spec_from_dict(record["spec"]), home)
     teacher.check_data(data)
     windows = data.windows("test")
     index = most_multimodal_window(data.multimodal_gt("test").sizes()) if window is None else window
@@ -143,7 +143,7 @@ def write_report(
     for study, record in studies:
         teacher = study_teacher(record, home)
         spec = spec_from_dict(record["spec"])
-        data = spec_data(spec)
+        data = spec_data(spec, home)
         if teacher.key not in teacher_rows:
             name = f"One-step TransFusion ({teacher.key[:8]})"
             teacher_rows[teacher.key] = model_row(name, teacher.predictor(device), data, samples=samples,

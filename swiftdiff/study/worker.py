@@ -75,7 +75,7 @@ class Objective:
         self.teacher, self.home, self.device, self.stop = teacher, home, device, stop
         spec = self.spec
         check_precision(spec.timing.precision, device)
-        self.data = spec_data(spec)
+        self.data = spec_data(spec, home)
         teacher.check_data(self.data)
         self.gate = host_gate(home)
         self.scorer = StudentScorer(

@@ -1,10 +1,11 @@
 import numpy as np
 import pytest
 
-from swiftdiff.data import load_dataset
+from swiftdiff.data import load_dataset, preset_data
 from swiftdiff.data.skeleton import AMASS, H36M, H36M_KEPT_JOINTS
 from swiftdiff.data.synthetic import generate_amass, generate_h36m, write_synthetic
 from swiftdiff.errors import SwiftDiffError
+from swiftdiff.presets import TINY
 
 
 def bone_lengths(joints: np.ndarray, skeleton) -> np.ndarray:
@@ -74,3 +75,12 @@ def test_bad_settings(tmp_path):
     with pytest.raises(SwiftDiffError, match="fewer than the 126 frames"):
         write_synthetic(tmp_path, "h36m", seconds=1.0)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_tiny_preset_generates_its_data_in_the_home_it_is_given(tmp_path, synthetic_h36m, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # nothing is written relative to the working folder
+    data = preset_data(TINY, None, home=tmp_path / "home")
+    written = tmp_path / "home" / "data" / "synthetic" / "data_3d_h36m.npz"
+    assert data.sources == (written,) and sorted(path.name for path in tmp_path.iterdir()) == ["home"]
+    assert data.fingerprint == load_dataset("h36m", synthetic_h36m).fingerprint  # the default, as bundled
+    assert preset_data(TINY, None, home=tmp_path / "home").sources == (written,)  # generated once

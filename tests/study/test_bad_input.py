@@ -108,11 +108,11 @@ def test_a_validation_split_where_the_last_pose_rivals_the_teacher_is_refused(
     # pose made to score 0.60 m on validation: the teacher only 5 % better
     import swiftdiff.teacher_cache
 
-    spec = tmp_path / "demo.yaml"
-    spec.write_text(Path("studies/demo.yaml").read_text().replace("storage/data/synthetic", str(synthetic_h36m)))
+    spec = Path("studies/demo.yaml")
     monkeypatch.setattr(swiftdiff.teacher_cache, "last_pose_metrics", lambda data, split: {"ADE-B": 0.60})
     database = tmp_path / "new.db"
-    create = ["create", "--spec", str(spec), "--storage", f"sqlite:///{database}", "--home", str(home), "--quiet"]
+    create = ["create", "--spec", str(spec), "--data", str(synthetic_h36m), "--storage", f"sqlite:///{database}",
+              "--home", str(home), "--quiet"]  # fmt: skip
     assert_one_line_error(
         capsys, create, "the validation split (the last 0.1 of each training sequence) cannot rank students",
         "Acc_t 0.5684 m against 0.6000 m for holding the last pose", "(the teacher 5 % better)", "--weak-validation",
