@@ -1,5 +1,5 @@
 """Stage 2 as the search runs it: a SwiftDiff MLP timed against the cached one-step teacher, trained
-against it (swiftdiff/training/student.py), scored (swiftdiff/scoring.py) and wrapped as a
+against it (swiftdiff/training/stages.py), scored (swiftdiff/scoring.py) and wrapped as a
 checkpoint. Used by every trial, `swiftdiff-study distill` and the tiny chain alike."""
 
 import time
@@ -18,7 +18,7 @@ from swiftdiff.scoring import StudentScorer
 from swiftdiff.teacher_cache import CachedTeacher
 from swiftdiff.terms import TrialTerms
 from swiftdiff.training.loop import Callback
-from swiftdiff.training.student import train_student
+from swiftdiff.training.stages import train_student
 
 # Callbacks made once the student is built and timed: they may use its Ratio_inf (an estimate of
 # the objective for a pruner needs it).

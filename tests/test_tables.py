@@ -3,7 +3,7 @@
 import csv
 
 from swiftdiff.metrics import METRIC_NAMES
-from swiftdiff.report import format_text, write_tables
+from swiftdiff.tables import format_text, write_tables
 
 
 def _row(name: str, ade: float, still: float | None) -> dict:

@@ -44,7 +44,7 @@ def _data_for(checkpoint_path: Path, dataset: str, data_arg: Path | None):
 def run_evaluate(args: argparse.Namespace) -> int:
     from swiftdiff.checkpoint import load_checkpoint
     from swiftdiff.prediction import Predictor, constant_velocity_metrics, last_pose_metrics
-    from swiftdiff.report import format_text, model_row, write_tables
+    from swiftdiff.tables import format_text, model_row, write_tables
 
     if args.samples < 1:
         raise SwiftDiffError(f"--samples must be at least 1, got {args.samples}")

@@ -234,8 +234,8 @@ FRONT_COLUMNS = (*PARAMETERS, "ade_b", "params")
 
 
 def _print_front(study, case: str, output: str) -> int:
-    from swiftdiff.report import align
     from swiftdiff.study.reading import pareto_front, trial_summary
+    from swiftdiff.tables import align
 
     front = [trial_summary(study, trial) for trial in pareto_front(study)]
     if output == "json":
@@ -293,7 +293,7 @@ def run_report(args: argparse.Namespace) -> int:
 
 
 def _print_report(report: "StudyReport") -> None:
-    from swiftdiff.report import format_text
+    from swiftdiff.tables import format_text
 
     for note in report.notes:
         print(f"note: {note}")

@@ -19,11 +19,11 @@ from swiftdiff.figures.predictions import most_multimodal_window, prediction_gri
 from swiftdiff.figures.progress import RANDOM_START, StudyProgress, progress_figure
 from swiftdiff.prediction import Predictor
 from swiftdiff.presets import get_preset
-from swiftdiff.report import model_row, write_tables
 from swiftdiff.study.coordinator import StudyError, open_study, spec_data, study_teacher
 from swiftdiff.study.reading import export_trial, has_completed, is_multi_objective, reported_trials, timing_note
 from swiftdiff.study.spec import RANDOM_STARTUP, SAMPLERS, spec_from_dict
 from swiftdiff.study.storage import StorageSession
+from swiftdiff.tables import model_row, write_tables
 
 
 def safe_name(name: str) -> str:

@@ -1,5 +1,8 @@
-"""Stage 0 (train the TransFusion teacher) and stage 1 (distil it into a one-step TransFusion), and
-the distillation loss stage 2 shares.
+"""Stage 0 (train the TransFusion teacher), stage 1 (distil it into a one-step TransFusion) and
+stage 2 (a randomly initialised SwiftDiff MLP trained on eq. 3 against the frozen one-step
+predictor), with the distillation loss stages 1 and 2 share. Scoring a student is
+swiftdiff/scoring.py's work, and the whole of stage 2 as the search runs it (time, train, score,
+checkpoint) is swiftdiff/distill.py's.
 
 Shapes: B batch, N = t_his + t_pred frames, L = 20 coefficients, D = 3J features.
 """
@@ -18,8 +21,9 @@ from swiftdiff.data import MotionData
 from swiftdiff.dct import N_PRE, DCTBasis
 from swiftdiff.diffusion import DiffusionSampler, MotionDiffusion
 from swiftdiff.models import TransFusionConfig, build_denoiser
+from swiftdiff.prediction import Predictor
 from swiftdiff.presets import Preset, TrainSettings
-from swiftdiff.training.loop import Callback, ProgressBar, ResumeCheckpoint, TrainingRun
+from swiftdiff.training.loop import Callback, ProgressBar, ResumeCheckpoint, TrainingRun, TrainState
 
 LossFn = Callable[[TrainingRun], torch.Tensor]
 
@@ -183,3 +187,25 @@ def distill_one_step(
         teacher_steps=teacher.teacher_steps, state_dict=run.final_model.state_dict(),
         meta=_provenance(data, run),
     )  # fmt: skip
+
+
+def train_student(
+    student: nn.Module,
+    one_step: Predictor,
+    data: MotionData,
+    settings: TrainSettings,
+    *,
+    seed: int = 0,
+    description: str = "stage 2: SwiftDiff",
+    callbacks: Sequence[Callback] = (),
+    progress: bool = True,
+    step_context: Callable[[], AbstractContextManager] = nullcontext,
+) -> TrainState:
+    """Stage 2: fit `student` in place, sharing x^O, eps and the inpainting noise with `one_step`
+    (eq. 3). A NaN or infinite loss raises `DivergedError`; a callback may raise to prune."""
+    loss = distillation_loss(one_step.model, one_step.sampler, student, one_step.sampler, data, settings)
+    run = run_training(
+        student, settings, loss, seed=seed, description=description,
+        callbacks=callbacks, progress=progress, step_context=step_context,
+    )  # fmt: skip
+    return run.state
