@@ -172,7 +172,7 @@ def worker_footprint(size: str) -> None:
     from swiftdiff.models import SwiftDiffDenoiser, TransFusionDenoiser
     from swiftdiff.presets import H36M, TINY
     from swiftdiff.scoring import StudentScorer
-    from swiftdiff.teacher_cache import build_teacher
+    from swiftdiff.teachers.build import build_teacher
     from swiftdiff.training.stages import distillation_loss, run_training
 
     cpu = torch.device("cpu")

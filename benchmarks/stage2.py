@@ -32,7 +32,8 @@ from swiftdiff.objectives import balance
 from swiftdiff.prediction import evaluate
 from swiftdiff.presets import MICRO, TINY
 from swiftdiff.scoring import StudentScorer
-from swiftdiff.teacher_cache import BUNDLED_TEACHERS, CachedTeacher, build_teacher, find_teacher
+from swiftdiff.teachers.build import build_teacher
+from swiftdiff.teachers.entry import BUNDLED_TEACHERS, CachedTeacher, find_teacher
 from swiftdiff.training.loop import DivergedError
 
 CPU = torch.device("cpu")

@@ -17,7 +17,6 @@ each split's teacher from scratch instead (stages 0 and 1 twice).
 """
 
 import argparse
-import json
 import shutil
 import sys
 import tempfile
@@ -34,21 +33,13 @@ from swiftdiff.data import preset_data
 from swiftdiff.data.synthetic import write_synthetic
 from swiftdiff.distill import distill_student
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.files import content_digest, written_whole
 from swiftdiff.objectives import balance
 from swiftdiff.prediction import evaluate, last_pose_metrics
 from swiftdiff.presets import MICRO, TINY
 from swiftdiff.scoring import StudentScorer
-from swiftdiff.teacher_cache import (
-    MANIFEST,
-    ONE_STEP,
-    VALIDATION,
-    CachedTeacher,
-    _validation_set,
-    build_teacher,
-    content_key,
-    teacher_folder,
-)
+from swiftdiff.teachers.build import build_teacher, validation_set
+from swiftdiff.teachers.entry import MANIFEST, ONE_STEP, VALIDATION, CachedTeacher, teacher_folder
+from swiftdiff.teachers.keys import content_key
 
 CPU = torch.device("cpu")
 # (layers, width, lr): the demo's search space, corners and middle, the preset's student first
@@ -70,15 +61,15 @@ def revalidated(teacher: CachedTeacher, preset, data, home: Path) -> CachedTeach
         shutil.rmtree(work, ignore_errors=True)
         work.mkdir(parents=True)
         shutil.copyfile(teacher.folder / ONE_STEP, work / ONE_STEP)
-        validation, acc = _validation_set(teacher.predictor(CPU), data, pairs=preset.validation_pairs,
-                                          acc_samples=preset.acc_samples, seed=0)  # fmt: skip
+        validation, acc = validation_set(teacher.predictor(CPU), data, pairs=preset.validation_pairs,
+                                         acc_samples=preset.acc_samples, seed=0)  # fmt: skip
         save_torch_file(work / VALIDATION, asdict(validation))
-        manifest = {key_: value for key_, value in teacher.manifest.items() if key_ != "digest"}
-        manifest |= {"key": key, "data_fingerprint": data.fingerprint, "acc_teacher": acc, "revalidated": teacher.key,
-                     "validation": {**manifest["validation"], "windows": len(validation.windows)}}  # fmt: skip
-        manifest["digest"] = content_digest(manifest)
-        with written_whole(work / MANIFEST) as partial:
-            partial.write_text(json.dumps(manifest, indent=2))
+        manifest = teacher.manifest
+        replace(
+            manifest, key=key, data_fingerprint=data.fingerprint, acc_teacher=acc, revalidated=teacher.key,
+            validation={**manifest.validation, "windows": len(validation.windows)},
+            last_pose_val=float(last_pose_metrics(data, "val")["ADE-B"]),
+        ).write(work)  # fmt: skip
         work.rename(folder)
     return CachedTeacher(folder)
 

@@ -15,7 +15,7 @@ from swiftdiff.models import SwiftDiffConfig, build_denoiser, parameter_count
 from swiftdiff.prediction import Predictor
 from swiftdiff.presets import TrainSettings
 from swiftdiff.scoring import StudentScorer
-from swiftdiff.teacher_cache import CachedTeacher
+from swiftdiff.teachers.entry import CachedTeacher
 from swiftdiff.terms import TrialTerms
 from swiftdiff.training.loop import Callback
 from swiftdiff.training.stages import train_student

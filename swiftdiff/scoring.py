@@ -24,7 +24,7 @@ from torch import nn
 from swiftdiff.host_gate import OPEN, Gate
 from swiftdiff.objectives import Weights, balance, distillation_mse, error_ratio, relative_change, soften_above
 from swiftdiff.prediction import Predictor, best_of_k_ade, outputs_on_pairs
-from swiftdiff.teacher_cache import CachedTeacher
+from swiftdiff.teachers.entry import CachedTeacher
 from swiftdiff.timing import PairedTiming, time_against_teacher
 
 ESTIMATE_WINDOWS = 32

@@ -17,7 +17,7 @@ from swiftdiff.data.skeleton import H36M_KEPT_JOINTS
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.models import SwiftDiffConfig, SwiftDiffDenoiser
 from swiftdiff.models.packed import packing_available
-from swiftdiff.teacher_cache import BUNDLED_TEACHERS
+from swiftdiff.teachers.entry import BUNDLED_TEACHERS
 
 ONE_STEP = next(BUNDLED_TEACHERS.glob("*/one_step.pt"))
 S_STEP = next(BUNDLED_TEACHERS.glob("*.pt"))

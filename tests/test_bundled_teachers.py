@@ -11,7 +11,8 @@ from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.data import load_dataset
 from swiftdiff.prediction import Predictor, best_of_k_ade, outputs_on_pairs
 from swiftdiff.presets import TINY
-from swiftdiff.teacher_cache import BUNDLED_TEACHERS, CachedTeacher, one_step_key, stage0_key
+from swiftdiff.teachers.entry import BUNDLED_TEACHERS, CachedTeacher
+from swiftdiff.teachers.keys import one_step_key, stage0_key
 
 CPU = torch.device("cpu")
 
@@ -25,9 +26,9 @@ def bundled() -> CachedTeacher:
 
 def test_the_bundled_files_carry_todays_keys(bundled, synthetic_h36m):
     data = load_dataset("h36m", synthetic_h36m)
-    assert bundled.manifest["data_fingerprint"] == data.fingerprint
+    assert bundled.manifest.data_fingerprint == data.fingerprint
     key = stage0_key(TINY, data, settings=TINY.teacher_training, seed=0)
-    assert bundled.manifest["teacher"]["source"] == f"bundled:{key}"
+    assert bundled.manifest.teacher["source"] == f"bundled:{key}"
     teacher = load_checkpoint(BUNDLED_TEACHERS / f"{key}.pt")
     validation = {"pairs": TINY.validation_pairs, "acc_samples": TINY.acc_samples, "seed": 0}
     assert bundled.key == bundled.folder.name == one_step_key(data, teacher, TINY.stage1, validation)

@@ -25,7 +25,7 @@ from swiftdiff.data.imported import IMPORT_MANIFEST, read_import_manifest
 from swiftdiff.data.rigs import load_rig
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.study.spec import load_spec
-from swiftdiff.teacher_cache import BUNDLED_TEACHERS, MANIFEST, ONE_STEP, VALIDATION, CachedTeacher, read_manifest
+from swiftdiff.teachers.entry import BUNDLED_TEACHERS, MANIFEST, ONE_STEP, VALIDATION, CachedTeacher, Manifest
 from swiftdiff.training.stages import _resumable
 
 ROOT = Path(__file__).parents[1]
@@ -105,7 +105,7 @@ def test_a_damaged_validation_set_is_refused():
 
 
 def test_a_damaged_teacher_manifest_is_refused():
-    fuzz(TEACHER / MANIFEST, read_manifest, lambda got, expected: got == expected)
+    fuzz(TEACHER / MANIFEST, Manifest.read, lambda got, expected: got == expected)
 
 
 def test_a_damaged_saved_run_is_started_afresh(tmp_path):

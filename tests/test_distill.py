@@ -13,7 +13,7 @@ from swiftdiff.models.packed import packing_available
 from swiftdiff.objectives import Weights, error_ratio
 from swiftdiff.prediction import Predictor, evaluate, last_pose_metrics, outputs_on_pairs
 from swiftdiff.scoring import StudentScorer
-from swiftdiff.teacher_cache import build_teacher
+from swiftdiff.teachers.build import build_teacher
 from swiftdiff.training.loop import DivergedError
 from tests.conftest import finite_terms
 

@@ -1,3 +1,4 @@
+import json
 import shutil
 import signal
 import subprocess
@@ -9,10 +10,13 @@ from pathlib import Path
 import pytest
 import torch
 
-from swiftdiff.teacher_cache import (
+from swiftdiff.teachers.build import build_teacher
+from swiftdiff.teachers.entry import (
+    BUNDLED_TEACHERS,
+    MANIFEST,
     CachedTeacher,
+    Manifest,
     TeacherCacheError,
-    build_teacher,
     find_teacher,
     list_teachers,
     open_teacher,
@@ -33,7 +37,7 @@ def test_first_build_trains_and_stores_everything(built, micro_data, micro_prese
     home, teacher, hit = built
     assert not hit
     assert sorted(p.name for p in teacher.folder.iterdir()) == ["manifest.json", "one_step.pt", "validation.pt"]
-    assert teacher.manifest["data_fingerprint"] == micro_data.fingerprint
+    assert teacher.manifest.data_fingerprint == micro_data.fingerprint
     validation = teacher.validation
     pairs, t_his, feats = micro_preset.validation_pairs, micro_data.config.t_his, micro_data.config.input_feats
     assert validation.x_obs.shape == (pairs, t_his, feats) and validation.eps.shape == (pairs, 20, feats)
@@ -53,10 +57,10 @@ def test_second_build_is_a_cache_hit_that_trains_nothing(built, micro_data, micr
     def no_training(*args, **kwargs):
         raise AssertionError("a cache hit must not train")
 
-    monkeypatch.setattr("swiftdiff.teacher_cache.distill_one_step", no_training)
-    monkeypatch.setattr("swiftdiff.teacher_cache.train_teacher", no_training)
+    monkeypatch.setattr("swiftdiff.teachers.build.distill_one_step", no_training)
+    monkeypatch.setattr("swiftdiff.teachers.build.train_teacher", no_training)
     again, hit = build_teacher(micro_preset, micro_data, home, device=CPU, progress=False)
-    assert hit and again.key == first.key and again.manifest["created"] == first.manifest["created"]
+    assert hit and again.key == first.key and again.manifest.created == first.manifest.created
 
 
 def test_any_changed_input_is_a_miss(built, micro_data, micro_preset):
@@ -95,12 +99,12 @@ def test_stages_0_and_1_produce_what_the_cache_records(built, micro_data, micro_
     manifest says; stage 1 started from its weights and changed them; the stored F_t and Acc_t are
     what the stored one-step checkpoint gives today."""
     from swiftdiff.prediction import Predictor, best_of_k_ade, outputs_on_pairs
-    from swiftdiff.teacher_cache import ONE_STEP_ALGORITHM, STAGE0_ALGORITHM, stage0_key
+    from swiftdiff.teachers.keys import ONE_STEP_ALGORITHM, STAGE0_ALGORITHM, stage0_key
 
     _, teacher, _ = built
     key = stage0_key(micro_preset, micro_data, settings=micro_preset.teacher_training, seed=0)
-    assert teacher.manifest["teacher"]["source"] == f"trained:{key}"
-    assert teacher.manifest["algorithm"] == {"stage0": STAGE0_ALGORITHM, "one_step": ONE_STEP_ALGORITHM}
+    assert teacher.manifest.teacher["source"] == f"trained:{key}"
+    assert teacher.manifest.algorithm == {"stage0": STAGE0_ALGORITHM, "one_step": ONE_STEP_ALGORITHM}
     multi_step = teacher.multi_step_checkpoint()
     assert multi_step.role == "teacher" and multi_step.teacher_steps == 5 and multi_step.meta["epochs"] == 1
     one_step = teacher.checkpoint
@@ -118,13 +122,13 @@ def test_stages_0_and_1_produce_what_the_cache_records(built, micro_data, micro_
 
 def test_a_changed_algorithm_version_is_a_miss(built, micro_data, micro_preset, monkeypatch):
     home, first, _ = built
-    monkeypatch.setattr("swiftdiff.teacher_cache.ONE_STEP_ALGORITHM", 99)
+    monkeypatch.setattr("swiftdiff.teachers.keys.ONE_STEP_ALGORITHM", 99)
     other, hit = build_teacher(micro_preset, micro_data, home, device=CPU, progress=False)
-    assert not hit and other.key != first.key and other.manifest["algorithm"]["one_step"] == 99
+    assert not hit and other.key != first.key and other.manifest.algorithm["one_step"] == 99
     shutil.rmtree(other.folder)
-    monkeypatch.setattr("swiftdiff.teacher_cache.STAGE0_ALGORITHM", 99)
+    monkeypatch.setattr("swiftdiff.teachers.keys.STAGE0_ALGORITHM", 99)
     retrained, hit = build_teacher(micro_preset, micro_data, home, device=CPU, progress=False)
-    assert not hit and retrained.manifest["teacher"]["source"] != first.manifest["teacher"]["source"]
+    assert not hit and retrained.manifest.teacher["source"] != first.manifest.teacher["source"]
     shutil.rmtree(retrained.folder)
 
 
@@ -213,3 +217,24 @@ def wait_for_file(root: Path, pattern: str, process: subprocess.Popen, timeout: 
         assert process.poll() is None, process.communicate()
         time.sleep(0.05)
     raise AssertionError(f"no {pattern} under {root} after {timeout} s")
+
+
+def test_the_manifest_reads_every_field_a_bundled_entry_wrote(tmp_path):
+    for path in BUNDLED_TEACHERS.glob(f"*/{MANIFEST}"):
+        written = json.loads(path.read_text())
+        manifest = Manifest.read(path)
+        assert manifest.as_dict() == written  # nothing dropped, nothing added: its digest still holds
+        assert manifest.last_pose_val is None and manifest.acc_teacher == written["acc_teacher"]
+
+
+def test_a_written_manifest_reads_back_and_a_changed_field_is_refused(tmp_path):
+    manifest = Manifest.read(next(BUNDLED_TEACHERS.glob(f"*/{MANIFEST}")))
+    rewritten = replace(manifest, key="0123456789abcdef", last_pose_val=0.7375).write(tmp_path)
+    assert Manifest.read(tmp_path / MANIFEST) == rewritten and rewritten.digest != manifest.digest
+    raw = json.loads((tmp_path / MANIFEST).read_text())
+    (tmp_path / MANIFEST).write_text(json.dumps({**raw, "acc_teacher": 0.1}))
+    with pytest.raises(TeacherCacheError, match="does not match its digest"):
+        Manifest.read(tmp_path / MANIFEST)
+    (tmp_path / MANIFEST).write_text(json.dumps({**raw, "last_pose_val": "far"}))
+    with pytest.raises(TeacherCacheError, match="last_pose_val missing or malformed"):
+        Manifest.read(tmp_path / MANIFEST)

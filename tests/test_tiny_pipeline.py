@@ -13,7 +13,7 @@ from swiftdiff.distill import distill_student
 from swiftdiff.prediction import evaluate, last_pose_metrics
 from swiftdiff.presets import TINY
 from swiftdiff.scoring import StudentScorer
-from swiftdiff.teacher_cache import build_teacher
+from swiftdiff.teachers.build import build_teacher
 from tests.conftest import finite_terms
 
 pytestmark = pytest.mark.slow  # trains the tiny preset's student for minutes
@@ -25,7 +25,7 @@ def test_tiny_chain_on_the_default_dataset(tmp_path):
     write_synthetic(tmp_path / "data", "h36m", seed=0)  # the default dataset: the bundled teachers apply
     data = load_dataset("h36m", tmp_path / "data")
     teacher, hit = build_teacher(TINY, data, tmp_path / "home", device=CPU, progress=False)
-    assert hit and teacher.manifest["teacher"]["source"].startswith("bundled:")
+    assert hit and teacher.manifest.teacher["source"].startswith("bundled:")
     student = distill_student(
         teacher, data, TINY.stage2, **TINY.student, device=CPU, progress=False,
         scorer=StudentScorer(teacher, CPU, timing_samples=10, timing_runs=3),

@@ -32,7 +32,7 @@ def run_distill(args: argparse.Namespace) -> int:
     from swiftdiff.data import preset_data
     from swiftdiff.distill import distill_student
     from swiftdiff.scoring import StudentScorer
-    from swiftdiff.teacher_cache import open_teacher
+    from swiftdiff.teachers.entry import open_teacher
 
     for option in ("layers", "dim", "lr", "epochs", "grad_clip"):
         check_positive(f"--{option.replace('_', '-')}", getattr(args, option))

@@ -64,7 +64,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_build(args: argparse.Namespace) -> int:
-    from swiftdiff.teacher_cache import build_teacher, check_validation
+    from swiftdiff.teachers.build import build_teacher
+    from swiftdiff.teachers.entry import check_validation
 
     check_positive("--teacher-epochs", args.teacher_epochs)
     check_positive("--stage1-epochs", args.stage1_epochs)
@@ -147,11 +148,11 @@ def run_import(args: argparse.Namespace) -> int:
 
 
 def run_show(args: argparse.Namespace) -> int:
-    from swiftdiff.teacher_cache import list_teachers, open_teacher, teacher_folder
+    from swiftdiff.teachers.entry import list_teachers, open_teacher, teacher_folder
 
     if args.key:
         teacher = open_teacher(args.home, args.key)
-        details = teacher.manifest
+        details = teacher.manifest.as_dict()
         if args.json:
             print(json.dumps(details, indent=2))
         else:
@@ -160,7 +161,7 @@ def run_show(args: argparse.Namespace) -> int:
         return 0
     teachers = list_teachers(args.home)
     if args.json:
-        print(json.dumps([teacher.manifest for teacher in teachers], indent=2))
+        print(json.dumps([teacher.manifest.as_dict() for teacher in teachers], indent=2))
         return 0
     if not teachers:
         print(f"no cached teachers in {teacher_folder(args.home)}; build one with `swiftdiff-study teacher build`")
@@ -168,6 +169,6 @@ def run_show(args: argparse.Namespace) -> int:
     print(f"{'key':<18} {'dataset':<8} {'preset':<8} {'Acc_t (m)':<10} created")
     for teacher in teachers:
         manifest = teacher.manifest
-        print(f"{teacher.key:<18} {teacher.dataset:<8} {manifest['preset']:<8} {teacher.acc_teacher:<10.4f} "
-              f"{manifest['created']}")  # fmt: skip
+        print(f"{teacher.key:<18} {teacher.dataset:<8} {manifest.preset:<8} {teacher.acc_teacher:<10.4f} "
+              f"{manifest.created}")  # fmt: skip
     return 0

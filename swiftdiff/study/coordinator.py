@@ -25,7 +25,7 @@ from swiftdiff.study.storage import StorageSession
 if TYPE_CHECKING:
     import torch
 
-    from swiftdiff.teacher_cache import CachedTeacher
+    from swiftdiff.teachers.entry import CachedTeacher
 
 RECORD = "swiftdiff"  # the study user attribute holding everything a worker needs
 
@@ -150,7 +150,8 @@ def ensure_teacher(
 ) -> "CachedTeacher":
     """The spec's cached teacher: built (stages 0-1 as needed), or with build=False the one a build
     would have made, or an error saying what the cached ones differ in and how to build it."""
-    from swiftdiff.teacher_cache import TeacherCacheError, build_teacher, find_teacher
+    from swiftdiff.teachers.build import build_teacher
+    from swiftdiff.teachers.entry import TeacherCacheError, find_teacher
 
     checkpoint = spec.teacher.checkpoint
     preset, seed = teacher_preset(spec), spec.teacher.seed
@@ -186,7 +187,7 @@ def create_study(
     holding the last pose is refused unless `weak_validation` (or the preset is a smoke test, which
     learns nothing anyway). Returns the study and whether it
     already existed."""
-    from swiftdiff.teacher_cache import check_validation
+    from swiftdiff.teachers.entry import check_validation
 
     spec = spec.with_case(case)
     if name in session.study_names():
@@ -258,7 +259,7 @@ def open_study(name: str, session: StorageSession, *, heartbeat: bool = False) -
 
 
 def study_teacher(record: dict, home: Path) -> "CachedTeacher":
-    from swiftdiff.teacher_cache import TeacherCacheError, open_teacher
+    from swiftdiff.teachers.entry import TeacherCacheError, open_teacher
 
     try:
         return open_teacher(home, record["teacher_key"])

@@ -35,7 +35,7 @@ from swiftdiff.study.reading import failure_reason
 from swiftdiff.study.spec import PARAMETERS, RANDOM_STARTUP, StudySpec
 from swiftdiff.study.stopping import StopSignal, StopWhenAsked
 from swiftdiff.study.storage import StorageError, StorageSession
-from swiftdiff.teacher_cache import CachedTeacher
+from swiftdiff.teachers.entry import CachedTeacher
 from swiftdiff.terms import TrialTerms
 from swiftdiff.training.loop import Callback, DivergedError, TrainingRun
 

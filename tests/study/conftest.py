@@ -17,7 +17,7 @@ import torch
 
 from swiftdiff.cli import main
 from swiftdiff.study.storage import open_storage
-from swiftdiff.teacher_cache import build_teacher
+from swiftdiff.teachers.build import build_teacher
 
 SERVERS = {
     "postgresql": ("postgresql://postgres@127.0.0.1:5432/test", "postgresql://postgres{password}@127.0.0.1:5432/{name}"),

@@ -17,7 +17,7 @@ from optuna.trial import TrialState
 from swiftdiff.data.synthetic import write_synthetic
 from swiftdiff.study.storage import open_storage
 from swiftdiff.study.worker import Objective
-from swiftdiff.teacher_cache import list_teachers
+from swiftdiff.teachers.entry import list_teachers
 from tests.study.conftest import cli, load
 
 SPACE = {
@@ -106,10 +106,10 @@ def test_a_validation_split_where_the_last_pose_rivals_the_teacher_is_refused(
 ):
     # the demo's spec on the synthetic default (its bundled teacher: Acc_t 0.568 m), holding the last
     # pose made to score 0.60 m on validation: the teacher only 5 % better
-    import swiftdiff.teacher_cache
+    import swiftdiff.teachers.entry
 
     spec = Path("studies/demo.yaml")
-    monkeypatch.setattr(swiftdiff.teacher_cache, "last_pose_metrics", lambda data, split: {"ADE-B": 0.60})
+    monkeypatch.setattr(swiftdiff.teachers.entry, "last_pose_metrics", lambda data, split: {"ADE-B": 0.60})
     database = tmp_path / "new.db"
     create = ["create", "--spec", str(spec), "--data", str(synthetic_h36m), "--storage", f"sqlite:///{database}",
               "--home", str(home), "--quiet"]  # fmt: skip

@@ -13,7 +13,7 @@ from swiftdiff.models.packed import packing_available
 from swiftdiff.objectives import Weights
 from swiftdiff.study.coordinator import RECORD
 from swiftdiff.study.storage import open_storage
-from swiftdiff.teacher_cache import list_teachers
+from swiftdiff.teachers.entry import list_teachers
 from tests.study.conftest import cli, load, swiftdiff_process, write_spec
 from tests.test_cli import assert_user_error, run
 
