@@ -26,8 +26,9 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
-from swiftdiff.api import LAYOUTS, MotionPredictor
+from swiftdiff.api import MotionPredictor
 from swiftdiff.data import AMASS_CONFIG, H36M_CONFIG, DatasetConfig
+from swiftdiff.data.layouts import LAYOUTS
 from swiftdiff.dct import N_PRE
 from swiftdiff.device import PRECISIONS, resolve_device
 from swiftdiff.models import SwiftDiffDenoiser, TransFusionDenoiser
@@ -174,16 +175,16 @@ def timed_cuda_graph(predictor: Predictor, samples: int, runs: int, budget_s: fl
     and replayed: the eager rows' kernel launches from Python, gone."""
     device = predictor.device
     x_obs = torch.zeros(1, predictor.config.t_his, predictor.config.input_feats, device=device)
-    eps = torch.randn(predictor.coefficient_shape(samples), device=device)
+    eps = torch.randn(1, *predictor.coefficient_shape(samples), device=device)  # (1, K, L, D)
     noise = torch.randn(predictor.sampler.num_steps, *eps.shape, device=device)
     side = torch.cuda.Stream(device)
     side.wait_stream(torch.cuda.current_stream(device))
-    with torch.cuda.stream(side):  # warm-up off the capturing stream, as capture requires
+    with torch.inference_mode(), torch.cuda.stream(side):  # warm-up off the capturing stream, as capture requires
         for _ in range(3):
             predictor.futures(x_obs, eps, noise)
     torch.cuda.current_stream(device).wait_stream(side)
     graph = torch.cuda.CUDAGraph()
-    with torch.cuda.graph(graph):
+    with torch.inference_mode(), torch.cuda.graph(graph):
         predictor.futures(x_obs, eps, noise)
 
     def replay() -> None:

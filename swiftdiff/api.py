@@ -14,7 +14,6 @@ import os
 import tempfile
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -23,46 +22,16 @@ from torch import nn
 
 from swiftdiff.checkpoint import Checkpoint, load_checkpoint, weights_digest
 from swiftdiff.data import DatasetConfig, dataset_config
-from swiftdiff.data.skeleton import H36M_DROPPED_ANCHORS, H36M_FILE_JOINTS, H36M_KEPT_JOINTS
+from swiftdiff.data.layouts import LAYOUTS, JointLayout
 from swiftdiff.device import RUNTIMES, resolve_device
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import written_whole
 from swiftdiff.prediction import Predictor
 
 
-@dataclass(frozen=True)
-class JointLayout:
-    """How positions of one layout become a model's features, and its futures positions again."""
-
-    name: str
-    num_joints: int
-    kept: tuple[int, ...]  # the joints the model sees, root first
-    relative: bool  # True: the layout stores the non-root joints relative to the root already
-    anchors: dict[int, int]  # a joint the model does not see -> the kept joint it moves with
-
-    def features(self, history: torch.Tensor) -> torch.Tensor:
-        """(B, t_his, J, 3) -> the model's (B, t_his, D)."""
-        kept = history[:, :, list(self.kept)]
-        pose = kept[:, :, 1:] if self.relative else kept[:, :, 1:] - kept[:, :, :1]
-        return pose.flatten(2)
-
-    def positions(self, futures: torch.Tensor, history: torch.Tensor) -> torch.Tensor:
-        """(B, K, T, D) root-relative futures -> (B, K, T, J, 3) in the layout: the root held at its
-        last observed position, each unseen joint at its last observed offset from its anchor."""
-        pose = futures.unflatten(-1, (-1, 3))  # (B, K, T, J_kept - 1, 3)
-        last = history[:, -1][:, None, None]  # (B, 1, 1, J, 3)
-        root = last[..., self.kept[0], :]
-        joints: dict[int, torch.Tensor] = {self.kept[0]: root.expand_as(pose[..., 0, :])}
-        for index, joint in enumerate(self.kept[1:]):
-            joints[joint] = pose[..., index, :] if self.relative else pose[..., index, :] + root
-        for joint, anchor in self.anchors.items():
-            joints[joint] = joints[anchor] + (last[..., joint, :] - last[..., anchor, :])
-        return torch.stack([joints[joint] for joint in range(self.num_joints)], dim=-2)
-
-
 class PredictionGraph(nn.Module):
-    """The whole prediction as one function of tensors, for one joint layout: features from the
-    joints, the DCT condition, the sampler's steps through `network`, the inverse DCT, joints back.
+    """The whole prediction as one function of tensors, for one joint layout: the layout's features
+    (swiftdiff/data/layouts.py), `Predictor.futures` through `network`, the layout's positions back.
     `MotionPredictor.predict` runs it with the network's fastest form; the ONNX export traces it
     with the plain module.
 
@@ -74,20 +43,10 @@ class PredictionGraph(nn.Module):
         self.predictor, self.layout, self.network = predictor, layout, network
 
     def forward(self, history: torch.Tensor, eps: torch.Tensor, inpaint_noise: torch.Tensor) -> torch.Tensor:
-        basis, t_his = self.predictor.basis, self.predictor.config.t_his
-        cond = basis.condition(self.layout.features(history))  # (B, L, D)
-        cond = (cond.unsqueeze(1) + torch.zeros_like(eps)).flatten(0, 1)  # (B*K, L, D), row b*K + k
-        y = self.predictor.sampler.sample(self.network, cond, eps.flatten(0, 1), inpaint_noise.flatten(1, 2))
-        futures = basis.inverse(y)[:, t_his:]  # (B*K, t_pred, D)
-        return self.layout.positions(futures.unflatten(0, (eps.shape[0], eps.shape[1])), history)
+        futures = self.predictor.futures(self.layout.features(history), eps, inpaint_noise, self.network)
+        return self.layout.positions(futures, history)
 
 
-H36M_LAYOUTS = (
-    JointLayout("h36m (DLow, 32 joints)", H36M_FILE_JOINTS, H36M_KEPT_JOINTS, False, H36M_DROPPED_ANCHORS),
-    JointLayout("h36m (17 kept joints)", len(H36M_KEPT_JOINTS), tuple(range(len(H36M_KEPT_JOINTS))), False, {}),
-)
-AMASS_LAYOUTS = (JointLayout("amass (BeLFusion, 22 joints)", 22, tuple(range(22)), True, {}),)
-LAYOUTS = {"h36m": H36M_LAYOUTS, "amass": AMASS_LAYOUTS}
 
 
 # B x K up to which ONNX Runtime's whole graph beat the packed torch path on the 2-core CPU (paper-size

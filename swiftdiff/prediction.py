@@ -105,19 +105,32 @@ class Predictor:
     @torch.inference_mode()
     def predict(self, x_obs: torch.Tensor, samples: int, generator: torch.Generator) -> torch.Tensor:
         """(V, t_his, D) -> (V, K, t_pred, D); the noise comes from `generator`, drawn on the CPU."""
-        eps = torch.randn(self.coefficient_shape(x_obs.shape[0] * samples), generator=generator)
+        views = x_obs.shape[0]
+        eps = torch.randn(self.coefficient_shape(views * samples), generator=generator)
         noise = self.sampler.draw_inpaint_noise(eps.shape, generator, torch.device("cpu"))
-        return self.futures(x_obs, eps, noise)
+        eps, noise = eps.unflatten(0, (views, samples)), noise.unflatten(1, (views, samples))  # row v*K + k: (v, k)
+        return self.futures(x_obs.to(self.device), eps.to(self.device), noise.to(self.device))
 
-    @torch.inference_mode()
-    def futures(self, x_obs: torch.Tensor, eps: torch.Tensor, inpaint_noise: torch.Tensor) -> torch.Tensor:
-        """(V, t_his, D) with eps (V*K, L, D) and inpaint_noise (S, V*K, L, D), row v*K + k serving
-        sample k of observation v, -> (V, K, t_pred, D)."""
-        views, samples = x_obs.shape[0], eps.shape[0] // x_obs.shape[0]
-        cond = self.basis.condition(x_obs.to(self.device)).repeat_interleave(samples, dim=0)  # (V*K, L, D)
-        y = self.sampler.sample(self.network, cond, eps.to(self.device), inpaint_noise.to(self.device))
-        motion = self.basis.inverse(y)  # (V*K, N, D)
-        return motion[:, self.config.t_his :].reshape(views, samples, self.config.t_pred, -1)
+    def outputs(
+        self, x_obs: torch.Tensor, eps: torch.Tensor, inpaint_noise: torch.Tensor, network: Callable | None = None
+    ) -> torch.Tensor:
+        """The sampler's result y (V, K, L, D) for V observations (V, t_his, D), eps (V, K, L, D) and
+        inpaint_noise (S, V, K, L, D): the DCT condition, then the sampler's steps through `network`
+        (default: its fastest form). The one step every prediction takes: `futures`, the validation
+        pairs (`outputs_on_pairs`, F of eq. 10-11), the API and the ONNX graph it exports."""
+        cond = self.basis.condition(x_obs)  # (V, L, D)
+        cond = (cond.unsqueeze(1) + torch.zeros_like(eps)).flatten(0, 1)  # (V*K, L, D): K stays dynamic in ONNX
+        network = self.network if network is None else network
+        y = self.sampler.sample(network, cond, eps.flatten(0, 1), inpaint_noise.flatten(1, 2))
+        return y.unflatten(0, eps.shape[:2])
+
+    def futures(
+        self, x_obs: torch.Tensor, eps: torch.Tensor, inpaint_noise: torch.Tensor, network: Callable | None = None
+    ) -> torch.Tensor:
+        """(V, t_his, D) -> (V, K, t_pred, D): `outputs`, then the inverse DCT."""
+        y = self.outputs(x_obs, eps, inpaint_noise, network)
+        motion = self.basis.inverse(y.flatten(0, 1))  # (V*K, N, D)
+        return motion[:, self.config.t_his :].unflatten(0, eps.shape[:2])
 
 
 def check_precision(precision: str, device: torch.device, model: nn.Module | None = None) -> None:
@@ -149,9 +162,8 @@ def outputs_on_pairs(
     for begin in range(0, len(eps), chunk):
         part = slice(begin, begin + chunk)
         with gate.computing():
-            cond = predictor.basis.condition(x_obs[part].to(device))
-            noise = inpaint_noise[:, part].to(device)
-            outputs.append(predictor.sampler.sample(predictor.network, cond, eps[part].to(device), noise).cpu())
+            pairs = x_obs[part].to(device), eps[part, None].to(device), inpaint_noise[:, part, None].to(device)
+            outputs.append(predictor.outputs(*pairs)[:, 0].cpu())  # each pair its own eps: K = 1
     return torch.cat(outputs)
 
 

@@ -8,15 +8,18 @@ import pytest
 import torch
 
 import swiftdiff
-from swiftdiff.checkpoint import Checkpoint, save_checkpoint
+from swiftdiff.api import MotionPredictor, write_onnx_graph
+from swiftdiff.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from swiftdiff.cli import main
 from swiftdiff.data import load_dataset
 from swiftdiff.data.h36m import H36M_FILE, read_h36m_file
+from swiftdiff.data.layouts import H36M_FILE_LAYOUT
 from swiftdiff.data.npz import read_npz
 from swiftdiff.data.skeleton import H36M_KEPT_JOINTS
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.models import SwiftDiffConfig, SwiftDiffDenoiser
 from swiftdiff.models.packed import packing_available
+from swiftdiff.prediction import Predictor, outputs_on_pairs
 from swiftdiff.teachers.entry import BUNDLED_TEACHERS
 
 ONE_STEP = next(BUNDLED_TEACHERS.glob("*/one_step.pt"))
@@ -60,7 +63,7 @@ def test_futures_are_the_models_root_relative_output_placed_at_the_last_root(one
     # By hand: the loader's features of the 17 kept joints, the network through the internal path.
     kept = history[:, list(H36M_KEPT_JOINTS)]
     features = torch.from_numpy((kept[:, 1:] - kept[:, :1]).reshape(1, 25, 48))
-    relative = one_step._predictor.futures(features, eps.reshape(4, 20, 48), noise.reshape(1, 4, 20, 48))
+    relative = one_step._predictor.futures(features, eps, noise)
     root = history[-1, 0]
     expected = relative.numpy().reshape(4, 100, 16, 3) + root
     np.testing.assert_allclose(futures[:, :, list(H36M_KEPT_JOINTS[1:])], expected, atol=1e-5)
@@ -114,7 +117,7 @@ def test_an_amass_student_keeps_the_belfusion_layout(tmp_path):
     eps, noise = rng.normal(size=eps_shape[1:]).astype(np.float32), rng.normal(size=(1, 2, 20, 63)).astype(np.float32)
     futures = predictor.predict(history, samples=2, eps=eps, inpaint_noise=noise)
     features = torch.from_numpy(history[None, :, 1:].reshape(1, 30, 63))
-    relative = predictor._predictor.futures(features, torch.from_numpy(eps), torch.from_numpy(noise))
+    relative = predictor._predictor.futures(features, torch.from_numpy(eps[None]), torch.from_numpy(noise[:, None]))
     np.testing.assert_allclose(futures[:, :, 1:], relative.numpy().reshape(2, 120, 21, 3), atol=1e-5)
     np.testing.assert_allclose(futures[:, :, 0], np.broadcast_to(history[-1, 0], (2, 120, 3)), atol=1e-6)
     assert noise_shape == (1, 1, 2, 20, 63)
@@ -315,3 +318,39 @@ def test_a_cache_that_cannot_be_written_or_is_damaged_still_predicts(tmp_path):
     graph.write_bytes(graph.read_bytes()[:1000])  # truncated: exported again
     assert swiftdiff.load_predictor(ONE_STEP, onnx_cache=cache).runtime_for(1, 1) == "onnx"
     assert graph.stat().st_size > 1000
+
+
+def test_every_way_of_predicting_takes_the_one_shared_step(sequence, tmp_path, monkeypatch):
+    """A deliberate change to `Predictor.outputs` (the sampler's result shifted) reaches every path:
+    `Predictor.predict` (evaluate, Acc), `outputs_on_pairs` (F of eq. 10-11), the API on torch and
+    the ONNX graph exported from it."""
+    import onnxruntime
+
+    predictor = Predictor.from_checkpoint(load_checkpoint(ONE_STEP), torch.device("cpu"))
+    api = MotionPredictor(predictor, "h36m", runtime="torch")
+    history = sequence[:25][None].astype(np.float32)  # (1, 25, 32, 3)
+    features = torch.from_numpy(H36M_FILE_LAYOUT.features(history))  # (1, 25, 48)
+    eps_shape, noise_shape = api.noise_shapes(1, 2)
+    rng = np.random.default_rng(0)
+    eps, noise = rng.normal(size=eps_shape).astype(np.float32), rng.normal(size=noise_shape).astype(np.float32)
+
+    def every_path(name: str) -> list[np.ndarray]:
+        graph = onnxruntime.InferenceSession(
+            str(write_onnx_graph(predictor, H36M_FILE_LAYOUT, tmp_path / f"{name}.onnx")),
+            providers=["CPUExecutionProvider"],
+        )
+        pairs = outputs_on_pairs(predictor, features.expand(2, -1, -1), torch.from_numpy(eps[0]),
+                                 torch.from_numpy(noise[:, 0]))  # fmt: skip
+        return [
+            predictor.predict(features, 2, torch.Generator().manual_seed(0)).numpy(), pairs.numpy(),
+            api.predict(history, 2, eps=eps, inpaint_noise=noise),
+            graph.run(None, {"history": history, "eps": eps, "inpaint_noise": noise})[0],
+        ]  # fmt: skip
+
+    before = every_path("before")
+    np.testing.assert_allclose(before[3], before[2], atol=1e-4)
+    shared = Predictor.outputs
+    monkeypatch.setattr(Predictor, "outputs", lambda self, *args: shared(self, *args) + 0.5)
+    after = every_path("after")
+    for name, old, new in zip(("predict", "outputs_on_pairs", "the API", "ONNX"), before, after, strict=True):
+        assert np.abs(new - old).max() > 0.05, f"{name} does not take Predictor.outputs"

@@ -11,6 +11,7 @@ import numpy as np
 
 from swiftdiff.data.config import AMASS_CONFIG
 from swiftdiff.data.imported import IMPORT_MANIFEST, read_import_manifest, validation_subjects
+from swiftdiff.data.layouts import AMASS_FILE_LAYOUT
 from swiftdiff.data.motion import MotionData, MotionSequence, check_frames, file_digest, split_validation
 from swiftdiff.data.npz import read_npz
 from swiftdiff.errors import DataError
@@ -54,7 +55,7 @@ def load_amass(directory: Path, val_fraction: float = 0.1, val_subjects: tuple[s
     digests = []
     for split, name in (("train", AMASS_TRAIN_FILE), ("test", AMASS_TEST_FILE)):
         path = directory / name
-        windows = read_amass_file(path)[:, :, 1:].astype(np.float32)  # root dropped
+        windows = AMASS_FILE_LAYOUT.pose(read_amass_file(path).astype(np.float32))
         recordings = None if manifest is None else manifest.get("windows", {}).get(split)
         splits[split] = _windows_of(windows, recordings, path)
         digests.append(file_digest(path))

@@ -11,6 +11,7 @@ import numpy as np
 
 from swiftdiff.data.config import H36M_CONFIG
 from swiftdiff.data.imported import IMPORT_MANIFEST, read_import_manifest, training_pool, validation_subjects
+from swiftdiff.data.layouts import H36M_FILE_LAYOUT
 from swiftdiff.data.motion import (
     MotionData,
     MotionSequence,
@@ -20,7 +21,7 @@ from swiftdiff.data.motion import (
     split_validation,
 )
 from swiftdiff.data.npz import read_npz
-from swiftdiff.data.skeleton import H36M_FILE_JOINTS, H36M_KEPT_JOINTS
+from swiftdiff.data.skeleton import H36M_FILE_JOINTS
 from swiftdiff.errors import DataError
 
 H36M_FILE = "data_3d_h36m.npz"
@@ -42,8 +43,7 @@ def read_h36m_file(path: Path) -> dict[str, dict[str, np.ndarray]]:
 
 def root_relative(frames: np.ndarray) -> np.ndarray:
     """(F, 32, 3) -> (F, 16, 3): the 17 kept joints, made relative to the root, root dropped."""
-    kept = frames[:, H36M_KEPT_JOINTS].astype(np.float32)
-    return kept[:, 1:] - kept[:, :1]
+    return H36M_FILE_LAYOUT.pose(frames.astype(np.float32))
 
 
 def load_h36m(path: Path, val_fraction: float = 0.1, val_subjects: tuple[str, ...] | None = None) -> MotionData:
