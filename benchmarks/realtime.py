@@ -21,10 +21,11 @@ import numpy as np
 import torch
 
 from benchmarks.machine import RESULTS, append_results, markdown_table
-from swiftdiff.api import MotionPredictor, export_onnx
+from swiftdiff.api import MotionPredictor
 from swiftdiff.checkpoint import Checkpoint
 from swiftdiff.data import H36M_CONFIG, preset_data
 from swiftdiff.data.h36m import read_h36m_file
+from swiftdiff.export.graph import export_onnx
 from swiftdiff.locations import DEFAULT_HOME
 from swiftdiff.models import SwiftDiffConfig, build_denoiser
 from swiftdiff.models.packed import packing_available

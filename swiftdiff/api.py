@@ -3,62 +3,41 @@
     predictor = swiftdiff.load_predictor("best.pt")
     futures = predictor.predict(history, samples=10, seed=0)   # (10, t_pred, J, 3)
 
+`MotionPredictor` checks what it is given, draws the noise and picks a runtime for each call:
+`TorchRuntime` here, ONNX Runtime in swiftdiff/export/onnx_runtime.py. Both run the one prediction
+graph (swiftdiff/export/graph.py).
+
 Shapes: B observations, K samples, J joints of the layout, S the sampler's steps (1 for a
 one-step model), L = 20 DCT coefficients, D = 3 x (the joints a model sees).
 """
 
-import contextlib
-import io
-import logging
-import os
-import tempfile
-import warnings
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
-from torch import nn
 
-from swiftdiff.checkpoint import Checkpoint, load_checkpoint, weights_digest
+from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.data import DatasetConfig, dataset_config
 from swiftdiff.data.layouts import LAYOUTS, JointLayout
 from swiftdiff.device import RUNTIMES, resolve_device
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.files import written_whole
+from swiftdiff.export.graph import PredictionGraph, noise_shapes
+from swiftdiff.export.onnx_runtime import ONNX_FASTER_UP_TO, OnnxRuntime, onnx_unavailable
 from swiftdiff.prediction import Predictor
 
 
-class PredictionGraph(nn.Module):
-    """The whole prediction as one function of tensors, for one joint layout: the layout's features
-    (swiftdiff/data/layouts.py), `Predictor.futures` through `network`, the layout's positions back.
-    `MotionPredictor.predict` runs it with the network's fastest form; the ONNX export traces it
-    with the plain module.
+class TorchRuntime:
+    """The prediction graph on the network's fastest form (packed, scripted) on the predictor's device."""
 
-        history (B, t_his, J, 3), eps (B, K, L, D), inpaint_noise (S, B, K, L, D) -> (B, K, t_pred, J, 3)
-    """
+    def __init__(self, predictor: Predictor) -> None:
+        self.predictor = predictor
 
-    def __init__(self, predictor: Predictor, layout: JointLayout, network: Callable[..., torch.Tensor]) -> None:
-        super().__init__()
-        self.predictor, self.layout, self.network = predictor, layout, network
-
-    def forward(self, history: torch.Tensor, eps: torch.Tensor, inpaint_noise: torch.Tensor) -> torch.Tensor:
-        futures = self.predictor.futures(self.layout.features(history), eps, inpaint_noise, self.network)
-        return self.layout.positions(futures, history)
-
-
-
-
-# B x K up to which ONNX Runtime's whole graph beat the packed torch path on the 2-core CPU (paper-size
-# balance student: K = 1 4.8-5.2 against 8.0-10.0 ms, K = 2 8.6-9.1 against 10.6-12.2, K = 3 even,
-# K >= 5 torch ahead; `python -m benchmarks.latency --runtimes`, benchmarks/RESULTS.md).
-ONNX_FASTER_UP_TO = 2
-ONNX_AGREEMENT_M = 1e-4  # ONNX Runtime is used only where its futures are the torch path's within this
-
-
-def onnx_cache_folder() -> Path:
-    """Where exported graphs are kept between runs: $XDG_CACHE_HOME/swiftdiff/onnx (~/.cache)."""
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "swiftdiff" / "onnx"
+    def run(self, layout: JointLayout, history: np.ndarray, eps: np.ndarray, noise: np.ndarray) -> np.ndarray:
+        device = self.predictor.device
+        graph = PredictionGraph(self.predictor, layout, self.predictor.network)
+        tensors = (torch.from_numpy(array).to(device) for array in (history, eps, noise))
+        with torch.inference_mode():
+            return graph(*tensors).cpu().numpy()
 
 
 class MotionPredictor:
@@ -81,10 +60,10 @@ class MotionPredictor:
         self.config: DatasetConfig = dataset_config(dataset)
         self.layouts = {layout.num_joints: layout for layout in LAYOUTS[dataset]}
         self.runtime = runtime
-        self._onnx_cache = onnx_cache
-        self._sessions: dict[int, object | None] = {}  # joints -> ONNX Runtime session; None: not usable
+        self._torch = TorchRuntime(predictor)
+        self._onnx = OnnxRuntime(predictor, self._torch.run, cache=onnx_cache, strict=runtime == "onnx")
         if runtime == "onnx":
-            reason = self._onnx_unavailable()
+            reason = onnx_unavailable(predictor)
             if reason:
                 raise SwiftDiffError(f"runtime 'onnx' is not available here: {reason}")
 
@@ -112,8 +91,7 @@ class MotionPredictor:
 
     def noise_shapes(self, batch: int, samples: int) -> tuple[tuple[int, ...], tuple[int, ...]]:
         """The shapes of `eps`, (B, K, L, D), and of `inpaint_noise`, (S, B, K, L, D)."""
-        coefficients = self._predictor.coefficient_shape(1)[1:]
-        return (batch, samples, *coefficients), (self.sampling_steps, batch, samples, *coefficients)
+        return noise_shapes(self._predictor, batch, samples)
 
     def predict(
         self,
@@ -164,90 +142,18 @@ class MotionPredictor:
             generator.manual_seed(seed)
         eps = self._noise("eps", eps, eps_shape, single, generator)
         noise = self._noise("inpaint_noise", inpaint_noise, noise_shape, single, generator)
-        if self.runtime_for(batch, samples, layout.num_joints) == "onnx":
-            feeds = {"history": batch_history, "eps": eps.numpy(), "inpaint_noise": noise.numpy()}
-            positions = self._session(layout).run(None, feeds)[0]
-        else:
-            positions = self._torch_futures(layout, batch_history, eps, noise)
+        runtime = self._onnx if self.runtime_for(batch, samples, layout.num_joints) == "onnx" else self._torch
+        positions = runtime.run(layout, batch_history, eps.numpy(), noise.numpy())
         return positions[0] if single else positions
 
     def runtime_for(self, batch: int, samples: int, joints: int | None = None) -> str:
         """'torch' or 'onnx': what `predict` runs B histories of `joints` with K samples on."""
         if self.runtime == "torch" or (self.runtime == "auto" and batch * samples > ONNX_FASTER_UP_TO):
             return "torch"
-        if self.runtime == "auto" and self._onnx_unavailable():
+        if self.runtime == "auto" and onnx_unavailable(self._predictor):
             return "torch"
         layout = self.layouts[joints or max(self.layouts)]
-        return "onnx" if self._session(layout) is not None else "torch"
-
-    def _torch_futures(
-        self, layout: JointLayout, history: np.ndarray, eps: torch.Tensor, noise: torch.Tensor
-    ) -> np.ndarray:
-        device = self._predictor.device
-        graph = PredictionGraph(self._predictor, layout, self._predictor.network)
-        with torch.inference_mode():
-            positions = graph(torch.from_numpy(history).to(device), eps.to(device), noise.to(device))
-        return positions.cpu().numpy()
-
-    def _onnx_unavailable(self) -> str | None:
-        """Why this model cannot run in ONNX Runtime here, or None."""
-        if self.sampling_steps != 1:
-            return f"the ONNX graph is for one-step models; this one takes {self.sampling_steps} steps"
-        if self._predictor.device.type != "cpu" or self._predictor.precision != "float32":
-            return "ONNX Runtime runs here on the CPU in float32"
-        try:
-            import onnxruntime  # noqa: F401
-            import onnxscript  # noqa: F401
-        except ImportError:
-            return "it needs the onnx extra: pip install 'swiftdiff[onnx]'"
-        return None
-
-    def _session(self, layout: JointLayout):
-        """The layout's ONNX Runtime session, exported (or found in the cache) and checked against
-        the torch path on first use; None where auto found them apart."""
-        if layout.num_joints in self._sessions:
-            return self._sessions[layout.num_joints]
-        import onnxruntime
-
-        model = self._predictor.model
-        digest = weights_digest(model.state_dict())[:20]
-        name = f"{digest}-{layout.num_joints}j-opset{ONNX_OPSET}-torch{torch.__version__}.onnx"
-        path = (self._onnx_cache or onnx_cache_folder()) / name
-        options = onnxruntime.SessionOptions()
-        options.intra_op_num_threads, options.inter_op_num_threads = torch.get_num_threads(), 1
-        cpu = ["CPUExecutionProvider"]
-        try:
-            session = onnxruntime.InferenceSession(path.read_bytes(), options, providers=cpu)
-        except Exception:  # not exported yet, or a damaged cache file (ONNX Runtime's errors have no common base)
-            session = onnxruntime.InferenceSession(self._exported(layout, path), options, providers=cpu)
-        apart = self._onnx_disagreement(session, layout)
-        if apart > ONNX_AGREEMENT_M:
-            message = f"ONNX Runtime's futures are {apart:.2g} m from the torch path's (more than {ONNX_AGREEMENT_M:g})"
-            if self.runtime == "onnx":
-                raise SwiftDiffError(message)
-            warnings.warn(f"{message}: predicting with torch", RuntimeWarning, stacklevel=3)
-            session = None
-        self._sessions[layout.num_joints] = session
-        return session
-
-    def _exported(self, layout: JointLayout, path: Path) -> bytes:
-        """The layout's graph, exported to `path`, or only for this process where that cannot be written."""
-        try:
-            return write_onnx_graph(self._predictor, layout, path).read_bytes()
-        except OSError:
-            with tempfile.TemporaryDirectory() as folder:
-                return write_onnx_graph(self._predictor, layout, Path(folder) / path.name).read_bytes()
-
-    def _onnx_disagreement(self, session, layout: JointLayout) -> float:
-        """The largest distance, in metres, between both runtimes' futures of one fixed probe."""
-        rng = np.random.default_rng(0)
-        history = rng.normal(0.0, 0.3, (1, self.t_his, layout.num_joints, 3)).astype(np.float32)
-        eps_shape, noise_shape = self.noise_shapes(1, ONNX_FASTER_UP_TO)
-        eps = rng.standard_normal(eps_shape, dtype=np.float32)
-        noise = rng.standard_normal(noise_shape, dtype=np.float32)
-        expected = self._torch_futures(layout, history, torch.from_numpy(eps), torch.from_numpy(noise))
-        got = session.run(None, {"history": history, "eps": eps, "inpaint_noise": noise})[0]
-        return float(np.abs(got - expected).max())
+        return "onnx" if self._onnx.session(layout) is not None else "torch"
 
     @staticmethod
     def _noise(
@@ -279,56 +185,3 @@ def load_predictor(
     predictor = Predictor.from_checkpoint(checkpoint, resolve_device(device), precision)
     cache = Path(onnx_cache) if onnx_cache is not None else None
     return MotionPredictor(predictor, checkpoint.dataset, runtime=runtime, onnx_cache=cache)
-
-
-ONNX_OPSET = 20  # what torch 2.13's exporter emits for this graph, and ONNX Runtime 1.32 runs
-ONNX_EXAMPLE = (2, 3)  # B and K of the traced example; both stay dynamic in the graph
-
-
-def export_onnx(checkpoint: Checkpoint, out: Path, *, joints: int | None = None) -> Path:
-    """One ONNX graph of the whole one-step prediction, inputs `history` (B, t_his, J, 3), `eps`
-    (B, K, 20, D) and `inpaint_noise` (1, B, K, 20, D), output `futures` (B, K, t_pred, J, 3), with B
-    and K dynamic; `joints` picks the layout (default: H36M's 32, AMASS's 22)."""
-    if checkpoint.num_sampling_steps != 1:
-        raise SwiftDiffError(
-            f"ONNX export is for one-step models (students, one-step teachers); this is a "
-            f"{checkpoint.num_sampling_steps}-step teacher"
-        )
-    try:
-        import onnxscript  # noqa: F401  (the exporter needs it; imported here to name the missing extra)
-    except ImportError:
-        raise SwiftDiffError("ONNX export needs the onnx extra: pip install 'swiftdiff[onnx]'") from None
-    layouts = {layout.num_joints: layout for layout in LAYOUTS[checkpoint.dataset]}
-    joints = joints or max(layouts)
-    if joints not in layouts:
-        raise SwiftDiffError(f"a {checkpoint.dataset} model has no {joints}-joint layout (choose {sorted(layouts)})")
-    return write_onnx_graph(Predictor.from_checkpoint(checkpoint, torch.device("cpu")), layouts[joints], out)
-
-
-def write_onnx_graph(predictor: Predictor, layout: JointLayout, out: Path) -> Path:
-    """`export_onnx` of a one-step CPU predictor's plain module, for one layout."""
-    graph = PredictionGraph(predictor, layout, predictor.model).eval()
-    batch, samples = ONNX_EXAMPLE
-    eps_shape = (batch, samples, *predictor.coefficient_shape(1)[1:])
-    example = (
-        torch.zeros(batch, predictor.config.t_his, layout.num_joints, 3),
-        torch.zeros(eps_shape),
-        torch.zeros(1, *eps_shape),
-    )
-    dims = {"batch": torch.export.Dim("batch"), "samples": torch.export.Dim("samples")}
-    dynamic = {
-        "history": {0: dims["batch"]},
-        "eps": {0: dims["batch"], 1: dims["samples"]},
-        "inpaint_noise": {1: dims["batch"], 2: dims["samples"]},
-    }
-    exporter_log = logging.getLogger("torch.onnx")
-    level = exporter_log.level
-    with written_whole(out) as partial, warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
-        warnings.simplefilter("ignore")  # the exporter's notes on its own internals, here and in its log
-        exporter_log.setLevel(logging.ERROR)
-        torch.onnx.export(
-            graph, example, str(partial), input_names=["history", "eps", "inpaint_noise"], output_names=["futures"],
-            dynamic_shapes=dynamic, opset_version=ONNX_OPSET, dynamo=True, external_data=False,
-        )  # fmt: skip
-        exporter_log.setLevel(level)
-    return out

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 import swiftdiff
-from swiftdiff.api import MotionPredictor, write_onnx_graph
+from swiftdiff.api import MotionPredictor
 from swiftdiff.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from swiftdiff.cli import main
 from swiftdiff.data import load_dataset
@@ -17,6 +17,7 @@ from swiftdiff.data.layouts import H36M_FILE_LAYOUT
 from swiftdiff.data.npz import read_npz
 from swiftdiff.data.skeleton import H36M_KEPT_JOINTS
 from swiftdiff.errors import SwiftDiffError
+from swiftdiff.export.graph import write_onnx_graph
 from swiftdiff.models import SwiftDiffConfig, SwiftDiffDenoiser
 from swiftdiff.models.packed import packing_available
 from swiftdiff.prediction import Predictor, outputs_on_pairs

@@ -254,8 +254,8 @@ def _print_front(study, case: str, output: str) -> int:
 
 
 def run_export(args: argparse.Namespace) -> int:
-    from swiftdiff.api import ONNX_OPSET, export_onnx
     from swiftdiff.checkpoint import load_checkpoint
+    from swiftdiff.export.graph import ONNX_OPSET, export_onnx
     from swiftdiff.study.coordinator import open_study
     from swiftdiff.study.reading import chosen_trial, export_trial, format_values, objective_values
 
