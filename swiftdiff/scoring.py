@@ -17,15 +17,20 @@ squashed into a narrow band above (objectives.soften_above), so one exploded stu
 flatten the scale the GP standardises every other value by.
 """
 
+import tempfile
+from pathlib import Path
+
 import numpy as np
 import torch
 from torch import nn
 
+from swiftdiff.data.layouts import LAYOUTS
 from swiftdiff.host_gate import OPEN, Gate
+from swiftdiff.models import SwiftDiffConfig, build_denoiser
 from swiftdiff.objectives import Weights, balance, distillation_mse, error_ratio, relative_change, soften_above
 from swiftdiff.prediction import Predictor, best_of_k_ade, outputs_on_pairs
 from swiftdiff.teachers.entry import CachedTeacher
-from swiftdiff.timing import PairedTiming, time_against_teacher
+from swiftdiff.timing import PairedTiming, time_against_teacher, time_calls
 
 ESTIMATE_WINDOWS = 32
 
@@ -88,6 +93,28 @@ class StudentScorer:
         )  # fmt: skip
         return timing_terms(timing)
 
+    def latency(self, num_layers: int, latent_dim: int, *, samples: int, runs: int, quantile: float) -> dict:
+        """The realtime case's measure of an architecture: the whole prediction a deployed student
+        makes (swiftdiff.api: joints to joints, K = `samples` futures of one history of the data's
+        file layout, on the runtime `predict` picks for that size), timed `runs` times in the gate's
+        exclusive hold; its `quantile` and median in ms. Untrained weights: the time depends on the
+        architecture alone, so it is known before training and for a student that diverges."""
+        from swiftdiff.api import MotionPredictor  # the API's runtimes, measured as deployed
+
+        config = self.one_step.config
+        architecture = SwiftDiffConfig(input_feats=config.input_feats, num_frames=self.one_step.basis.n_pre,
+                                       num_layers=num_layers, latent_dim=latent_dim)  # fmt: skip
+        model = build_denoiser(architecture).to(self.device)
+        joints = max(layout.num_joints for layout in LAYOUTS[config.name])
+        history = np.random.default_rng(0).normal(0.0, 0.3, (config.t_his, joints, 3)).astype(np.float32)
+        with tempfile.TemporaryDirectory() as cache:  # a graph exported for untrained weights is not kept
+            api = MotionPredictor(self.final_predictor(model), config.name, runtime="auto", onnx_cache=Path(cache))
+            runtime = api.runtime_for(1, samples)  # exports and checks an ONNX graph, where it serves, untimed
+            timing = time_calls(lambda: api.predict(history, samples, seed=0), runs=runs, gate=self.gate,
+                                threads=self.timing_threads)  # fmt: skip
+        return {"latency_ms": 1e3 * timing.quantile(quantile), "latency_p50_ms": 1e3 * timing.median,
+                "latency_quantile": quantile, "latency_runtime": runtime}  # fmt: skip
+
     def validation_gap(self, predictor: Predictor) -> dict[str, float]:
         """Eq. 10 and 11 against the cached teacher outputs."""
         validation = self.teacher.validation
@@ -137,6 +164,8 @@ class StudentScorer:
         last = self.last_pose_terms()
         if case == "mse":
             return (_soften(values[0], last["mse"], 0.0),)
+        if case == "realtime":
+            return (_soften(values[0], last["ratio_err"], 0.0),)
         if case == "pareto":
             return _soften(values[0], last["ratio_err"], 0.0), values[1]
         ceiling = balance(last["ratio_err"], last["ratio_acc"], -1.0, weights)
@@ -153,8 +182,8 @@ class StudentScorer:
         predictor = Predictor(model.eval(), self.one_step.sampler, self.one_step.config)
         try:
             gap = self.validation_gap(predictor)
-            if case == "mse":
-                return gap["mse"]
+            if case in ("mse", "realtime"):
+                return gap["mse" if case == "mse" else "ratio_err"]
             ratio_acc = self.estimated_ratio_acc(predictor)
         finally:
             model.train(training)

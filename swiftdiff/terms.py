@@ -46,9 +46,12 @@ class TrialTerms:
         return replace(self, ratio_inf=statistics.median([*self.timing_ratios, *ratios]) - 1.0)
 
     def objective(self, case: str, weights: Weights) -> tuple[float, ...]:
-        """The study's values: eq. 10 (mse), eq. 14 (balance), or (Ratio_err, Time_s in ms) (pareto)."""
+        """The study's values: eq. 10 (mse), eq. 14 (balance), (Ratio_err, Time_s in ms) (pareto),
+        or Ratio_err (realtime, whose deadline is a constraint: swiftdiff/study/realtime.py)."""
         if case == "pareto":
             return self.ratio_err, self.inference_time * 1e3
         if case == "mse":
             return (self.mse,)
+        if case == "realtime":
+            return (self.ratio_err,)
         return (balance(self.ratio_err, self.ratio_acc, self.ratio_inf, weights),)

@@ -41,6 +41,10 @@ class Timing:
     def median(self) -> float:
         return statistics.median(self.seconds)
 
+    def quantile(self, q: float) -> float:
+        """numpy's default (linear) quantile, as numpy.quantile and R's type 7 compute it."""
+        return float(np.quantile(self.seconds, q))
+
 
 @dataclass(frozen=True)
 class PairedTiming:
@@ -147,3 +151,26 @@ def time_against_teacher(
             if not timing.noisy:
                 break
     return timing
+
+
+def time_calls(
+    call: Callable[[], object],
+    *,
+    runs: int,
+    warmup: int = 3,
+    gate: Gate = OPEN,
+    threads: int | None = None,
+    clock: Callable[[], float] = time.perf_counter,
+) -> Timing:
+    """`runs` calls of `call` (a whole prediction, joints to joints) after `warmup` untimed ones, in
+    one exclusive hold of the host's gate on `threads` CPU threads (None: all cores), as a deadline
+    is met or missed on the host that will run it."""
+    with gate.timing(), torch_threads(threads or all_cores()):
+        for _ in range(warmup):
+            call()
+        seconds = []
+        for _ in range(runs):
+            start = clock()
+            call()
+            seconds.append(clock() - start)
+    return Timing(tuple(seconds))

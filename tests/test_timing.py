@@ -8,7 +8,7 @@ import torch
 
 from swiftdiff.scoring import timing_terms
 from swiftdiff.terms import TrialTerms
-from swiftdiff.timing import NOISY_SPREAD, TIMING_ROUNDS, all_cores, spread, time_against_teacher
+from swiftdiff.timing import NOISY_SPREAD, TIMING_ROUNDS, all_cores, spread, time_against_teacher, time_calls
 
 TEACHER_S, STUDENT_S = 0.010, 0.001  # quiet: Time_s / Time_t = 0.1, Ratio_inf = -0.9
 
@@ -113,3 +113,19 @@ def test_a_study_pools_the_pairs_of_one_architecture():
     assert terms.ratio_inf == pytest.approx(-0.9)  # 0.1 in most pairs
     pooled = terms.pooled([0.5] * 30)  # another run of the same architecture, timed slower throughout
     assert pooled.ratio_inf == pytest.approx(0.5 - 1) and pooled.timing_ratios == terms.timing_ratios
+
+
+def test_a_deadline_is_judged_on_the_quantile_of_whole_calls():
+    # 100 calls of 1 ms, the 100th taking 30 ms: p99 by numpy's linear rule lies between the
+    # sorted 99th (1 ms) and 100th (30 ms) values, at 1 + 0.01 * 29 = 1.29 ms; the median stays 1 ms
+    clock = BusyHostClock(every=100, factor=30.0)
+    threads = []
+
+    def call():
+        threads.append(torch.get_num_threads())
+        clock.run(0.001)
+
+    timing = time_calls(call, runs=100, warmup=0, threads=1, clock=clock)
+    assert len(timing.seconds) == 100 and timing.median == pytest.approx(0.001)
+    assert timing.quantile(0.99) == pytest.approx(0.00129) and timing.quantile(0.5) == pytest.approx(0.001)
+    assert max(timing.seconds) == pytest.approx(0.030) and set(threads) == {1}

@@ -37,8 +37,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     create = subparsers.add_parser("create", help="create a study (and the cached teacher it needs)")
     create.add_argument(
         "--case", choices=CASES,
-        help="objective: eq. 10 (mse), eq. 11-14 (balance), or both Ratio_err and inference time (pareto); "
-        "default: the spec's",
+        help="objective: eq. 10 (mse), eq. 11-14 (balance), both Ratio_err and inference time (pareto), or "
+        "Ratio_err under the spec's latency budget (realtime); default: the spec's",
     )  # fmt: skip
     create.add_argument("--spec", type=Path, default=DEFAULT_SPEC, help=f"study spec (default: {DEFAULT_SPEC})")
     create.add_argument("--study", help="study name (default: the spec's name, suffixed by the case if it differs)")
@@ -194,6 +194,8 @@ def run_status(args: argparse.Namespace) -> int:
     noisy = f"; timing noisy in trial(s) {', '.join(map(str, noisy))}" if noisy else ""
     print(f"study {report['study']}: {report['finished']} of {report['budget']} finished "
           f"({counts or 'no trials'}{diverged}{noisy})")  # fmt: skip
+    if report.get("no_feasible"):
+        print(f"so far {report['no_feasible']}")
     if report.get("best"):
         best = report["best"]
         print(f"best so far: trial {best['number']}, value {best['value']:.6g}, {best['params']}")

@@ -73,25 +73,52 @@ class TrialSeededSampler(optuna.samplers.BaseSampler):
         self._sampler.reseed_rng()
 
 
+def latency_constraint(budget_ms: float) -> Callable[[FrozenTrial], tuple[float]]:
+    """The realtime case's constraint (<= 0: met): the trial's measured latency minus the budget.
+    Every trial that completes has it: it is measured before training."""
+
+    def constraint(trial: FrozenTrial) -> tuple[float]:
+        return (float(trial.user_attrs["latency_ms"]) - budget_ms,)
+
+    return constraint
+
+
 def make_sampler(spec: StudySpec) -> optuna.samplers.BaseSampler:
     """Optuna's GPSampler (ARD Matern 5/2; log-EI, or for two objectives log-EHVI, each in its
-    q-batch form over the running trials), or for comparison TPE or random search with the same
-    number of startup trials; seeded per trial."""
+    q-batch form over the running trials; for the realtime case log-EI plus the log probability
+    of meeting the deadline), or for comparison TPE or random search with the same number of
+    startup trials; seeded per trial.
+
+    The constraint goes in as `constraints_func`, which Optuna 5 deprecates for
+    `Trial.set_constraint`: the list it writes is what optuna-dashboard 0.21 shows, and the new
+    per-key form it does not."""
     sampler = spec.sampler
     startup = sampler.n_startup_trials
+    constraints = latency_constraint(spec.realtime.budget_ms) if spec.case == "realtime" else None
     if sampler.type == "TPESampler":
         return TrialSeededSampler(
-            lambda seed: optuna.samplers.TPESampler(seed=seed, n_startup_trials=startup, constant_liar=True),
+            lambda seed: _constrained(
+                optuna.samplers.TPESampler, constraints, seed=seed, n_startup_trials=startup, constant_liar=True
+            ),
             sampler.seed,
         )
     if sampler.type == "RandomSampler":
         return TrialSeededSampler(lambda seed: optuna.samplers.RandomSampler(seed=seed), sampler.seed)
     return TrialSeededSampler(
-        lambda seed: optuna.samplers.GPSampler(
-            seed=seed, n_startup_trials=startup, deterministic_objective=sampler.deterministic_objective
+        lambda seed: _constrained(
+            optuna.samplers.GPSampler, constraints, seed=seed, n_startup_trials=startup,
+            deterministic_objective=sampler.deterministic_objective,
         ),
         sampler.seed,
     )
+
+
+def _constrained(sampler: type, constraints: Callable | None, **settings: object) -> optuna.samplers.BaseSampler:
+    if constraints is None:
+        return sampler(**settings)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # constraints_func's deprecation (see make_sampler)
+        return sampler(constraints_func=constraints, **settings)
 
 
 def make_pruner(spec: StudySpec) -> optuna.pruners.BasePruner:

@@ -13,7 +13,7 @@ from swiftdiff.files import written_whole
 from swiftdiff.study.storage import artifact_store
 from swiftdiff.terms import TrialTerms
 
-TERMS = (*TrialTerms.SUMMARY, "device")
+TERMS = (*TrialTerms.SUMMARY, "device", "latency_ms", "latency_budget_ms", "feasible")  # the last three: realtime
 
 
 def status(study: optuna.Study, budget: int) -> dict:
@@ -39,7 +39,10 @@ def status(study: optuna.Study, budget: int) -> dict:
         out["front"] = [{"number": t.number, "values": objective_values(study, t), "params": t.params} for t in front]
     else:
         trained = counts["COMPLETE"] > sum("diverged" in t.user_attrs for t in trials)
-        best = best_trial(study) if trained else None
+        try:
+            best = best_trial(study) if trained else None
+        except NoFeasibleStudent as none:
+            best, out["no_feasible"] = None, str(none)
         out["best"] = None if best is None else {"number": best.number, "value": best.value, "params": best.params}
     return out
 
@@ -74,10 +77,12 @@ def run_summary(study: optuna.Study, budget: int) -> list[str]:
         lines.append(f"  the last failure: {failures[-1]}")
     if report["timing_noisy"]:
         lines.append(f"  timing stayed noisy in trial(s) {', '.join(map(str, report['timing_noisy']))}")
+    if report.get("no_feasible"):
+        lines.append(f"  {report['no_feasible']}")
     if report.get("best"):
         best = report["best"]
         terms = trial_summary(study, best_trial(study))["terms"]
-        named = ("ratio_err", "ratio_acc", "ratio_inf")
+        named = ("ratio_err", "ratio_acc", "ratio_inf", "latency_ms")
         shown = ", ".join(f"{name} {terms[name]:.4g}" for name in named if name in terms)
         lines.append(f"best: trial {best['number']}, value {best['value']:.6g}, {best['params']}" +
                      (f" ({shown})" if shown else ""))  # fmt: skip
@@ -124,7 +129,13 @@ def _completed(study: optuna.Study) -> list[FrozenTrial]:
     return completed
 
 
+class NoFeasibleStudent(SwiftDiffError):
+    """A realtime study none of whose students met the deadline."""
+
+
 def best_trial(study: optuna.Study) -> FrozenTrial:
+    """The completed trial of the lowest value that trained a student; in a realtime study, of
+    those that met the deadline."""
     if is_multi_objective(study):
         front = ", ".join(str(t.number) for t in pareto_front(study))
         raise SwiftDiffError(
@@ -134,6 +145,17 @@ def best_trial(study: optuna.Study) -> FrozenTrial:
     trained = [t for t in _completed(study) if "diverged" not in t.user_attrs]
     if not trained:
         raise SwiftDiffError(f"every completed trial of study '{study.study_name}' diverged; lower search_space.lr")
+    timed = [t for t in trained if "feasible" in t.user_attrs]
+    if timed:
+        trained = [t for t in timed if t.user_attrs["feasible"]]
+        if not trained:
+            fastest = min(timed, key=lambda t: t.user_attrs["latency_ms"])
+            budget, quantile = fastest.user_attrs["latency_budget_ms"], fastest.user_attrs["latency_quantile"]
+            raise NoFeasibleStudent(
+                f"no student met {budget:g} ms: the fastest, trial {fastest.number} ({fastest.params['num_layers']} x "
+                f"{fastest.params['latent_dim']}), took {fastest.user_attrs['latency_ms']:.3g} ms at quantile "
+                f"{quantile:g}; raise realtime.budget_ms or search smaller students"
+            )
     return min(trained, key=lambda t: t.value)
 
 

@@ -13,8 +13,10 @@ from swiftdiff.files import read_yaml
 from swiftdiff.objectives import Weights
 from swiftdiff.presets import PRESETS
 
-# What each case asks Optuna to minimise: one value, or for pareto two (the trade-off is the user's).
-OBJECTIVES = {"mse": ("mse",), "balance": ("balance",), "pareto": ("ratio_err", "inference_time_ms")}
+# What each case asks Optuna to minimise: one value, or for pareto two (the trade-off is the user's);
+# realtime minimises Ratio_err under the constraint that the prediction meets its deadline.
+OBJECTIVES = {"mse": ("mse",), "balance": ("balance",), "pareto": ("ratio_err", "inference_time_ms"),
+              "realtime": ("ratio_err",)}  # fmt: skip
 CASES = tuple(OBJECTIVES)
 SAMPLERS = ("GPSampler", "TPESampler", "RandomSampler")  # the product's GP, and the baselines it is measured against
 RANDOM_STARTUP = "random (startup)"  # a trial's proposed_by before the GP takes over
@@ -80,6 +82,17 @@ class TimingSettings:
 
 
 @dataclass(frozen=True)
+class Realtime:
+    """The realtime case's deadline: the `quantile` of the whole prediction's time (joints to joints,
+    K = `samples` futures of one history, on the runtime `predict` picks) must stay under `budget_ms`."""
+
+    budget_ms: float = 20.0
+    samples: int = 10
+    quantile: float = 0.99
+    runs: int = 200  # timed predictions; a p99 needs a hundred or more
+
+
+@dataclass(frozen=True)
 class Budget:
     trials: int
     parallel: int
@@ -125,6 +138,7 @@ class StudySpec:
     pruner: dict[str, object] | None
     teacher: TeacherSettings
     heartbeat: Heartbeat
+    realtime: Realtime = Realtime()
     source: str = field(default="", compare=False)
 
     @property
@@ -159,11 +173,11 @@ class StudySpec:
 
 SECTIONS = {
     "weights": Weights, "training": Training, "validation": Validation, "timing": TimingSettings, "budget": Budget,
-    "sampler": SamplerSettings, "teacher": TeacherSettings, "heartbeat": Heartbeat,
+    "sampler": SamplerSettings, "teacher": TeacherSettings, "heartbeat": Heartbeat, "realtime": Realtime,
 }  # fmt: skip
 _REQUIRED = ("name", "dataset", "preset", "case", "search_space", "budget")
 _OPTIONAL = (*(name for name in SECTIONS if name != "budget"), "pruner", "data")
-_POSITIVE = {"training", "validation", "timing", "budget", "heartbeat"}
+_POSITIVE = {"training", "validation", "timing", "budget", "heartbeat", "realtime"}
 _NOT_POSITIVE = {"weight_decay", "dropout", "precision", "subjects"}  # may be zero, or are not numbers
 
 
@@ -208,6 +222,8 @@ def _section(source: str, name: str, raw: object) -> object:
             check_positive(f"{where}.{key}", values[key])
         if key == "fraction" and values[key] >= 1:
             raise SpecError(f"{where}.{key}: a share of the training data, below 1; got {value}")
+        if key == "quantile" and values[key] >= 1:
+            raise SpecError(f"{where}.{key}: a quantile below 1 (0.99 for p99); got {value}")
     return section(**values)
 
 
@@ -323,6 +339,7 @@ def parse_spec(raw: object, source: str = "spec") -> StudySpec:
         pruner=pruner,
         teacher=_section(source, "teacher", raw.get("teacher", {})),
         heartbeat=_section(source, "heartbeat", raw.get("heartbeat", {})),
+        realtime=_section(source, "realtime", raw.get("realtime", {})),
         source=source,
     )  # fmt: skip
     if sampler.start_with_preset:

@@ -133,6 +133,18 @@ class Objective:
                   f"over {len(terms.timing_ratios)} pairs); Ratio_inf {terms.ratio_inf:.4g} is a median", flush=True)
         return terms
 
+    def _measure_latency(self, trial: optuna.Trial, params: dict[str, float]) -> None:
+        """The realtime case's constraint, measured before training (the time depends on the
+        architecture alone): recorded as `latency_ms` and `feasible` (the sampler's constraint,
+        swiftdiff/study/coordinator.py, reads it)."""
+        realtime = self.spec.realtime
+        latency = self.scorer.latency(
+            params["num_layers"], params["latent_dim"], samples=realtime.samples, runs=realtime.runs,
+            quantile=realtime.quantile,
+        )  # fmt: skip
+        feasible = latency["latency_ms"] <= realtime.budget_ms
+        self._record(trial, **latency, latency_budget_ms=realtime.budget_ms, feasible=feasible)
+
     def _record(self, trial: optuna.Trial, **attributes: object) -> None:
         for key, value in attributes.items():
             self.session.set_user_attr(trial, key, value)
@@ -158,6 +170,8 @@ class Objective:
         startup = sampler == "GPSampler" and not trial.relative_params
         proposed_by = trial.user_attrs.get("proposed_by") or (RANDOM_STARTUP if startup else sampler)
         self._record(trial, proposed_by=proposed_by, device=str(self.device), worker=self.worker)
+        if self.spec.case == "realtime":
+            self._measure_latency(trial, params)
         preset = get_preset(self.spec.preset)
         training = self.spec.training
         dropout = preset.student["dropout"] if training.dropout is None else training.dropout

@@ -57,6 +57,8 @@ SPEC_CASES = {
     "inverted bounds": ({"search_space": {**SPACE, "lr": {"low": 1e-2, "high": 1e-4}}}, "must be below high"),
     "unknown case": ({"case": "fastest"}, "case: 'fastest' does not exist"),
     "validation fraction of one": ({"validation": {"fraction": 1}}, "validation.fraction: a share of the training"),
+    "a quantile of one": ({"realtime": {"quantile": 1.0}}, "realtime.quantile: a quantile below 1"),
+    "a budget of none": ({"realtime": {"budget_ms": 0}}, "realtime.budget_ms: must be positive"),
     "negative validation fraction": ({"validation": {"fraction": -0.1}}, "validation.fraction: must be positive"),
     "preset outside the space": (
         {"sampler": {"start_with_preset": True}, "search_space": {**SPACE, "latent_dim": {"low": 32, "high": 64}}},
