@@ -122,8 +122,13 @@ def test_spec_files_in_studies_load():
     from swiftdiff.study.spec import load_spec
 
     specs = {path.stem: load_spec(path) for path in Path("studies").glob("*.yaml")}
-    assert set(specs) == {"demo", "mocap", "h36m-mse", "h36m-balance", "amass-mse", "amass-balance"}
+    assert set(specs) == {"demo", "mocap", "realtime", "h36m-mse", "h36m-balance", "amass-mse", "amass-balance"}
     assert specs["mocap"].validation.subjects is None  # the import's whole-subject validation
+    assert specs["demo"].data is None and specs["realtime"].data is None  # the synthetic default, in the home
+    realtime = specs["realtime"]
+    assert realtime.case == "realtime" and realtime.objectives == ("ratio_err",)
+    assert (realtime.realtime.budget_ms, realtime.realtime.samples, realtime.realtime.quantile) == (20.0, 10, 0.99)
+    assert realtime.search_space["num_layers"].high == 10 and realtime.search_space["latent_dim"].high == 1024
     h36m = specs["h36m-balance"]
     assert (h36m.search_space["lr"].low, h36m.search_space["lr"].high, h36m.search_space["lr"].log) == (
         1e-4,
