@@ -83,7 +83,15 @@ def micro_preset():
     return MICRO
 
 
-LONGEST_FIRST = ("tests/test_tiny_pipeline.py", "tests/study/test_workers_at_scale.py", "tests/test_benchmarks.py")
+# xdist gives each process the next file before it needs it: the third file here waits on the tiny
+# chain's process until the chain ends, so it is one of seconds (a long one there sat for 13 minutes
+# while the other process idled).
+LONGEST_FIRST = (
+    "tests/test_tiny_pipeline.py",
+    "tests/study/test_workers_at_scale.py",
+    "tests/test_dct.py",
+    "tests/test_benchmarks.py",
+)
 
 
 def pytest_collection_modifyitems(items: list) -> None:
