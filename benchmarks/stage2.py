@@ -176,7 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_record:
         dataset = args.data or ("a micro synthetic set" if args.smoke else "the synthetic default")
         notes = (f"{preset.name} preset on {dataset}, {'a micro teacher' if args.smoke else 'its one-step teacher'}, "
-                 f"{preset.stage2.windows_per_epoch:,} windows an epoch, {args.threads} threads, one run at a time; "
+                 f"{preset.stage2.windows_per_epoch:,} windows an epoch, {args.threads} threads, "
+                 "one run after another; "
                  f"test split K = {preset.eval_samples}. `python -m benchmarks.stage2 "
                  f"{' '.join(argv if argv is not None else sys.argv[1:])}`. "
                  f"Spearman rank correlation of validation balance and test ADE-B ratio over the "
