@@ -7,7 +7,9 @@ automatic runtime, and the whole one-step ONNX graph in ONNX Runtime with 1 and 
 the onnx extra is installed (`--runtimes`: only these). On CUDA every one-step model is also timed
 as a captured CUDA graph, replayed. Each time is shown beside its speed-up
 over the teacher and its floor: the model's floating-point operations over this machine's
-matrix-multiply rate in the row's precision, measured in the same run.
+matrix-multiply rate in the row's precision, measured just before and just after the row's timing
+(the better of the two: a virtual machine's speed drifts with its neighbours by tens of per cent
+within minutes, so a rate taken once at the start would judge later rows against another minute).
 
     python -m benchmarks.latency [--smoke] [--device cpu|cuda] [--threads N] [--samples 1 10 50] [--runtimes]
 """
@@ -19,6 +21,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -32,7 +35,8 @@ from swiftdiff.data.layouts import LAYOUTS
 from swiftdiff.dct import N_PRE
 from swiftdiff.device import PRECISIONS, resolve_device
 from swiftdiff.models import SwiftDiffDenoiser, TransFusionDenoiser
-from swiftdiff.models.packed import packing_available
+from swiftdiff.models.blocks import NUM_TOKENS
+from swiftdiff.models.packed import PackedSwiftDiff, gelu_fuses, packing_available
 from swiftdiff.prediction import Predictor
 from swiftdiff.presets import AMASS, H36M
 from swiftdiff.timing import time_predictions
@@ -120,6 +124,29 @@ def matmul_rate(device: torch.device, size: int = 1024, runs: int = 20, dtype: t
     return 2 * size**3 / best
 
 
+class Rates:
+    """This machine's matrix-multiply rate per precision, measured on request, with the range seen."""
+
+    def __init__(self, device: torch.device, size: int) -> None:
+        self.device, self.size = device, size
+        self.seen: dict[str, list[float]] = {name: [] for name in PRECISIONS}
+
+    def now(self, precision: str) -> float:
+        rate = matmul_rate(self.device, size=self.size, runs=5, dtype=getattr(torch, precision))
+        self.seen[precision].append(rate)
+        return rate
+
+    def around(self, precision: str, measure: Callable[[], float]) -> tuple[float, float]:
+        """`measure()`'s seconds and the better of the rates measured just before and just after it."""
+        before = self.now(precision)
+        seconds = measure()
+        return seconds, max(before, self.now(precision))
+
+    def summary(self) -> str:
+        return ", ".join(f"{name} {min(rates) / 1e9:.1f}-{max(rates) / 1e9:.1f} GFLOP/s"
+                         for name, rates in self.seen.items() if rates)  # fmt: skip
+
+
 def timed(predictor: Predictor, samples: int, runs: int, budget_s: float) -> tuple[float, int]:
     """Median seconds per prediction, with fewer runs for the slowest models so each takes about
     `budget_s` (at least 3 runs after one warm-up call)."""
@@ -130,6 +157,57 @@ def timed(predictor: Predictor, samples: int, runs: int, budget_s: float) -> tup
     runs = max(3, min(runs, int(budget_s / max(single, 1e-9))))
     warmup = 1 if single > 0.5 else 3
     return time_predictions(predictor, samples=samples, runs=runs, warmup=warmup).median, runs
+
+
+CHANNEL_PRODUCT = "mkldnn::_linear_pointwise"  # the packed student's channel products, in the profiler
+
+
+def breakdown(predictor: Predictor, samples: int, runs: int, rates: Rates) -> list[str]:
+    """Where one prediction of the packed student goes, from torch's profiler: its channel-mixing
+    products (two (21 K, D) x (D, D) products a layer, almost all of its arithmetic) at their
+    attained rate against the square product's rate measured around them, and everything else.
+    Profiled times run a few per cent above the unprofiled ones."""
+    from torch.profiler import ProfilerActivity, profile
+
+    x_obs = torch.zeros(1, predictor.config.t_his, predictor.config.input_feats)
+    for _ in range(3):
+        predictor.predict(x_obs, samples, torch.Generator().manual_seed(0))
+
+    def profiled() -> list:
+        with profile(activities=[ProfilerActivity.CPU]) as profiler:
+            for _ in range(runs):
+                predictor.predict(x_obs, samples, torch.Generator().manual_seed(0))
+        return profiler.key_averages()
+
+    events, rate = rates.around("float32", profiled)
+    seconds = {event.key: event.self_cpu_time_total / runs / 1e6 for event in events}
+    total, products = sum(seconds.values()), seconds.get(CHANNEL_PRODUCT, 0.0)
+    model = predictor.model
+    product_flops = len(model.blocks) * 2 * 2 * NUM_TOKENS * samples * model.latent_dim**2
+    attained = product_flops / products
+    return [str(samples), f"{total * 1e3:.2f}", f"{products * 1e3:.2f}", f"{attained / 1e9:.1f}",
+            f"{rate / 1e9:.1f}", f"{attained / rate:.2f}", f"{(total - products) * 1e3:.2f}"]  # fmt: skip
+
+
+def gelu_choice(model: SwiftDiffDenoiser, samples: int, runs: int) -> list[str]:
+    """The packed network's two ways of running the first channel product's GELU (fused into
+    oneDNN's product, or after it: `gelu_fuses` picks one by CPU), timed interleaved so a drifting
+    host slows both alike: median ms of each, and fused / after."""
+    forms = {fused: torch.jit.script(PackedSwiftDiff(model, fuse_gelu=fused)) for fused in (True, False)}
+    x, cond = torch.randn(2, samples, N_PRE, model.input_feats)
+    t = torch.zeros(samples)
+    timings: dict[bool, list[float]] = {fused: [] for fused in forms}
+    with torch.inference_mode():
+        for network in forms.values():
+            for _ in range(3):
+                network(x, t, cond)
+        for _ in range(runs):
+            for fused, network in forms.items():
+                start = time.perf_counter()
+                network(x, t, cond)
+                timings[fused].append(time.perf_counter() - start)
+    fused, after = (statistics.median(timings[fused]) for fused in (True, False))
+    return [str(samples), f"{fused * 1e3:.2f}", f"{after * 1e3:.2f}", f"{fused / after:.3f}"]
 
 
 def onnx_sessions(graph: Path) -> dict[int, object]:
@@ -228,6 +306,10 @@ def main(argv: list[str] | None = None) -> int:
         "--runtimes", action="store_true",
         help="the balance student only, by runtime: what `predict`'s automatic choice is measured on",
     )  # fmt: skip
+    parser.add_argument(
+        "--breakdown", action="store_true",
+        help="the packed balance student only, profiled: its channel products' rate and the time of everything else",
+    )  # fmt: skip
     parser.add_argument("--no-record", action="store_true", help="print only")
     args = parser.parse_args(argv)
     if args.threads:
@@ -236,10 +318,13 @@ def main(argv: list[str] | None = None) -> int:
     runs = 2 if args.smoke else args.runs
     budget = 0.5 if args.smoke else args.budget
     size = 256 if args.smoke else 1024
-    rates = {name: matmul_rate(device, size=size, dtype=getattr(torch, name)) for name in PRECISIONS}
-    print(f"{describe(device)}; device {device}; matmul " + ", ".join(
-        f"{name} {rate / 1e9:.1f} GFLOP/s" for name, rate in rates.items()), flush=True)  # fmt: skip
+    rates = Rates(device, size)
+    for name in PRECISIONS:
+        rates.now(name)
+    print(f"{describe(device)}; device {device}; matmul {rates.summary()}", flush=True)
 
+    if args.breakdown:
+        return record_breakdown(args, device, rates, runs)
     header = ["dataset", "model", "K", "time (ms)", "teacher / time", "floor (ms)", "time / floor"]
     rows, measured = [], {}
     folder = tempfile.TemporaryDirectory()
@@ -253,10 +338,12 @@ def main(argv: list[str] | None = None) -> int:
         timed_models = [balance] if args.runtimes else models
         for samples in args.samples:
             names = [case.name for case in timed_models]
+            operations = {}
             for case in timed_models:
                 predictor = build(case, config, teacher_steps, device)
-                seconds, used = timed(predictor, samples, runs, budget)
-                floor = flops(predictor, samples) / rates[case.precision]
+                (seconds, used), rate = rates.around(case.precision, partial(timed, predictor, samples, runs, budget))
+                operations[case.name] = flops(predictor, samples)
+                floor = operations[case.name] / rate
                 measured[dataset, case.name, samples] = (seconds, floor)
                 print(f"{dataset} {case.name} K={samples}: {seconds * 1e3:.2f} ms ({used} runs)", flush=True)
                 if device.type == "cuda" and case.num_steps == 1 and case.final:
@@ -272,8 +359,8 @@ def main(argv: list[str] | None = None) -> int:
             feeds = joint_inputs(balance_predictor, joints, samples)
             for runtime, call in by_joints.items():
                 name = f"{balance.name}, {runtime}"
-                seconds = timed_call(lambda call=call, feeds=feeds: call(feeds), runs, budget)
-                measured[dataset, name, samples] = (seconds, measured[dataset, balance.name, samples][1])
+                seconds, rate = rates.around("float32", partial(timed_call, partial(call, feeds), runs, budget))
+                measured[dataset, name, samples] = (seconds, operations[balance.name] / rate)
                 names.append(name)
                 print(f"{dataset} {name} K={samples}: {seconds * 1e3:.2f} ms", flush=True)
             teacher = None if args.runtimes else measured[dataset, models[1].name, samples][0]
@@ -289,10 +376,32 @@ def main(argv: list[str] | None = None) -> int:
     print("\n" + table + "\n" + "\n".join(verdicts))
     if not args.no_record:
         title = ("Runtimes" if args.runtimes else "Latency") + (" (smoke)" if args.smoke else "") + f", {device.type}"
-        notes = "Matrix-multiply rate (the floor of each row is in its precision): " + ", ".join(
-            f"{name} {rate / 1e9:.1f} GFLOP/s" for name, rate in rates.items()) + ".\n"  # fmt: skip
+        notes = f"Matrix-multiply rate, measured around each row (its floor is in its precision): {rates.summary()}.\n"
         notes += "\n".join(f"- {v}" for v in verdicts)
         append_results(title, table, notes, args.results)
+    return 0
+
+
+def record_breakdown(args: argparse.Namespace, device: torch.device, rates: Rates, runs: int) -> int:
+    header = ["dataset", "K", "prediction (ms)", "channel products (ms)", "their GFLOP/s", "square GFLOP/s",
+              "products / square", "everything else (ms)"]  # fmt: skip
+    gelu_header = ["dataset", "K", "GELU fused (ms)", "GELU after (ms)", "fused / after"]
+    rows, gelu_rows = [], []
+    for dataset in args.datasets:
+        config, teacher_steps, models = cases(dataset, args.smoke, device)
+        predictor = build(models[4], config, teacher_steps, device)
+        for samples in args.samples:
+            rows.append([dataset, *breakdown(predictor, samples, runs, rates)])
+            gelu_rows.append([dataset, *gelu_choice(predictor.model, samples, max(runs, 600 // samples))])
+            print(" ".join(rows[-1]), "|", " ".join(gelu_rows[-1]), flush=True)
+    table = markdown_table(header, rows) + "\n\n" + markdown_table(gelu_header, gelu_rows)
+    print("\n" + table)
+    if not args.no_record:
+        smoke = " (smoke)" if args.smoke else ""
+        notes = (f"Profiled over {runs} predictions per K. The second table times the packed network alone, "
+                 f"both forms interleaved; this CPU runs the GELU {'fused' if gelu_fuses() else 'after'}.")
+        append_results(f"Where the packed balance student's time goes{smoke}, {device.type}", table, notes,
+                       args.results)  # fmt: skip
     return 0
 
 

@@ -3,7 +3,8 @@ once from a trained one and scripted by the predictor.
 
 What makes it faster than the module (benchmarks/RESULTS.md):
 - the channel-mixing weights are reordered once into oneDNN's blocked layout, with the GELU fused
-  into the first product;
+  into the first product where the CPU has AVX-512 (on AVX2-only CPUs oneDNN's fused GELU costs
+  more than the product saves: there the GELU runs after it, `gelu_fuses`);
 - token mixing is a batched product of the 21x21 weights with the (21, D) tokens, instead of two
   transposed copies around a Linear;
 - the squeeze-excitation gate is applied inside the residual add (one `addcmul`).
@@ -37,6 +38,13 @@ def packing_available(precision: str) -> bool:
     return precision == "float32" or torch.ops.mkldnn._is_mkldnn_bf16_supported()
 
 
+def gelu_fuses() -> bool:
+    """Whether oneDNN's GELU post-op pays: measured on AVX-512 (and AMX) Xeons, it did; on an AVX2-only
+    EPYC it made the two channel products 15-20 % slower than the same products with the GELU after
+    them (benchmarks/RESULTS.md, "The packed path on AVX2")."""
+    return torch.backends.cpu.get_cpu_capability() == "AVX512"
+
+
 def _constant(tensor: torch.Tensor) -> torch.Tensor:
     return tensor.detach().clone()
 
@@ -48,12 +56,13 @@ def _packed(linear: nn.Linear, precision: torch.dtype) -> tuple[torch.Tensor, to
 
 
 class PackedMixerBlock(nn.Module):
-    def __init__(self, block: MixerBlock, precision: torch.dtype) -> None:
+    def __init__(self, block: MixerBlock, precision: torch.dtype, fuse_gelu: bool) -> None:
         super().__init__()
         token, channel, gate = block.mlp_block_token_mixing, block.mlp_block_channel_mixing, block.se.excitation
         self.dim = block.LN1.normalized_shape[0]
         self.eps = block.LN1.eps
         self.low_precision = precision != torch.float32
+        self.fuse_gelu = fuse_gelu
         self.norm1_weight, self.norm1_bias = _constant(block.LN1.weight), _constant(block.LN1.bias)
         self.norm2_weight, self.norm2_bias = _constant(block.LN2.weight), _constant(block.LN2.bias)
         self.token1_weight, self.token1_bias = _constant(token.fc1.weight), _constant(token.fc1.bias[:, None])
@@ -75,7 +84,11 @@ class PackedMixerBlock(nn.Module):
         z = functional.layer_norm(h, [self.dim], self.norm2_weight, self.norm2_bias, self.eps).reshape(-1, self.dim)
         if self.low_precision:
             z = z.to(torch.bfloat16)
-        y = torch.ops.mkldnn._linear_pointwise(z, self.channel1_weight, self.channel1_bias, "gelu", [], "none")
+        if self.fuse_gelu:
+            y = torch.ops.mkldnn._linear_pointwise(z, self.channel1_weight, self.channel1_bias, "gelu", [], "none")
+        else:
+            y = torch.ops.mkldnn._linear_pointwise(z, self.channel1_weight, self.channel1_bias, "none", [], "")
+            y = functional.gelu(y)
         y = torch.ops.mkldnn._linear_pointwise(y, self.channel2_weight, self.channel2_bias, "none", [], "")
         y = y.reshape(batch, -1, self.dim).float()
         return torch.addcmul(h, y, self.gate(y))
@@ -84,14 +97,17 @@ class PackedMixerBlock(nn.Module):
 class PackedSwiftDiff(nn.Module):
     """(x, t, cond) -> predicted noise, as `SwiftDiffDenoiser.forward`; inference only."""
 
-    def __init__(self, model: SwiftDiffDenoiser, *, precision: str = "float32") -> None:
+    def __init__(self, model: SwiftDiffDenoiser, *, precision: str = "float32", fuse_gelu: bool | None = None) -> None:
         super().__init__()
         if precision not in PRECISIONS:
             raise ValueError(f"unknown precision {precision!r} (use {' or '.join(PRECISIONS)})")
         self.cond_weight, self.cond_bias = _constant(model.cond_embed.weight), _constant(model.cond_embed.bias)
         self.joint_weight, self.joint_bias = _constant(model.joint_embed.weight), _constant(model.joint_embed.bias)
         self.out_weight, self.out_bias = _constant(model.out.weight), _constant(model.out.bias)
-        self.blocks = nn.ModuleList(PackedMixerBlock(block, getattr(torch, precision)) for block in model.blocks)
+        fuse_gelu = gelu_fuses() if fuse_gelu is None else fuse_gelu
+        self.blocks = nn.ModuleList(
+            PackedMixerBlock(block, getattr(torch, precision), fuse_gelu) for block in model.blocks
+        )
 
     def forward(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         token = functional.linear(cond.reshape(cond.shape[0], -1), self.cond_weight, self.cond_bias).unsqueeze(1)

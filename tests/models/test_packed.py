@@ -48,13 +48,15 @@ def reference(model: SwiftDiffDenoiser, x, t, cond) -> torch.Tensor:
 
 @needs_packing
 @pytest.mark.parametrize(("layers", "dim", "batch"), [(2, 32, 1), (3, 128, 7), (10, 768, 10)])
-def test_float32_packing_equals_the_module(layers, dim, batch):
+@pytest.mark.parametrize("fuse_gelu", [True, False], ids=["gelu-fused", "gelu-after"])
+def test_float32_packing_equals_the_module(layers, dim, batch, fuse_gelu):
+    """Both ways of running the first channel product's GELU (the CPU picks one, `gelu_fuses`)."""
     model = trained_like(layers, dim)
     x, t, cond = inputs(batch)
     expected = reference(model, x, t, cond)
     with torch.inference_mode():
         module_error = relative_error(model(x, t, cond), expected)
-        packed = PackedSwiftDiff(model)
+        packed = PackedSwiftDiff(model, fuse_gelu=fuse_gelu)
         scripted = torch.jit.script(packed)
         assert relative_error(packed(x, t, cond), expected) < max(4 * module_error, 1e-6)
         assert torch.equal(scripted(x, t, cond), packed(x, t, cond))
