@@ -9,10 +9,14 @@ import pytest
 pytestmark = pytest.mark.slow  # the benchmarks run as subprocesses, training and spawning workers
 
 
-@pytest.mark.parametrize("name", ["latency", "service", "search", "realtime", "stage2", "validation", "timing"])
-def test_benchmark_smoke(name, tmp_path):
+@pytest.mark.parametrize(
+    ("name", "extra"),
+    [("latency", []), ("latency", ["--breakdown"]), ("service", []), ("search", ["--home", "{home}"]),
+     ("realtime", []), ("stage2", []), ("validation", []), ("timing", [])],
+)  # fmt: skip
+def test_benchmark_smoke(name, extra, tmp_path):
     results = tmp_path / "RESULTS.md"
-    extra = ["--home", str(tmp_path / "home")] if name == "search" else []
+    extra = [argument.format(home=tmp_path / "home") for argument in extra]
     done = subprocess.run(
         [sys.executable, "-m", f"benchmarks.{name}", "--smoke", "--results", str(results), *extra],
         capture_output=True, text=True, timeout=600,

@@ -10,7 +10,7 @@ import torch
 from swiftdiff.data import H36M_CONFIG
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.models import SwiftDiffDenoiser, TransFusionDenoiser
-from swiftdiff.models.packed import PackedSwiftDiff, packing_available
+from swiftdiff.models.packed import PackedSwiftDiff, gelu_fuses, packing_available
 from swiftdiff.prediction import Predictor, check_precision
 
 pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning")
@@ -61,6 +61,13 @@ def test_float32_packing_equals_the_module(layers, dim, batch, fuse_gelu):
         assert relative_error(packed(x, t, cond), expected) < max(4 * module_error, 1e-6)
         assert torch.equal(scripted(x, t, cond), packed(x, t, cond))
         assert packed(x, t, cond).shape == (batch, 20, 48)
+
+
+@pytest.mark.parametrize(("capability", "fuses"), [("AVX512", True), ("AVX2", False), ("DEFAULT", False)])
+def test_the_gelu_is_fused_only_on_avx512_cpus(monkeypatch, capability, fuses):
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: capability)
+    assert gelu_fuses() is fuses
+    assert all(block.fuse_gelu is fuses for block in PackedSwiftDiff(trained_like(2, 32)).blocks)
 
 
 @needs_bfloat16
