@@ -6,8 +6,10 @@ K = 10 futures in joint positions. Per runtime and precision: the packed torch p
 one-step ONNX graph in ONNX Runtime with 1 and 2 threads (where the onnx extra is installed). It
 reports each tick's latency (p50, p99, max) and the share of ticks whose prediction took longer than
 the 20 ms between two ticks; the goal is no misses at p99 with the fastest accurate path.
+`--student` replays a trained student first (a checkpoint `swiftdiff-study export` wrote, e.g. the
+best of a realtime study), on the runtime its `predict` picks, as a deployment would run it.
 
-    python -m benchmarks.realtime [--smoke] [--seconds S] [--samples K]
+    python -m benchmarks.realtime [--smoke] [--seconds S] [--samples K] [--student FILE]
 """
 
 import argparse
@@ -22,9 +24,10 @@ import torch
 
 from benchmarks.machine import RESULTS, append_results, markdown_table
 from swiftdiff.api import MotionPredictor
-from swiftdiff.checkpoint import Checkpoint
+from swiftdiff.checkpoint import Checkpoint, load_checkpoint
 from swiftdiff.data import H36M_CONFIG, preset_data
 from swiftdiff.data.h36m import read_h36m_file
+from swiftdiff.errors import SwiftDiffError
 from swiftdiff.export.graph import export_onnx
 from swiftdiff.locations import DEFAULT_HOME
 from swiftdiff.models import SwiftDiffConfig, build_denoiser
@@ -49,6 +52,13 @@ def student(smoke: bool) -> Checkpoint:
 
 def torch_step(checkpoint: Checkpoint, precision: str, samples: int) -> Step:
     predictor = MotionPredictor(Predictor.from_checkpoint(checkpoint, torch.device("cpu"), precision), "h36m")
+    return lambda history, rng: predictor.predict(history, samples=samples, seed=int(rng.integers(2**31)))
+
+
+def deployed_step(checkpoint: Checkpoint, samples: int, cache: Path) -> Step:
+    predictor = MotionPredictor(Predictor.from_checkpoint(checkpoint, torch.device("cpu")), checkpoint.dataset,
+                                runtime="auto", onnx_cache=cache)  # fmt: skip
+    predictor.runtime_for(1, samples)  # exports and checks its ONNX graph now, where it serves, not in a tick
     return lambda history, rng: predictor.predict(history, samples=samples, seed=int(rng.integers(2**31)))
 
 
@@ -96,6 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--smoke", action="store_true", help="a tiny model and two seconds: checks the script works")
     parser.add_argument("--seconds", type=float, default=20.0, help="seconds of replay per runtime (default: 20)")
     parser.add_argument("--samples", type=int, default=10, help="K futures per tick (default: 10)")
+    parser.add_argument("--student", type=Path, help="a trained H36M student's checkpoint, replayed first")
     parser.add_argument("--results", type=Path, default=RESULTS, help=f"file to append to (default: {RESULTS})")
     parser.add_argument("--no-record", action="store_true", help="print only")
     args = parser.parse_args(argv)
@@ -104,10 +115,23 @@ def main(argv: list[str] | None = None) -> int:
     content = read_h36m_file(data.sources[0])
     sequences = [frames for subject in ("S9", "S11") for frames in content[subject].values()]
     checkpoint = student(args.smoke)
-    steps: dict[str, Step] = {"torch packed, float32": torch_step(checkpoint, "float32", args.samples)}
+    folder = tempfile.TemporaryDirectory()
+    steps: dict[str, Step] = {}
+    trained_size = None
+    if args.student is not None:
+        try:
+            trained = load_checkpoint(args.student)
+        except SwiftDiffError as error:
+            parser.error(f"--student: {error}")
+        if trained.dataset != "h36m":
+            parser.error(f"--student: {args.student} is a {trained.dataset} student; the replay is of H36M's joints")
+        trained_size = f"{trained.config.num_layers}x{trained.config.latent_dim}"
+        steps[f"{trained_size} student ({args.student.name}), predict"] = deployed_step(
+            trained, args.samples, Path(folder.name) / "student"
+        )
+    steps["torch packed, float32"] = torch_step(checkpoint, "float32", args.samples)
     if packing_available("bfloat16"):
         steps["torch packed, bfloat16"] = torch_step(checkpoint, "bfloat16", args.samples)
-    folder = tempfile.TemporaryDirectory()
     try:
         import onnxruntime  # noqa: F401
     except ImportError:
@@ -134,7 +158,8 @@ def main(argv: list[str] | None = None) -> int:
     print("\n" + table)
     if not args.no_record:
         smoke = " (smoke)" if args.smoke else ""
-        title = f"Real-time loop{smoke}: SwiftDiff-balance {size}, K = {args.samples}, 50 Hz"
+        trained = f"a trained {trained_size} student beside " if trained_size else ""
+        title = f"Real-time loop{smoke}: {trained}SwiftDiff-balance {size}, K = {args.samples}, 50 Hz"
         notes = f"{seconds:.0f} s of replay per runtime; a miss is a tick whose prediction took over 20 ms."
         append_results(title, table, notes, args.results)
     return 0

@@ -3,20 +3,34 @@ is what they measure; nothing here asserts on it.)"""
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
+import torch
+
+from swiftdiff.checkpoint import Checkpoint, save_checkpoint
+from swiftdiff.models import SwiftDiffConfig, build_denoiser
 
 pytestmark = pytest.mark.slow  # the benchmarks run as subprocesses, training and spawning workers
+
+
+def trained_student(folder: Path) -> Path:
+    """A 1 x 16 student checkpoint as `export` writes one (random weights: the replay times it)."""
+    torch.manual_seed(0)
+    config = SwiftDiffConfig(input_feats=48, num_layers=1, latent_dim=16)
+    model = build_denoiser(config)
+    return save_checkpoint(folder / "student.pt", Checkpoint("student", config, "h36m", 20, model.state_dict()))
 
 
 @pytest.mark.parametrize(
     ("name", "extra"),
     [("latency", []), ("latency", ["--breakdown"]), ("service", []), ("search", ["--home", "{home}"]),
-     ("realtime", []), ("stage2", []), ("validation", []), ("timing", [])],
+     ("realtime", []), ("realtime", ["--student", "{student}"]), ("stage2", []), ("validation", []),
+     ("timing", []), ("int8", [])],
 )  # fmt: skip
 def test_benchmark_smoke(name, extra, tmp_path):
     results = tmp_path / "RESULTS.md"
-    extra = [argument.format(home=tmp_path / "home") for argument in extra]
+    extra = [argument.format(home=tmp_path / "home", student=trained_student(tmp_path)) for argument in extra]
     done = subprocess.run(
         [sys.executable, "-m", f"benchmarks.{name}", "--smoke", "--results", str(results), *extra],
         capture_output=True, text=True, timeout=600,
