@@ -16,7 +16,7 @@ RUN pip install "torch==${TORCH_VERSION}" --index-url "${TORCH_INDEX}"
 COPY pyproject.toml README.md ./
 COPY swiftdiff ./swiftdiff
 COPY studies ./studies
-RUN pip install ".[postgresql,mysql]"
+RUN pip install ".[postgresql,mysql,s3]"
 
 # Teachers, artifacts, logs and locks live under the home; mount one shared volume there.
 VOLUME /data

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 from swiftdiff.data import DEFAULT_VAL_FRACTION
 from swiftdiff.data.units import UNITS, UP_CHOICES
 from swiftdiff.device import PRECISIONS, resolve_device
-from swiftdiff.locations import DEFAULT_HOME, DEFAULT_STORAGE, HOME_ENV, STORAGE_ENV
+from swiftdiff.locations import ARTIFACTS_ENV, DEFAULT_HOME, DEFAULT_STORAGE, HOME_ENV, STORAGE_ENV
 
 if TYPE_CHECKING:
     import torch
@@ -27,6 +27,14 @@ def add_home(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--home", type=Path, default=Path(os.environ.get(HOME_ENV, DEFAULT_HOME)),
         help=f"folder of cached teachers, artifacts and reports (default: ${HOME_ENV} or {DEFAULT_HOME})",
+    )  # fmt: skip
+
+
+def add_artifacts(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--artifacts", metavar="URL",
+        help=f"where trial checkpoints live: s3://BUCKET/PREFIX or file:///PATH (default: ${ARTIFACTS_ENV}, else the "
+        "study's own, else HOME/artifacts)",
     )  # fmt: skip
 
 

@@ -4,7 +4,7 @@ predictions optionally as a GIF too (drawn by swiftdiff/study/report.py, which `
 import argparse
 from pathlib import Path
 
-from swiftdiff.cli.common import add_device, add_home, add_quiet, add_storage, device_from, session_from
+from swiftdiff.cli.common import add_artifacts, add_device, add_home, add_quiet, add_storage, device_from, session_from
 from swiftdiff.errors import SwiftDiffError
 
 
@@ -31,7 +31,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="a fixed camera angle about the vertical axis (default: facing the person in the last observed frame)",
     )  # fmt: skip
     _common(predictions)
-    for add in (add_device, add_quiet):
+    for add in (add_artifacts, add_device, add_quiet):
         add(predictions)
     predictions.set_defaults(action=run_predictions)
 
@@ -65,7 +65,7 @@ def run_predictions(args: argparse.Namespace) -> int:
     paths = draw_predictions(
         study, record, trial, args.home, args.out_dir or args.home / "figures", device=device_from(args),
         window=args.window, samples=args.samples, seed=args.seed, gif=args.gif, progress=not args.quiet,
-        view_deg=args.view,
+        view_deg=args.view, artifacts=args.artifacts,
     )  # fmt: skip
     for path in paths:
         print(f"wrote {path}")

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from swiftdiff.cli.common import (
+    add_artifacts,
     add_device,
     add_home,
     add_quiet,
@@ -50,14 +51,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )  # fmt: skip
     create.add_argument("--data", type=Path, help="dataset folder replacing the spec's data (one `data import` wrote)")
     add_storage(create)
-    for add in (add_home, add_device, add_quiet):
+    for add in (add_artifacts, add_home, add_device, add_quiet):
         add(create)
     create.set_defaults(action=run_create)
 
     worker = subparsers.add_parser("worker", help="run trials of a study until its budget is reached")
     _study(worker)
     worker.add_argument("--threads", type=int, help="CPU threads for this worker")
-    for add in (add_home, add_device):
+    for add in (add_artifacts, add_home, add_device):
         add(worker)
     worker.set_defaults(action=run_worker_command)
 
@@ -67,7 +68,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     launch_parser.add_argument(
         "--devices", help="comma-separated devices, assigned round-robin (default: cuda:0 or cpu)"
     )
-    for add in (add_home, add_quiet):
+    for add in (add_artifacts, add_home, add_quiet):
         add(launch_parser)
     launch_parser.set_defaults(action=run_launch)
 
@@ -91,6 +92,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     export.add_argument("--out", type=Path, required=True, help="a checkpoint file, or an .onnx graph")
     export.add_argument("--joints", type=int, help="ONNX: the joint layout (default: H36M's 32, AMASS's 22)")
     add_storage(export)
+    add_artifacts(export)
     add_home(export)
     export.set_defaults(action=run_export)
 
@@ -98,6 +100,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_storage(dash)
     dash.add_argument("--host", default="127.0.0.1", help="address to bind (default: 127.0.0.1, this machine only)")
     dash.add_argument("--port", type=int, default=8080, help="port to listen on (default: 8080)")
+    add_artifacts(dash)
     add_home(dash)
     dash.set_defaults(action=run_dashboard)
 
@@ -108,7 +111,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rep.add_argument("--study", action="append", help="studies to include (default: every swiftdiff study there)")
     rep.add_argument("--samples", type=int, default=50, help="K predictions per observation (default: 50)")
     rep.add_argument("--out-dir", type=Path, help="where report.csv and report.md go (default: HOME/reports)")
-    for add in (add_home, add_device, add_quiet):
+    for add in (add_artifacts, add_home, add_device, add_quiet):
         add(rep)
     rep.set_defaults(action=run_report)
 
@@ -140,7 +143,7 @@ def run_create(args: argparse.Namespace) -> int:
     _, existed = create_study(
         spec, case=case, session=session, name=name, resume=args.resume, home=args.home,
         device=device_from(args), build=not args.no_build, progress=not args.quiet, on_data=print_notices,
-        weak_validation=args.weak_validation,
+        weak_validation=args.weak_validation, artifacts=args.artifacts,
     )  # fmt: skip
     print(f"{'reopened' if existed else 'created'} study '{name}' ({case}) in {session.masked}")
     launch_command = f"swiftdiff-study launch --study {name} -n {spec.budget.parallel}"
@@ -157,8 +160,9 @@ def run_worker_command(args: argparse.Namespace) -> int:
     from swiftdiff.study.worker import run_worker
 
     ran = run_worker(
-        args.study, session_from(args), home=args.home, device=device_from(args), threads=args.threads
-    )
+        args.study, session_from(args), home=args.home, device=device_from(args), threads=args.threads,
+        artifacts=args.artifacts,
+    )  # fmt: skip
     print(f"worker done: {ran} trial(s) run here; the study's budget is reached")
     return 0
 
@@ -173,7 +177,7 @@ def run_launch(args: argparse.Namespace) -> int:
     for device in devices:
         resolve_device(device)
     n = opened.spec.budget.parallel if args.n is None else args.n
-    code = launch(opened, n=n, devices=devices, home=args.home, progress=not args.quiet)
+    code = launch(opened, n=n, devices=devices, home=args.home, progress=not args.quiet, artifacts=args.artifacts)
     if code == 0:
         print("\n".join(run_summary(opened.study, opened.spec.trials)))
     return code
@@ -258,6 +262,7 @@ def _print_front(study, case: str, output: str) -> int:
 def run_export(args: argparse.Namespace) -> int:
     from swiftdiff.checkpoint import load_checkpoint
     from swiftdiff.export.graph import ONNX_OPSET, export_onnx
+    from swiftdiff.study.artifacts import study_artifacts
     from swiftdiff.study.coordinator import open_study
     from swiftdiff.study.reading import chosen_trial, export_trial, format_values, objective_values
 
@@ -268,15 +273,16 @@ def run_export(args: argparse.Namespace) -> int:
         out = export_onnx(load_checkpoint(args.checkpoint), args.out, joints=args.joints)
         print(f"wrote {out}: ONNX opset {ONNX_OPSET} of {args.checkpoint}")
         return 0
-    study = open_study(args.study, session_from(args)).study
+    opened = open_study(args.study, session_from(args))
+    study, store = opened.study, study_artifacts(opened.record, args.home, args.artifacts)
     trial = chosen_trial(study, args.trial)
     what = f"trial {trial.number} ({format_values(objective_values(study, trial))}, {trial.params})"
     if not onnx:
-        out = export_trial(study, trial, args.home, args.out)
+        out = export_trial(study, trial, store, args.out)
         print(f"wrote {out}: {what}")
         return 0
     with tempfile.TemporaryDirectory() as folder:
-        checkpoint = load_checkpoint(export_trial(study, trial, args.home, Path(folder) / "trial.pt"))
+        checkpoint = load_checkpoint(export_trial(study, trial, store, Path(folder) / "trial.pt"))
     out = export_onnx(checkpoint, args.out, joints=args.joints)
     print(f"wrote {out}: ONNX opset {ONNX_OPSET} of {what}")
     return 0
@@ -288,7 +294,7 @@ def run_report(args: argparse.Namespace) -> int:
     out_dir = args.out_dir or args.home / "reports"
     report = write_report(
         session_from(args), args.study, home=args.home, out_dir=out_dir, device=device_from(args),
-        samples=args.samples, progress=not args.quiet,
+        samples=args.samples, progress=not args.quiet, artifacts=args.artifacts,
     )  # fmt: skip
     _print_report(report)
     return 0
@@ -334,11 +340,10 @@ def run_demo(args: argparse.Namespace) -> int:
 def run_dashboard(args: argparse.Namespace) -> int:
     import optuna_dashboard
 
-    from swiftdiff.study.storage import artifact_store
+    from swiftdiff.study.coordinator import dashboard_artifacts
 
     session = session_from(args)
-    print(f"optuna-dashboard on http://{args.host}:{args.port}/ (storage {session.masked})")
-    optuna_dashboard.run_server(
-        session.storage, host=args.host, port=args.port, artifact_store=artifact_store(args.home)
-    )
+    store = dashboard_artifacts(session, args.home, args.artifacts)
+    print(f"optuna-dashboard on http://{args.host}:{args.port}/ (storage {session.masked}, artifacts {store.url})")
+    optuna_dashboard.run_server(session.storage, host=args.host, port=args.port, artifact_store=store)
     return 0

@@ -4,6 +4,7 @@ as a user attribute, so a worker needs nothing but the study's name and the stor
 Opening a study needs no model: the teacher cache (and torch under it) is imported by the functions
 that build or open a teacher, so that `status` and `best` start fast."""
 
+import os
 import time
 import warnings
 from collections.abc import Callable
@@ -18,7 +19,9 @@ from optuna.trial import FrozenTrial, TrialState
 from swiftdiff import __version__
 from swiftdiff.data import DEFAULT_VAL_FRACTION, MotionData, preset_data
 from swiftdiff.errors import SwiftDiffError
+from swiftdiff.locations import ARTIFACTS_ENV
 from swiftdiff.presets import Preset, get_preset
+from swiftdiff.study.artifacts import ArtifactStore, ArtifactStoreError, artifacts_url, open_artifact_store
 from swiftdiff.study.spec import StudySpec, preset_label, spec_from_dict
 from swiftdiff.study.storage import StorageSession
 
@@ -207,13 +210,14 @@ def create_study(
     progress: bool = True,
     on_data: Callable[[MotionData], None] | None = None,
     weak_validation: bool = False,
+    artifacts: str | None = None,
 ) -> tuple[optuna.Study, bool]:
     """Create the study (or reopen it with resume=True). Everything that can fail is checked before
     the storage is written to, the data's windows first; `on_data` sees the data once it is loaded
     (the CLI prints its notices). A validation split on which the teacher is not clearly better than
     holding the last pose is refused unless `weak_validation` (or the preset is a smoke test, which
-    learns nothing anyway). Returns the study and whether it
-    already existed."""
+    learns nothing anyway). `artifacts` (a store URL, or $SWIFTDIFF_ARTIFACTS) is checked and
+    recorded for every host's workers and readers. Returns the study and whether it already existed."""
     from swiftdiff.teachers.entry import check_validation
 
     spec = spec.with_case(case)
@@ -221,6 +225,9 @@ def create_study(
         if not resume:
             raise StudyError(f"study '{name}' already exists in {session.masked}; add --resume to reopen it")
         return open_study(name, session).study, True
+    artifacts = artifacts or os.environ.get(ARTIFACTS_ENV)
+    if artifacts:
+        open_artifact_store(artifacts).check()
     data = spec_data(spec, home)
     if on_data is not None:
         on_data(data)
@@ -249,6 +256,7 @@ def create_study(
         "teacher_key": teacher.key,
         "data_fingerprint": data.fingerprint,
         "validation": {"split": data.validation, "acc_teacher": check.acc_teacher, "last_pose": check.last_pose},
+        **({"artifacts": artifacts} if artifacts else {}),
     })  # fmt: skip
     return study, False
 
@@ -295,3 +303,20 @@ def study_teacher(record: dict, home: Path) -> "CachedTeacher":
             f"the study's teacher {record['teacher_key']} is not in {home / 'teachers'}; on another host, copy that "
             "folder there or point --home at a shared one"
         ) from None
+
+
+def dashboard_artifacts(session: StorageSession, home: Path, given: str | None = None) -> ArtifactStore:
+    """The one store the dashboard serves: --artifacts, else $SWIFTDIFF_ARTIFACTS, else the one
+    the storage's studies record, else HOME/artifacts; studies recording different ones must be
+    told apart with --artifacts."""
+    recorded = set()
+    for study in session.storage.get_all_studies():
+        record = study.user_attrs.get(RECORD)
+        if isinstance(record, dict) and record.get("artifacts"):
+            recorded.add(record["artifacts"])
+    if len(recorded) > 1 and not (given or os.environ.get(ARTIFACTS_ENV)):
+        raise ArtifactStoreError(
+            f"the studies of {session.masked} record {len(recorded)} artifact stores ({', '.join(sorted(recorded))}): "
+            "choose one with --artifacts"
+        )
+    return open_artifact_store(artifacts_url(given, next(iter(recorded), None), home))

@@ -16,7 +16,8 @@ from optuna.trial import TrialState
 from tqdm import tqdm
 
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.locations import STORAGE_ENV
+from swiftdiff.locations import ARTIFACTS_ENV, STORAGE_ENV
+from swiftdiff.study.artifacts import study_artifacts
 from swiftdiff.study.coordinator import OpenStudy, study_teacher
 from swiftdiff.study.reading import is_multi_objective
 from swiftdiff.study.stopping import StopSignal
@@ -37,11 +38,14 @@ def worker_plan(n: int, devices: list[str], cores: int) -> list[tuple[str, int]]
 
 
 def worker_command(
-    name: str, storage_url: str, *, device: str, threads: int, home: Path
+    name: str, storage_url: str, *, device: str, threads: int, home: Path, artifacts: str | None = None
 ) -> tuple[list[str], dict[str, str]]:
     """A worker's command line and environment. The storage URL travels in the environment, where
-    other users of the host cannot read it (a command line is visible to all in `ps`)."""
+    other users of the host cannot read it (a command line is visible to all in `ps`); so does an
+    artifact store URL given to `launch`."""
     env = {**os.environ, STORAGE_ENV: storage_url, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    if artifacts:
+        env[ARTIFACTS_ENV] = artifacts
     command = [
         sys.executable, "-m", "swiftdiff", "worker", "--study", name,
         "--device", device, "--threads", str(threads), "--home", str(home),
@@ -49,16 +53,20 @@ def worker_command(
     return command, env
 
 
-def launch(opened: OpenStudy, *, n: int, devices: list[str], home: Path, progress: bool = True) -> int:
+def launch(
+    opened: OpenStudy, *, n: int, devices: list[str], home: Path, progress: bool = True, artifacts: str | None = None
+) -> int:
     study, spec, name, storage_url = opened.study, opened.spec, opened.study.study_name, opened.session.url
     study_teacher(opened.record, home)  # fail here, not in every worker, when the teacher is missing
+    study_artifacts(opened.record, home, artifacts).check()  # and when the artifact store is not usable
     plan = worker_plan(n, devices, os.cpu_count() or 1)
     logs = home / "logs" / name
     logs.mkdir(parents=True, exist_ok=True)
     workers = []
     for index, (device, threads) in enumerate(plan):
         log = (logs / f"worker-{index}.log").open("a")
-        command, env = worker_command(name, storage_url, device=device, threads=threads, home=home)
+        command, env = worker_command(name, storage_url, device=device, threads=threads, home=home,
+                                      artifacts=artifacts)  # fmt: skip
         workers.append((subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT), log))
 
     bar = tqdm(total=spec.trials, initial=finished_trials(study), desc=name, unit="trial", disable=not progress,

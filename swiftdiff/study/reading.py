@@ -10,7 +10,7 @@ from optuna.trial import FrozenTrial, TrialState
 
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import written_whole
-from swiftdiff.study.storage import artifact_store
+from swiftdiff.study.artifacts import ArtifactStore, store_errors
 from swiftdiff.terms import TrialTerms
 
 TERMS = (*TrialTerms.SUMMARY, "device", "latency_ms", "latency_budget_ms", "feasible")  # the last three: realtime
@@ -191,8 +191,9 @@ def chosen_trial(study: optuna.Study, number: int | None) -> FrozenTrial:
     return trial
 
 
-def export_trial(study: optuna.Study, trial: FrozenTrial, home: Path, out: Path) -> Path:
-    """Write the trial's student checkpoint to `out` (checked to load before it is put in place)."""
+def export_trial(study: optuna.Study, trial: FrozenTrial, store: ArtifactStore, out: Path) -> Path:
+    """Write the trial's student checkpoint from `store` to `out` (checked to load before it is put
+    in place)."""
     from swiftdiff.checkpoint import load_checkpoint  # torch: only where a model is read
 
     artifact_id = trial.user_attrs.get("artifact_id")
@@ -200,13 +201,10 @@ def export_trial(study: optuna.Study, trial: FrozenTrial, home: Path, out: Path)
         raise SwiftDiffError(f"trial {trial.number} of '{study.study_name}' has no stored checkpoint")
     with written_whole(out) as partial:
         try:
-            optuna.artifacts.download_artifact(
-                artifact_store=artifact_store(home), file_path=str(partial), artifact_id=artifact_id
-            )
-        except Exception as error:  # the store's own errors vary by backend
-            raise SwiftDiffError(
-                f"cannot read trial {trial.number}'s checkpoint from {home / 'artifacts'}: {error}"
-            ) from None
+            optuna.artifacts.download_artifact(artifact_store=store, file_path=str(partial), artifact_id=artifact_id)
+        except store_errors() as error:
+            reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+            raise SwiftDiffError(f"cannot read trial {trial.number}'s checkpoint from {store.url}: {reason}") from None
         load_checkpoint(partial)
     return out
 

@@ -19,6 +19,7 @@ from swiftdiff.figures.predictions import most_multimodal_window, prediction_gri
 from swiftdiff.figures.progress import RANDOM_START, StudyProgress, progress_figure
 from swiftdiff.prediction import Predictor
 from swiftdiff.presets import get_preset
+from swiftdiff.study.artifacts import study_artifacts
 from swiftdiff.study.coordinator import StudyError, open_study, spec_data, study_teacher
 from swiftdiff.study.reading import export_trial, has_completed, is_multi_objective, reported_trials, timing_note
 from swiftdiff.study.spec import RANDOM_STARTUP, SAMPLERS, spec_from_dict
@@ -85,10 +86,10 @@ def trial_origin(proposed_by: str) -> str:
 def draw_predictions(
     study: optuna.Study, record: dict, trial: optuna.trial.FrozenTrial, home: Path, out_dir: Path, *,
     device: torch.device, window: int | None = None, samples: int = 3, seed: int = 0, gif: bool = False,
-    progress: bool = True, view_deg: float | None = None,
+    progress: bool = True, view_deg: float | None = None, artifacts: str | None = None,
 ) -> list[Path]:  # fmt: skip
     """The teacher (S steps, where its checkpoint can be found), the one-step TransFusion and the
-    trial's SwiftDiff on one test window."""
+    trial's SwiftDiff on one test window. `artifacts`: a store URL overriding the study's."""
     if samples < 1:
         raise SwiftDiffError(f"--samples must be at least 1, got {samples}")
     teacher = study_teacher(record, home)
@@ -105,7 +106,7 @@ def draw_predictions(
         predictors[name] = Predictor.from_checkpoint(multi_step, device)
     predictors["one-step TransFusion"] = teacher.predictor(device)
     with tempfile.TemporaryDirectory() as folder:
-        path = export_trial(study, trial, home, Path(folder) / "chosen.pt")
+        path = export_trial(study, trial, study_artifacts(record, home, artifacts), Path(folder) / "chosen.pt")
         student = load_checkpoint(path)
     shape = f"{student.model_config.num_layers}x{student.model_config.latent_dim}"
     predictors[f"SwiftDiff {shape} (trial {trial.number})"] = Predictor.from_checkpoint(student, device)
@@ -130,10 +131,11 @@ class StudyReport:
 
 def write_report(
     session: StorageSession, names: list[str] | None, *, home: Path, out_dir: Path, device: torch.device,
-    samples: int = 50, progress: bool = True,
+    samples: int = 50, progress: bool = True, artifacts: str | None = None,
 ) -> StudyReport:  # fmt: skip
     """The named studies (default: every swiftdiff study with a completed trial) evaluated on their
-    test windows with K = `samples`, beside their one-step teachers, with the figures."""
+    test windows with K = `samples`, beside their one-step teachers, with the figures; their
+    checkpoints from each study's artifact store, or from `artifacts` (a URL) where given."""
     if samples < 1:
         raise SwiftDiffError(f"--samples must be at least 1, got {samples}")
     studies = swiftdiff_studies(session, names)
@@ -151,14 +153,16 @@ def write_report(
             results.append(teacher_rows[teacher.key])
         trials = reported_trials(study)
         noisy += [f"{study.study_name}: {note}" for trial in trials if (note := timing_note(trial))]
+        store = study_artifacts(record, home, artifacts)
         for trial in trials:
             with tempfile.TemporaryDirectory() as folder:
-                path = export_trial(study, trial, home, Path(folder) / "chosen.pt")
+                path = export_trial(study, trial, store, Path(folder) / "chosen.pt")
                 predictor = Predictor.from_checkpoint(load_checkpoint(path), device, spec.timing.precision)
             label = f"trial {trial.number}, " if is_multi_objective(study) else ""
             name = f"SwiftDiff, {record['case']} ({label}{study.study_name})"
             results.append(model_row(name, predictor, data, samples=samples, progress=progress))
-        drawn += draw_predictions(study, record, trials[0], home, out_dir, device=device, progress=progress)
+        drawn += draw_predictions(study, record, trials[0], home, out_dir, device=device, progress=progress,
+                                  artifacts=artifacts)  # fmt: skip
     if not results:
         raise SwiftDiffError(f"no swiftdiff study with a completed trial in {session.masked}")
     figures = [path for path in draw_progress(studies, out_dir) + drawn if path.suffix == ".png"]

@@ -10,22 +10,23 @@ become `StorageError` with the URL's password masked.
 
 import copy
 import os
-import shutil
 import sqlite3
 import time
 import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import BinaryIO
+from typing import TYPE_CHECKING
 
 import optuna
 import sqlalchemy
 from sqlalchemy.engine import make_url
 
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.files import written_whole
 from swiftdiff.locations import DEFAULT_STORAGE, STORAGE_ENV
+
+if TYPE_CHECKING:
+    from swiftdiff.study.artifacts import ArtifactStore
 
 SQLITE_BUSY_TIMEOUT_S = 60
 OUTAGE_POLL_S = 1.0  # how often a worker asks a database that went away whether it is back
@@ -150,15 +151,16 @@ class StorageSession:
         with self.failures(f"write {key} to"):
             target.set_user_attr(key, value)
 
-    def upload_artifact(self, trial: optuna.Trial, path: Path, home: Path) -> str:
-        """Store `path` as an artifact of `trial` in HOME/artifacts; returns its id."""
+    def upload_artifact(self, trial: optuna.Trial, path: Path, store: "ArtifactStore") -> str:
+        """Store `path` as an artifact of `trial` in `store`; returns its id."""
+        from swiftdiff.study.artifacts import store_errors
+
         with self.failures("record an artifact in"):
             try:
-                return optuna.artifacts.upload_artifact(
-                    artifact_store=artifact_store(home), file_path=str(path), study_or_trial=trial
-                )
-            except OSError as error:
-                raise StorageError(f"cannot store {path.name} in {home / 'artifacts'}: {error}") from None
+                return optuna.artifacts.upload_artifact(artifact_store=store, file_path=str(path), study_or_trial=trial)
+            except store_errors() as error:
+                reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+                raise StorageError(f"cannot store {path.name} in {store.url}: {reason}") from None
 
 
 class RetryWithoutResults(optuna.storages.RetryHeartbeatStaleTrialCallback):
@@ -178,26 +180,6 @@ class RetryWithoutResults(optuna.storages.RetryHeartbeatStaleTrialCallback):
             key: value for key, value in trial.system_attrs.items() if not key.startswith("artifacts:")
         }
         super().__call__(study, question)
-
-
-class WholeFileArtifactStore(optuna.artifacts.FileSystemArtifactStore):
-    """Optuna's file-system store, writing each artifact to a temporary name and renaming it: a
-    disk that fills or turns read-only in the middle leaves no part of a checkpoint behind."""
-
-    def __init__(self, folder: Path) -> None:
-        super().__init__(str(folder))
-        self.folder = folder
-
-    def write(self, artifact_id: str, content_body: BinaryIO) -> None:
-        with written_whole(self.folder / artifact_id) as partial, partial.open("wb") as file:
-            shutil.copyfileobj(content_body, file)
-
-
-def artifact_store(home: Path) -> optuna.artifacts.FileSystemArtifactStore:
-    """The store of trial checkpoints, HOME/artifacts, shared by workers, export and the dashboard."""
-    folder = home / "artifacts"
-    folder.mkdir(parents=True, exist_ok=True)
-    return WholeFileArtifactStore(folder)
 
 
 def _open_rdb(url: str, parsed: sqlalchemy.engine.URL) -> optuna.storages.RDBStorage:

@@ -30,6 +30,7 @@ from swiftdiff.host_gate import host_gate
 from swiftdiff.prediction import check_precision
 from swiftdiff.presets import get_preset
 from swiftdiff.scoring import StudentScorer
+from swiftdiff.study.artifacts import ArtifactStore, study_artifacts
 from swiftdiff.study.coordinator import OpenStudy, StudyError, open_study, spec_data, study_teacher, trial_seed
 from swiftdiff.study.reading import failure_reason
 from swiftdiff.study.spec import PARAMETERS, RANDOM_STARTUP, StudySpec
@@ -70,9 +71,10 @@ class ReportObjective(Callback):
 
 class Objective:
     def __init__(self, opened: OpenStudy, teacher: CachedTeacher, home: Path, device: torch.device,
-                 stop: StopSignal) -> None:  # fmt: skip
+                 stop: StopSignal, artifacts: ArtifactStore) -> None:  # fmt: skip
         self.study, self.spec, self.session = opened.study, opened.spec, opened.session
         self.teacher, self.home, self.device, self.stop = teacher, home, device, stop
+        self.artifacts = artifacts
         spec = self.spec
         check_precision(spec.timing.precision, device)
         self.data = spec_data(spec, home)
@@ -201,7 +203,7 @@ class Objective:
         try:
             with tempfile.TemporaryDirectory() as folder, self.gate.computing():
                 path = save_checkpoint(Path(folder) / f"trial-{trial.number}.pt", result.checkpoint)
-                artifact_id = self.session.upload_artifact(trial, path, self.home)
+                artifact_id = self.session.upload_artifact(trial, path, self.artifacts)
         except (OSError, StorageError) as error:  # a full or read-only disk: the trial fails, with why
             reason = error.strerror if isinstance(error, OSError) and error.strerror else str(error)
             self._record(trial, failure=f"the trial's checkpoint could not be stored: {reason.splitlines()[0]}")
@@ -246,19 +248,23 @@ def check_failures(study: optuna.Study, spec: StudySpec) -> None:
 
 
 def run_worker(
-    name: str, session: StorageSession, *, home: Path, device: torch.device, threads: int | None = None
+    name: str, session: StorageSession, *, home: Path, device: torch.device, threads: int | None = None,
+    artifacts: str | None = None,
 ) -> int:
     """Run trials until the budget is reached; returns the number of trials this worker ran.
-    SIGTERM or Ctrl-C ends the running trial as failed (never left RUNNING) and stops the worker."""
+    SIGTERM or Ctrl-C ends the running trial as failed (never left RUNNING) and stops the worker.
+    Checkpoints go to the study's artifact store, or to `artifacts` (a URL) where given."""
     if threads:
         torch.set_num_threads(threads)
     opened = open_study(name, session, heartbeat=True)
     study, spec = opened.study, opened.spec
+    store = study_artifacts(opened.record, home, artifacts)
+    store.check()
     teacher = study_teacher(opened.record, home)
     poll = min(WAIT_POLL_S, spec.heartbeat.interval)  # the last trials finish elsewhere: notice soon
     ran = 0
     with StopSignal() as stop, heartbeat_failures_in_one_line():
-        objective = Objective(opened, teacher, home, device, stop)
+        objective = Objective(opened, teacher, home, device, stop, store)
         while True:
             try:
                 step = next_step(study, spec.trials)

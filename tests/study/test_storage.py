@@ -4,6 +4,7 @@ import optuna
 import pytest
 import sqlalchemy
 
+from swiftdiff.study.artifacts import open_artifact_store
 from swiftdiff.study.storage import RetryWithoutResults, StorageError, StorageSession, mask, open_storage
 
 BACKENDS = ["sqlite", "postgresql", "mariadb"]
@@ -71,7 +72,8 @@ def test_a_retried_trial_asks_again_without_the_dead_runs_results(storage_url, t
     trial.suggest_float("x", 0, 1)
     checkpoint = tmp_path / "trial-0.pt"
     checkpoint.write_bytes(b"weights")
-    trial.set_user_attr("artifact_id", session.upload_artifact(trial, checkpoint, tmp_path / "home"))
+    store = open_artifact_store((tmp_path / "home" / "artifacts").as_uri())
+    trial.set_user_attr("artifact_id", session.upload_artifact(trial, checkpoint, store))
     trial.set_user_attr("ratio_err", 0.25)
     study.tell(trial, state=optuna.trial.TrialState.FAIL)
     RetryWithoutResults(max_retry=3)(study, study.trials[0])

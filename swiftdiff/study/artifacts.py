@@ -1,0 +1,151 @@
+"""Where the trials' checkpoints live: a folder (HOME/artifacts unless told otherwise, or
+`file:///PATH`) or an S3 bucket (`s3://BUCKET/PREFIX`: AWS or any S3-compatible store), one
+URL per study.
+
+A study created with an artifact URL records it (a URL never holds a credential: boto3 finds
+those the way it always does, from AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY, AWS_ENDPOINT_URL for
+an S3-compatible store, or its config files), so workers, `export`, `report`, `plot` and the
+dashboard on any host use the same store without being told; `--artifacts` or
+$SWIFTDIFF_ARTIFACTS override the record. A study without one uses each host's HOME/artifacts.
+"""
+
+import os
+import shutil
+from pathlib import Path
+from typing import BinaryIO
+from urllib.parse import unquote, urlsplit
+
+import optuna
+from optuna.artifacts.exceptions import ArtifactNotFound
+
+from swiftdiff.errors import SwiftDiffError
+from swiftdiff.files import written_whole
+from swiftdiff.locations import ARTIFACTS_ENV
+
+ArtifactStore = optuna.artifacts.FileSystemArtifactStore | optuna.artifacts.Boto3ArtifactStore
+
+
+class ArtifactStoreError(SwiftDiffError):
+    """An artifact URL that is malformed, or a store that cannot be reached or refuses us."""
+
+
+class WholeFileArtifactStore(optuna.artifacts.FileSystemArtifactStore):
+    """Optuna's file-system store, writing each artifact to a temporary name and renaming it: a
+    disk that fills or turns read-only in the middle leaves no part of a checkpoint behind."""
+
+    def __init__(self, folder: Path) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
+        super().__init__(str(folder))
+        self.folder = folder
+        self.url = folder.resolve().as_uri()
+
+    def write(self, artifact_id: str, content_body: BinaryIO) -> None:
+        with written_whole(self.folder / artifact_id) as partial, partial.open("wb") as file:
+            shutil.copyfileobj(content_body, file)
+
+    def check(self) -> None:
+        """Nothing to ask in advance: a folder that cannot take a checkpoint fails that trial, with why."""
+
+
+class S3ArtifactStore(optuna.artifacts.Boto3ArtifactStore):
+    """Optuna's S3 store with every key under `prefix`. S3 makes an object visible only once its
+    upload is complete, so a store stopped mid-upload lists nothing partial."""
+
+    def __init__(self, bucket: str, prefix: str) -> None:
+        try:
+            import boto3
+        except ImportError:
+            raise ArtifactStoreError(f"s3://{bucket} needs boto3: pip install 'swiftdiff[s3]'") from None
+        import botocore.exceptions
+
+        try:
+            client = boto3.session.Session().client("s3")  # its own session: credentials as they are now
+        except (ValueError, botocore.exceptions.BotoCoreError) as error:  # a malformed endpoint URL, a bad config
+            raise ArtifactStoreError(f"cannot open s3://{bucket}: {error}") from None
+        super().__init__(bucket, client=client)
+        self.prefix = prefix.strip("/")
+        self.url = f"s3://{bucket}/{self.prefix}" if self.prefix else f"s3://{bucket}"
+
+    def _key(self, artifact_id: str) -> str:
+        return f"{self.prefix}/{artifact_id}" if self.prefix else artifact_id
+
+    def open_reader(self, artifact_id: str) -> BinaryIO:
+        return super().open_reader(self._key(artifact_id))
+
+    def write(self, artifact_id: str, content_body: BinaryIO) -> None:
+        super().write(self._key(artifact_id), content_body)
+
+    def remove(self, artifact_id: str) -> None:
+        super().remove(self._key(artifact_id))
+
+    def check(self) -> None:
+        """The bucket exists and our credentials may use it: else one line saying which."""
+        import botocore.exceptions
+
+        try:
+            self.client.head_bucket(Bucket=self.bucket)
+        except botocore.exceptions.NoCredentialsError:
+            raise ArtifactStoreError(
+                f"no credentials for {self.url}: set AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY "
+                "(or boto3's config files)"
+            ) from None
+        except botocore.exceptions.ClientError as error:
+            code = str(error.response.get("Error", {}).get("Code", ""))
+            if code in ("404", "NoSuchBucket"):
+                raise ArtifactStoreError(f"the bucket of {self.url} does not exist at {self.endpoint}") from None
+            if code in ("403", "AccessDenied", "InvalidAccessKeyId", "SignatureDoesNotMatch"):
+                raise ArtifactStoreError(
+                    f"{self.endpoint} refused the credentials for {self.url} (AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY)"
+                ) from None
+            raise ArtifactStoreError(f"cannot use {self.url} at {self.endpoint}: {error}") from None
+        except botocore.exceptions.BotoCoreError as error:  # unreachable endpoint, bad endpoint URL
+            raise ArtifactStoreError(f"cannot reach {self.url} at {self.endpoint}: {error}") from None
+
+    @property
+    def endpoint(self) -> str:
+        return self.client.meta.endpoint_url
+
+
+def store_errors() -> tuple[type[BaseException], ...]:
+    """What a store's reads and writes raise when the artifact is missing or the disk or the object
+    store fails them."""
+    local = (OSError, ArtifactNotFound)
+    try:
+        import boto3.exceptions
+        import botocore.exceptions
+    except ImportError:
+        return local
+    return *local, boto3.exceptions.Boto3Error, botocore.exceptions.BotoCoreError, botocore.exceptions.ClientError
+
+
+def artifacts_url(given: str | None, recorded: str | None, home: Path) -> str:
+    """The store a command uses: --artifacts, else $SWIFTDIFF_ARTIFACTS, else the study's record,
+    else HOME/artifacts."""
+    return given or os.environ.get(ARTIFACTS_ENV) or recorded or (home / "artifacts").resolve().as_uri()
+
+
+def checked_url(url: str) -> str:
+    """`url` if it names a store this project can open, refused in one line otherwise."""
+    parts = urlsplit(url)
+    if parts.scheme not in ("file", "s3"):
+        raise ArtifactStoreError(f"artifact store {url!r}: use file:///PATH or s3://BUCKET/PREFIX")
+    if parts.username or parts.password:
+        raise ArtifactStoreError("an artifact URL must not hold a credential: give it to boto3 (AWS_ACCESS_KEY_ID ...)")
+    if parts.scheme == "s3" and not parts.hostname:
+        raise ArtifactStoreError(f"artifact store {url!r} names no bucket: use s3://BUCKET/PREFIX")
+    if parts.scheme == "file" and (parts.netloc not in ("", "localhost") or not parts.path):
+        raise ArtifactStoreError(f"artifact store {url!r}: a folder is file:///ABSOLUTE/PATH")
+    return url
+
+
+def open_artifact_store(url: str) -> ArtifactStore:
+    parts = urlsplit(checked_url(url))
+    if parts.scheme == "s3":
+        return S3ArtifactStore(parts.netloc, parts.path)
+    return WholeFileArtifactStore(Path(unquote(parts.path)))
+
+
+def study_artifacts(record: dict, home: Path, given: str | None = None) -> ArtifactStore:
+    """The artifact store of the study whose record is `record`, as this host reaches it."""
+    return open_artifact_store(artifacts_url(given, record.get("artifacts"), home))
+
