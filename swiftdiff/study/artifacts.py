@@ -9,8 +9,12 @@ dashboard on any host use the same store without being told; `--artifacts` or
 $SWIFTDIFF_ARTIFACTS override the record. A study without one uses each host's HOME/artifacts.
 """
 
+import hashlib
+import io
+import json
 import os
 import shutil
+import tempfile
 from pathlib import Path
 from typing import BinaryIO
 from urllib.parse import unquote, urlsplit
@@ -149,3 +153,75 @@ def study_artifacts(record: dict, home: Path, given: str | None = None) -> Artif
     """The artifact store of the study whose record is `record`, as this host reaches it."""
     return open_artifact_store(artifacts_url(given, record.get("artifacts"), home))
 
+
+
+TEACHER_INDEX = "files.json"  # written last: an entry is published once its index is
+
+
+def teacher_files() -> tuple[str, ...]:
+    """The files of a cached teacher entry (imported here, not at the top: the teacher package
+    brings torch, which the commands that train nothing do without)."""
+    from swiftdiff.teachers.entry import MANIFEST, ONE_STEP, VALIDATION
+
+    return MANIFEST, ONE_STEP, VALIDATION
+
+
+def teacher_keys(key: str) -> str:
+    return f"teachers/{key}"
+
+
+def publish_teacher(folder: Path, key: str, store: ArtifactStore) -> None:
+    """Put the cached teacher entry in `folder` into an object store, so hosts without it fetch it:
+    its files, then an index of their SHA-256 digests. A folder store needs none: its hosts share
+    a disk, and the home with it."""
+    if not isinstance(store, S3ArtifactStore):
+        return
+    digests = {name: file_digest(folder / name) for name in teacher_files()}
+    try:
+        for name in teacher_files():
+            with (folder / name).open("rb") as file:
+                store.write(f"{teacher_keys(key)}/{name}", file)
+        store.write(f"{teacher_keys(key)}/{TEACHER_INDEX}", io.BytesIO(json.dumps(digests).encode()))
+    except store_errors() as error:
+        raise ArtifactStoreError(f"cannot publish the teacher {key} to {store.url}: {one_line(error)}") from None
+
+
+def fetch_teacher(key: str, store: ArtifactStore, root: Path) -> Path:
+    """The teacher entry `key` fetched from `store` into `root` (HOME/teachers) once: every file
+    checked against the published digests in a scratch folder that becomes the entry only when all
+    hold, so a damaged or partial download leaves nothing behind (and the next attempt starts over).
+    Returns the entry's folder."""
+    if not isinstance(store, S3ArtifactStore):
+        raise ArtifactStoreError(f"the teacher {key} is not in {root}, and {store.url} holds no teachers")
+    target = root / key
+    root.mkdir(parents=True, exist_ok=True)
+    scratch = Path(tempfile.mkdtemp(prefix=f".fetch-{key}-", dir=root))
+    try:
+        try:
+            digests = json.loads(store.open_reader(f"{teacher_keys(key)}/{TEACHER_INDEX}").read())
+            for name in teacher_files():
+                with store.open_reader(f"{teacher_keys(key)}/{name}") as body, (scratch / name).open("wb") as file:
+                    shutil.copyfileobj(body, file)
+        except ArtifactNotFound:
+            raise ArtifactStoreError(f"the teacher {key} is neither in {root} nor in {store.url}") from None
+        except (*store_errors(), ValueError) as error:
+            raise ArtifactStoreError(f"cannot fetch the teacher {key} from {store.url}: {one_line(error)}") from None
+        for name in teacher_files():
+            if file_digest(scratch / name) != digests.get(name):
+                raise ArtifactStoreError(
+                    f"the teacher {key} fetched from {store.url} is damaged or partial ({name} does not match its "
+                    "published digest): nothing was kept; the next try fetches it again"
+                )
+        scratch.rename(target)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    return target
+
+
+def file_digest(path: Path) -> str:
+    with path.open("rb") as file:
+        return hashlib.file_digest(file, "sha256").hexdigest()
+
+
+def one_line(error: BaseException) -> str:
+    return str(error).splitlines()[0] if str(error) else type(error).__name__

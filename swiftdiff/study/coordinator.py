@@ -21,7 +21,16 @@ from swiftdiff.data import DEFAULT_VAL_FRACTION, MotionData, preset_data
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.locations import ARTIFACTS_ENV
 from swiftdiff.presets import Preset, get_preset
-from swiftdiff.study.artifacts import ArtifactStore, ArtifactStoreError, artifacts_url, open_artifact_store
+from swiftdiff.study.artifacts import (
+    ArtifactStore,
+    ArtifactStoreError,
+    S3ArtifactStore,
+    artifacts_url,
+    fetch_teacher,
+    open_artifact_store,
+    publish_teacher,
+    study_artifacts,
+)
 from swiftdiff.study.spec import StudySpec, preset_label, spec_from_dict
 from swiftdiff.study.storage import StorageSession
 
@@ -226,8 +235,9 @@ def create_study(
             raise StudyError(f"study '{name}' already exists in {session.masked}; add --resume to reopen it")
         return open_study(name, session).study, True
     artifacts = artifacts or os.environ.get(ARTIFACTS_ENV)
-    if artifacts:
-        open_artifact_store(artifacts).check()
+    store = open_artifact_store(artifacts) if artifacts else None
+    if store is not None:
+        store.check()
     data = spec_data(spec, home)
     if on_data is not None:
         on_data(data)
@@ -236,6 +246,8 @@ def create_study(
     check = check_validation(teacher, data)
     if not check.can_rank and not weak_validation and not get_preset(spec.preset).smoke_test:
         raise StudyError(f"{check.advice(data)}; or pass --weak-validation to search on it anyway")
+    if store is not None:
+        publish_teacher(teacher.folder, teacher.key, store)  # hosts without the entry fetch it from there
     with session.failures("create a study in"):  # the first write: everything that can fail has been checked
         study = optuna.create_study(
             storage=session.storage, study_name=name, directions=["minimize"] * len(spec.objectives),
@@ -293,16 +305,27 @@ def open_study(name: str, session: StorageSession, *, heartbeat: bool = False) -
     return OpenStudy(study=study, spec=spec, record=record, session=session)
 
 
-def study_teacher(record: dict, home: Path) -> "CachedTeacher":
-    from swiftdiff.teachers.entry import TeacherCacheError, open_teacher
+def study_teacher(record: dict, home: Path, artifacts: str | None = None) -> "CachedTeacher":
+    """The study's cached teacher from HOME/teachers, fetched there first from the study's object
+    store where it is missing (once per host: the entry's lock makes a second fetch wait for the
+    first, then find it)."""
+    from swiftdiff.teachers.build import building
+    from swiftdiff.teachers.entry import TeacherCacheError, open_teacher, teacher_folder
 
+    key = record["teacher_key"]
     try:
-        return open_teacher(home, record["teacher_key"])
+        return open_teacher(home, key)
     except TeacherCacheError:
-        raise TeacherCacheError(
-            f"the study's teacher {record['teacher_key']} is not in {home / 'teachers'}; on another host, copy that "
-            "folder there or point --home at a shared one"
-        ) from None
+        store = study_artifacts(record, home, artifacts)
+        if not isinstance(store, S3ArtifactStore):
+            raise TeacherCacheError(
+                f"the study's teacher {key} is not in {teacher_folder(home)}; on another host, copy that folder there, "
+                "point --home at a shared one, or create the study with --artifacts s3://... so hosts fetch it"
+            ) from None
+    with building(teacher_folder(home), f"fetch-{key}", f"the fetch of teacher {key}", progress=True):
+        if not (teacher_folder(home) / key).is_dir():
+            fetch_teacher(key, store, teacher_folder(home))
+    return open_teacher(home, key)
 
 
 def dashboard_artifacts(session: StorageSession, home: Path, given: str | None = None) -> ArtifactStore:

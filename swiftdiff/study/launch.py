@@ -57,7 +57,7 @@ def launch(
     opened: OpenStudy, *, n: int, devices: list[str], home: Path, progress: bool = True, artifacts: str | None = None
 ) -> int:
     study, spec, name, storage_url = opened.study, opened.spec, opened.study.study_name, opened.session.url
-    study_teacher(opened.record, home)  # fail here, not in every worker, when the teacher is missing
+    study_teacher(opened.record, home, artifacts)  # fetched or refused here, not in every worker
     study_artifacts(opened.record, home, artifacts).check()  # and when the artifact store is not usable
     plan = worker_plan(n, devices, os.cpu_count() or 1)
     logs = home / "logs" / name

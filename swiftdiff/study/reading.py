@@ -10,7 +10,7 @@ from optuna.trial import FrozenTrial, TrialState
 
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import written_whole
-from swiftdiff.study.artifacts import ArtifactStore, store_errors
+from swiftdiff.study.artifacts import ArtifactStore, one_line, store_errors
 from swiftdiff.terms import TrialTerms
 
 TERMS = (*TrialTerms.SUMMARY, "device", "latency_ms", "latency_budget_ms", "feasible")  # the last three: realtime
@@ -203,8 +203,9 @@ def export_trial(study: optuna.Study, trial: FrozenTrial, store: ArtifactStore, 
         try:
             optuna.artifacts.download_artifact(artifact_store=store, file_path=str(partial), artifact_id=artifact_id)
         except store_errors() as error:
-            reason = str(error).splitlines()[0] if str(error) else type(error).__name__
-            raise SwiftDiffError(f"cannot read trial {trial.number}'s checkpoint from {store.url}: {reason}") from None
+            raise SwiftDiffError(
+                f"cannot read trial {trial.number}'s checkpoint from {store.url}: {one_line(error)}"
+            ) from None
         load_checkpoint(partial)
     return out
 

@@ -92,7 +92,7 @@ def draw_predictions(
     trial's SwiftDiff on one test window. `artifacts`: a store URL overriding the study's."""
     if samples < 1:
         raise SwiftDiffError(f"--samples must be at least 1, got {samples}")
-    teacher = study_teacher(record, home)
+    teacher = study_teacher(record, home, artifacts)
     data = spec_data(spec_from_dict(record["spec"]), home)
     teacher.check_data(data)
     windows = data.windows("test")
@@ -143,7 +143,7 @@ def write_report(
         studies = [(study, record) for study, record in studies if has_completed(study)]
     results, teacher_rows, drawn, noisy = [], {}, [], []
     for study, record in studies:
-        teacher = study_teacher(record, home)
+        teacher = study_teacher(record, home, artifacts)
         spec = spec_from_dict(record["spec"])
         data = spec_data(spec, home)
         if teacher.key not in teacher_rows:

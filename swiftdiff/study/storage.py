@@ -153,14 +153,13 @@ class StorageSession:
 
     def upload_artifact(self, trial: optuna.Trial, path: Path, store: "ArtifactStore") -> str:
         """Store `path` as an artifact of `trial` in `store`; returns its id."""
-        from swiftdiff.study.artifacts import store_errors
+        from swiftdiff.study.artifacts import one_line, store_errors
 
         with self.failures("record an artifact in"):
             try:
                 return optuna.artifacts.upload_artifact(artifact_store=store, file_path=str(path), study_or_trial=trial)
             except store_errors() as error:
-                reason = str(error).splitlines()[0] if str(error) else type(error).__name__
-                raise StorageError(f"cannot store {path.name} in {store.url}: {reason}") from None
+                raise StorageError(f"cannot store {path.name} in {store.url}: {one_line(error)}") from None
 
 
 class RetryWithoutResults(optuna.storages.RetryHeartbeatStaleTrialCallback):

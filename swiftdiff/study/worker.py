@@ -78,6 +78,13 @@ class Objective:
         spec = self.spec
         check_precision(spec.timing.precision, device)
         self.data = spec_data(spec, home)
+        recorded = opened.record.get("data_fingerprint")
+        if recorded and self.data.fingerprint != recorded:  # data is not shipped: each host has its own copy
+            where = spec.data or f"the synthetic default in {home}"
+            raise StudyError(
+                f"the data at {where} on this host is not the study's (fingerprint {self.data.fingerprint[:16]} "
+                f"here, {recorded[:16]} in the study): every host needs the same files there"
+            )
         teacher.check_data(self.data)
         self.gate = host_gate(home)
         self.scorer = StudentScorer(
@@ -260,7 +267,7 @@ def run_worker(
     study, spec = opened.study, opened.spec
     store = study_artifacts(opened.record, home, artifacts)
     store.check()
-    teacher = study_teacher(opened.record, home)
+    teacher = study_teacher(opened.record, home, artifacts)
     poll = min(WAIT_POLL_S, spec.heartbeat.interval)  # the last trials finish elsewhere: notice soon
     ran = 0
     with StopSignal() as stop, heartbeat_failures_in_one_line():
