@@ -7,6 +7,7 @@ those the way it always does, from AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY, 
 an S3-compatible store, or its config files), so workers, `export`, `report`, `plot` and the
 dashboard on any host use the same store without being told; `--artifacts` or
 $SWIFTDIFF_ARTIFACTS override the record. A study without one uses each host's HOME/artifacts.
+An S3 store also carries the study's cached teacher, for hosts whose home lacks it.
 """
 
 import hashlib
@@ -25,8 +26,6 @@ from optuna.artifacts.exceptions import ArtifactNotFound
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import written_whole
 from swiftdiff.locations import ARTIFACTS_ENV
-
-ArtifactStore = optuna.artifacts.FileSystemArtifactStore | optuna.artifacts.Boto3ArtifactStore
 
 
 class ArtifactStoreError(SwiftDiffError):
@@ -108,6 +107,9 @@ class S3ArtifactStore(optuna.artifacts.Boto3ArtifactStore):
     @property
     def endpoint(self) -> str:
         return self.client.meta.endpoint_url
+
+
+ArtifactStore = WholeFileArtifactStore | S3ArtifactStore
 
 
 def store_errors() -> tuple[type[BaseException], ...]:
