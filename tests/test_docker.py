@@ -84,3 +84,21 @@ def test_the_image_installs_what_pyproject_asks():
     for source in ("pyproject.toml", "swiftdiff", "studies"):
         assert re.search(rf"^COPY .*\b{source}\b", dockerfile, re.MULTILINE), source
     assert PYPROJECT["project"]["requires-python"] == ">=3.11" and "FROM python:3.11" in dockerfile
+
+
+def test_the_object_store_is_optional_and_where_the_workers_look_for_it():
+    """The S3 gateway runs only under its profile; the swiftdiff services' default endpoint names
+    its service and port, and both sides take their keys from the same two variables."""
+    services = compose()["services"]
+    objects = services["objects"]
+    assert objects["profiles"] == ["object-store"]
+    port = next(word.split("=")[1] for word in objects["command"] if word.startswith("-s3.port="))
+    assert objects["ports"] == [f"{port}:{port}"]
+    for name, service in services.items():
+        if service.get("image", "").startswith("swiftdiff"):
+            environment = service["environment"]
+            assert with_defaults([environment["AWS_ENDPOINT_URL"]]) == [f"http://objects:{port}"], name
+            assert environment["AWS_ACCESS_KEY_ID"].startswith("${S3_ACCESS_KEY"), name
+            assert environment["AWS_SECRET_ACCESS_KEY"].startswith("${S3_SECRET_KEY"), name
+    assert objects["environment"]["AWS_ACCESS_KEY_ID"].startswith("${S3_ACCESS_KEY")
+    assert objects["environment"]["AWS_SECRET_ACCESS_KEY"].startswith("${S3_SECRET_KEY")
