@@ -134,7 +134,7 @@ def accuracy_rows(args: argparse.Namespace, folder: Path) -> tuple[list[list[str
         "float32": evaluate(float32, data, samples=preset.eval_samples, progress=False),
         "int8": evaluate(quantised(float32), data, samples=preset.eval_samples, progress=False),
     }
-    layers, dim = checkpoint.config.num_layers, checkpoint.config.latent_dim
+    layers, dim = checkpoint.model_config.num_layers, checkpoint.model_config.latent_dim
     reference = results["float32"]
     rows = [[f"{layers} x {dim}", name, f"{result['ADE-B']:.4f}", f"{result['APD']:.4f}",
              f"{result['ADE-B'] / reference['ADE-B'] - 1:+.2%}", f"{result['APD'] / reference['APD'] - 1:+.2%}"]

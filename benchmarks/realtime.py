@@ -125,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--student: {error}")
         if trained.dataset != "h36m":
             parser.error(f"--student: {args.student} is a {trained.dataset} student; the replay is of H36M's joints")
-        trained_size = f"{trained.config.num_layers}x{trained.config.latent_dim}"
+        trained_size = f"{trained.model_config.num_layers}x{trained.model_config.latent_dim}"
         steps[f"{trained_size} student ({args.student.name}), predict"] = deployed_step(
             trained, args.samples, Path(folder.name) / "student"
         )
