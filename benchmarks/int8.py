@@ -45,10 +45,18 @@ SHIP_SPEEDUP, SHIP_ADE_CHANGE = 1.3, 0.01  # the bar a `precision: int8` option 
 
 
 def quantised(predictor: Predictor) -> Predictor:
-    """The same student with its linear layers in int8 (weights once, activations per call)."""
+    """The same student with its channel-mixing layers in int8 (weights once, activations per call):
+    almost all of its arithmetic. The embeddings and the output layer stay float32: the condition's
+    DCT coefficients span orders of magnitude (the first is the pose itself), which one per-tensor
+    int8 scale cannot hold; quantised too, they moved a trained 1 x 704 student's test ADE-B by
+    +121 % (benchmarks/RESULTS.md)."""
+    channel_mixing = {
+        name for name, module in predictor.model.named_modules()
+        if isinstance(module, nn.Linear) and ".mlp_block_channel_mixing." in name
+    }  # fmt: skip
     with warnings.catch_warnings():  # torch 2.13 points to torchao for this; the project pins 2.13
         warnings.simplefilter("ignore")
-        model = torch.ao.quantization.quantize_dynamic(predictor.model, {nn.Linear}, dtype=torch.qint8)
+        model = torch.ao.quantization.quantize_dynamic(predictor.model, channel_mixing, dtype=torch.qint8)
     return Predictor(model, predictor.sampler, predictor.config)
 
 

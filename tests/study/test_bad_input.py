@@ -178,14 +178,16 @@ def test_commands_on_a_study_refuse_and_write_nothing(existing, tmp_path, capsys
     assert "secret-pw" not in capsys.readouterr().err
 
 
-def test_a_teacher_whose_data_changed_is_refused(micro_data, micro_spec, home, tmp_path, capsys):
+def test_data_that_changed_under_the_study_is_refused(micro_data, micro_spec, home, tmp_path, capsys):
+    """As on a host whose copy of the data differs: the worker names both fingerprints."""
     data = shutil.copytree(micro_data.sources[0].parent, tmp_path / "data")
     url = f"sqlite:///{tmp_path / 'study.db'}"
     common = ["--storage", url, "--home", str(home)]
     assert cli(capsys, "create", "--spec", str(micro_spec(data=str(data))), "--no-build", "--quiet", *common)[0] == 0
     write_synthetic(data, "h36m", seed=1, seconds=26, per_subject=1)  # the files change under the study
     capsys.readouterr()
-    assert_one_line_error(capsys, ["worker", "--study", "svc", *common], "was built on other data", "teacher build")
+    assert_one_line_error(capsys, ["worker", "--study", "svc", *common], f"the data at {data} on this host",
+                          "is not the study's (fingerprint")  # fmt: skip
     assert not load(url).trials
 
 

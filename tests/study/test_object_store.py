@@ -4,7 +4,8 @@ nothing but a PostgreSQL database and the bucket. Host A creates the study with 
 s3://...`, which publishes its teacher; host B's worker, told nothing and with an empty home,
 fetches the teacher and stores its trials' checkpoints in the bucket; `export` on host A returns
 them bit for bit and the dashboard on host A serves them. A damaged teacher download, a store
-stopped in the middle of a study, a wrong credential and a missing bucket are one line each."""
+stopped in the middle of a study, a wrong credential and a missing bucket are one line each. (A
+host whose data differs from the study's: tests/study/test_bad_input.py.)"""
 
 import hashlib
 import json
@@ -211,17 +212,6 @@ def test_a_store_stopped_in_the_middle_fails_trials_with_the_reason(
     assert [trial.state for trial in trials] == [TrialState.FAIL, TrialState.FAIL], [t.user_attrs for t in trials]
     assert all("cannot store" in trial.user_attrs["failure"] for trial in trials)
     assert "Traceback" not in (tmp_path / "worker.log").read_text()
-
-
-def test_a_host_whose_data_differs_from_the_studys_is_refused_in_one_line(micro_spec, home, tmp_path, capsys):
-    storage = f"sqlite:///{tmp_path / 'study.db'}"
-    create(capsys, micro_spec(), storage, home)
-    study = load(storage)
-    record = study.user_attrs["swiftdiff"]
-    study.set_user_attr("swiftdiff", record | {"data_fingerprint": "0" * 64})  # as if another host's files
-    worker = ["worker", "--study", "svc", "--storage", storage, "--home", str(home)]
-    assert_one_line_error(capsys, worker, "on this host is not the study's", "0000000000000000 in the study")
-    assert load(storage).trials == []
 
 
 @pytest.mark.slow  # starts an S3 server
