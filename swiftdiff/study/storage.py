@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 
 SQLITE_BUSY_TIMEOUT_S = 60
 OUTAGE_POLL_S = 1.0  # how often a worker asks a database that went away whether it is back
-ASKED_BEFORE_RUNNING = ("proposed_by",)  # the user attributes a trial has before it runs
+ASKED_BEFORE_RUNNING = ("proposed_by", "retry_of")  # the user attributes a trial has before it runs
 
 
 class StorageError(SwiftDiffError):

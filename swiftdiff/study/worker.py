@@ -154,6 +154,14 @@ class Objective:
         feasible = latency["latency_ms"] <= realtime.budget_ms
         self._record(trial, **latency, latency_budget_ms=realtime.budget_ms, feasible=feasible)
 
+    def _ask_again(self, trial: optuna.Trial, params: dict[str, float], proposed_by: str) -> None:
+        """A trial whose checkpoint could not be stored runs its parameters again (the disk may have
+        room, the store may be back, by then); `budget.max_failed` stops a worker whose store stays
+        away, leaving the retry waiting for the next one."""
+        origin = trial.user_attrs.get("retry_of", trial.number)
+        with self.session.failures("enqueue a retry in"):
+            self.study.enqueue_trial(params, user_attrs={"proposed_by": proposed_by, "retry_of": origin})
+
     def _record(self, trial: optuna.Trial, **attributes: object) -> None:
         for key, value in attributes.items():
             self.session.set_user_attr(trial, key, value)
@@ -211,9 +219,10 @@ class Objective:
             with tempfile.TemporaryDirectory() as folder, self.gate.computing():
                 path = save_checkpoint(Path(folder) / f"trial-{trial.number}.pt", result.checkpoint)
                 artifact_id = self.session.upload_artifact(trial, path, self.artifacts)
-        except (OSError, StorageError) as error:  # a full or read-only disk: the trial fails, with why
+        except (OSError, StorageError) as error:  # a full or read-only disk, a store away: the trial fails, with why
             reason = error.strerror if isinstance(error, OSError) and error.strerror else str(error)
             self._record(trial, failure=f"the trial's checkpoint could not be stored: {reason.splitlines()[0]}")
+            self._ask_again(trial, params, proposed_by)
             return self._no_value()
         seconds = result.seconds | {"checkpoint": time.perf_counter() - saving}
         self._record(trial, seconds={phase: round(value, 2) for phase, value in seconds.items()})

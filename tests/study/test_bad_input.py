@@ -273,10 +273,11 @@ def test_a_full_or_read_only_artifact_store_fails_trials_with_the_reason_and_sto
         before = sorted(path.name for path in artifacts.iterdir())
         assert_one_line_error(capsys, ["worker", "--study", "svc", *common], "2 trials of 'svc' failed", "stored")
         assert sorted(path.name for path in artifacts.iterdir()) == before  # no part of a checkpoint left
-    trials = load(url).trials
-    assert [trial.state for trial in trials] == [TrialState.FAIL, TrialState.FAIL]
+    trials = load(url).trials  # each failed trial asked its question again; the last retry waits
+    assert [trial.state for trial in trials] == [TrialState.FAIL, TrialState.FAIL, TrialState.WAITING]
+    assert trials[1].params == trials[0].params and trials[1].user_attrs["retry_of"] == 0
     reason = "No space left on device" if disk == "full" else "Read-only file system"
-    assert all(reason in trial.user_attrs["failure"] for trial in trials), [t.user_attrs for t in trials]
+    assert all(reason in trial.user_attrs["failure"] for trial in trials[:2]), [t.user_attrs for t in trials]
 
 
 @pytest.mark.parametrize("disk", ["full", "read-only"])

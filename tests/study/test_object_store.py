@@ -208,9 +208,10 @@ def test_a_store_stopped_in_the_middle_fails_trials_with_the_reason(
     wait_for(lambda: any(t.state == TrialState.RUNNING for t in load(storage).trials), timeout=60, what="a trial")
     s3_server.stop()
     assert worker.wait(timeout=300) == 2
-    trials = load(storage).trials
-    assert [trial.state for trial in trials] == [TrialState.FAIL, TrialState.FAIL], [t.user_attrs for t in trials]
-    assert all("cannot store" in trial.user_attrs["failure"] for trial in trials)
+    trials = load(storage).trials  # each failed trial asked its question again; the last retry waits
+    assert [t.state for t in trials] == [TrialState.FAIL, TrialState.FAIL, TrialState.WAITING], trials
+    assert trials[1].params == trials[0].params and trials[1].user_attrs["retry_of"] == 0
+    assert all("cannot store" in trial.user_attrs["failure"] for trial in trials[:2])
     assert "Traceback" not in (tmp_path / "worker.log").read_text()
 
 
