@@ -44,7 +44,7 @@ from swiftdiff.teachers.keys import content_key
 CPU = torch.device("cpu")
 # (layers, width, lr): the demo's search space, corners and middle, the preset's student first
 STUDENTS = (
-    (2, 256, 4e-2), (1, 64, 3e-3), (1, 256, 1.5e-2), (4, 256, 5e-3),
+    (2, 256, 2e-2), (1, 64, 3e-3), (1, 256, 1.5e-2), (4, 256, 5e-3),
     (3, 128, 1e-2), (2, 128, 2.5e-2), (4, 64, 4e-2), (1, 128, 5e-2),
 )  # fmt: skip
 EPOCHS = 25

@@ -1,5 +1,5 @@
 # The embedded default: the synthetic dataset, the tiny preset, a balance study of 8 trials run by
-# 2 workers on a 2-core CPU. The first trial is the tiny preset's own student (2 x 256, lr 4e-2),
+# 2 workers on a 2-core CPU. The first trial is the tiny preset's own student (2 x 256, lr 2e-2),
 # two random ones follow, and the GP takes over after those 3.
 name: demo
 dataset: h36m

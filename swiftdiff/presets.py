@@ -95,7 +95,10 @@ TINY = Preset(
     teacher_training=TrainSettings(epochs=80, lr=2e-3, batch_size=256, windows_per_epoch=25_600),
     stage1=TrainSettings(epochs=250, lr=1e-3, batch_size=64, windows_per_epoch=1024),
     student=dict(num_layers=2, latent_dim=256, dropout=0.0),
-    stage2=TrainSettings(epochs=80, lr=4e-2, batch_size=32, windows_per_epoch=4096),  # small batches: 4x the steps
+    # Small batches: 4x the steps. lr 2e-2 with the gradient norm clipped at 1.0 converged in 3 of 3 seeds on
+    # the synthetic default and on bandai1, where lr 4e-2 unclipped diverged in 2 of 3 on bandai1; on the
+    # synthetic validation split it scored 0.393 against 0.487 (benchmarks/RESULTS.md, "Stage-2 settings").
+    stage2=TrainSettings(epochs=80, lr=2e-2, batch_size=32, windows_per_epoch=4096, grad_clip=1.0),
     validation_pairs=128,
     acc_samples=10,
     eval_samples=50,
