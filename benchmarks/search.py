@@ -29,6 +29,7 @@ from benchmarks.machine import RESULTS, append_results, describe, markdown_table
 from benchmarks.service import micro_setup, micro_study, swiftdiff
 from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.prediction import Predictor, evaluate
+from swiftdiff.study.artifacts import study_artifacts
 from swiftdiff.study.coordinator import spec_data, study_teacher
 from swiftdiff.study.reading import export_trial
 from swiftdiff.study.spec import SAMPLERS, spec_from_dict
@@ -72,7 +73,7 @@ class TestScores:
         key = (study.study_name, trial.number)
         if key not in self.cache:
             with tempfile.TemporaryDirectory() as folder:
-                path = export_trial(study, trial, self.home, Path(folder) / "trial.pt")
+                path = export_trial(study, trial, study_artifacts(record, self.home), Path(folder) / "trial.pt")
                 predictor = Predictor.from_checkpoint(load_checkpoint(path), CPU)
             self.cache[key] = evaluate(predictor, data, samples=SAMPLES, progress=False)
         student, teacher = self.cache[key], self.teachers[record["teacher_key"]]
