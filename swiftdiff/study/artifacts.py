@@ -156,7 +156,6 @@ def study_artifacts(record: dict, home: Path, given: str | None = None) -> Artif
     return open_artifact_store(artifacts_url(given, record.get("artifacts"), home))
 
 
-
 TEACHER_INDEX = "files.json"  # written last: an entry is published once its index is
 
 
@@ -168,7 +167,7 @@ def teacher_files() -> tuple[str, ...]:
     return MANIFEST, ONE_STEP, VALIDATION
 
 
-def teacher_keys(key: str) -> str:
+def teacher_prefix(key: str) -> str:
     return f"teachers/{key}"
 
 
@@ -182,8 +181,8 @@ def publish_teacher(folder: Path, key: str, store: ArtifactStore) -> None:
     try:
         for name in teacher_files():
             with (folder / name).open("rb") as file:
-                store.write(f"{teacher_keys(key)}/{name}", file)
-        store.write(f"{teacher_keys(key)}/{TEACHER_INDEX}", io.BytesIO(json.dumps(digests).encode()))
+                store.write(f"{teacher_prefix(key)}/{name}", file)
+        store.write(f"{teacher_prefix(key)}/{TEACHER_INDEX}", io.BytesIO(json.dumps(digests).encode()))
     except store_errors() as error:
         raise ArtifactStoreError(f"cannot publish the teacher {key} to {store.url}: {one_line(error)}") from None
 
@@ -200,16 +199,16 @@ def fetch_teacher(key: str, store: ArtifactStore, root: Path) -> Path:
     scratch = Path(tempfile.mkdtemp(prefix=f".fetch-{key}-", dir=root))
     try:
         try:
-            digests = json.loads(store.open_reader(f"{teacher_keys(key)}/{TEACHER_INDEX}").read())
+            digests = json.loads(store.open_reader(f"{teacher_prefix(key)}/{TEACHER_INDEX}").read())
             for name in teacher_files():
-                with store.open_reader(f"{teacher_keys(key)}/{name}") as body, (scratch / name).open("wb") as file:
+                with store.open_reader(f"{teacher_prefix(key)}/{name}") as body, (scratch / name).open("wb") as file:
                     shutil.copyfileobj(body, file)
         except ArtifactNotFound:
             raise ArtifactStoreError(f"the teacher {key} is neither in {root} nor in {store.url}") from None
         except (*store_errors(), ValueError) as error:
             raise ArtifactStoreError(f"cannot fetch the teacher {key} from {store.url}: {one_line(error)}") from None
         for name in teacher_files():
-            if file_digest(scratch / name) != digests.get(name):
+            if not isinstance(digests, dict) or file_digest(scratch / name) != digests.get(name):
                 raise ArtifactStoreError(
                     f"the teacher {key} fetched from {store.url} is damaged or partial ({name} does not match its "
                     "published digest): nothing was kept; the next try fetches it again"
