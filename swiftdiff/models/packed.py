@@ -39,9 +39,10 @@ def packing_available(precision: str) -> bool:
 
 
 def gelu_fuses() -> bool:
-    """Whether oneDNN's GELU post-op pays: measured on AVX-512 (and AMX) Xeons, it did; on an AVX2-only
-    EPYC it made the two channel products 15-20 % slower than the same products with the GELU after
-    them (benchmarks/RESULTS.md, "The packed path on AVX2")."""
+    """Whether to fuse oneDNN's GELU post-op into the first channel product: kept where the CPU has
+    AVX-512, the form the packed path was built and measured with on AMX Xeons (not re-measured
+    there without it); on an AVX2-only EPYC it made the whole packed network 1.14x slower at K = 10
+    and 50 than the GELU after the product (benchmarks/RESULTS.md, "The packed path on AVX2")."""
     return torch.backends.cpu.get_cpu_capability() == "AVX512"
 
 
