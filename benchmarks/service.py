@@ -1,15 +1,20 @@
 """The service's own overhead: GPSampler's suggest time as a study grows (to 300 trials), the
 storage round trip of one trial on SQLite and PostgreSQL (alone, and from 16 workers at once),
 trial throughput with 1, 2 and 4 workers on trivially short trials, that overhead as a share of a
-demo-size trial, and the peak resident memory of one worker at the demo size and at the paper's
-H36M size on the CPU.
+demo-size trial, the peak resident memory of one worker at the demo size and at the paper's H36M
+size on the CPU; and two hosts that share only a PostgreSQL database and an S3 bucket (SeaweedFS on
+loopback): 16 workers of host B on micro trials, with their trials per second, each trial's
+checkpoint upload and fetch beside its length, and the time until host B's first trial starts, its
+teacher fetched first; the same 16 workers on one shared disk beside them.
 
-    python -m benchmarks.service [--smoke] [--postgresql URL]
+    python -m benchmarks.service [--smoke] [--section {all,overhead,two-hosts}] [--postgresql URL]
 """
 
 import argparse
+import datetime
 import json
 import multiprocessing
+import os
 import resource
 import statistics
 import subprocess
@@ -18,6 +23,7 @@ import tempfile
 import time
 import uuid
 from pathlib import Path
+from unittest.mock import patch
 
 import optuna
 import sqlalchemy
@@ -151,6 +157,86 @@ def throughput(root: Path, workers: int, trials: int) -> tuple[float, float]:
     return len(done) / span, wall
 
 
+def trial_span(trials: list) -> float:
+    """Seconds from the first trial's start to the last one's end."""
+    return (max(t.datetime_complete for t in trials) - min(t.datetime_start for t in trials)).total_seconds()
+
+
+def median_ms(values: list[float]) -> str:
+    return f"median {1e3 * statistics.median(values):.0f} ms, slowest {1e3 * max(values):.0f} ms"
+
+
+def two_hosts(root: Path, admin_url: str, workers: int, trials: int) -> list[list[str]]:
+    """Host A (the micro teacher's home) creates a study whose artifacts live in a bucket; host B,
+    an empty home sharing nothing with A but the database and the bucket, launches `workers`
+    workers. Then the same workers on host A's disk alone, for comparison."""
+    from tests.servers import s3_server
+
+    url, drop = postgresql_database(admin_url)
+    rows = []
+    try:
+        with s3_server(root / "seaweedfs", "swiftdiff") as server, patch.dict(os.environ, server.environment):
+            for artifacts, home in (("s3://swiftdiff/two-hosts", root / "host-b"), (None, root / "home")):
+                rows += launched_study(root, url, artifacts, home, workers, trials)
+                print(*rows[-6 if artifacts else -4 :], sep="\n", flush=True)
+    finally:
+        drop()
+    return rows
+
+
+def launched_study(
+    root: Path, url: str, artifacts: str | None, home: Path, workers: int, trials: int
+) -> list[list[str]]:
+    """A micro study created on host A (root/home), launched with `workers` workers on `home`;
+    with `artifacts`, its teacher and checkpoints go through that store."""
+    from swiftdiff.study.artifacts import fetch_teacher, open_artifact_store
+
+    name = "object-store" if artifacts else "shared-disk"
+    common = ["--quiet", "--storage", url]
+    given = ["--artifacts", artifacts] if artifacts else []
+    spec = micro_study(root, name, trials, workers)
+    swiftdiff("create", "--spec", str(spec), *common, "--home", str(root / "home"), *given)
+    launched, start = datetime.datetime.now(), time.perf_counter()
+    swiftdiff("launch", "--study", name, "-n", str(workers), *common, "--home", str(home))
+    wall = time.perf_counter() - start
+    study = optuna.load_study(study_name=name, storage=open_storage(url))
+    done = study.get_trials(states=(TrialState.COMPLETE,))
+    first = (min(t.datetime_start for t in done) - launched).total_seconds()
+    lengths = [(t.datetime_complete - t.datetime_start).total_seconds() for t in done]
+    uploads = [t.user_attrs["seconds"]["checkpoint"] for t in done]
+    setting = f"{'object store' if artifacts else 'shared disk'}, {workers} workers"
+    home_holds = "empty: the teacher fetched first" if artifacts else "holds the teacher"
+    rate = f"{len(done) / trial_span(done):.2f} trials/s ({len(done)} trials, {wall:.0f} s wall)"
+    rows = [
+        ["trial throughput, micro trials", setting, rate],
+        ["trial length", setting, median_ms(lengths)],
+        ["checkpoint save + upload per trial", setting, median_ms(uploads)],
+        ["launch to the first trial's start", f"{setting}, host B's home {home_holds}", f"{first:.1f} s"],
+    ]  # fmt: skip
+    if artifacts is None:
+        return rows
+    store = open_artifact_store(artifacts)
+    fetches = []
+    for trial in done:
+        start = time.perf_counter()
+        fetched = root / f"fetched-{trial.number}.pt"
+        optuna.artifacts.download_artifact(
+            artifact_store=store, artifact_id=trial.user_attrs["artifact_id"], file_path=str(fetched)
+        )
+        fetches.append(time.perf_counter() - start)
+    size = f"{fetched.stat().st_size / 1e3:.0f} kB each"
+    rows.append(["checkpoint fetch per trial (as export and report read it)", f"{setting}, {size}", median_ms(fetches)])
+    key = study.user_attrs["swiftdiff"]["teacher_key"]
+    teacher_fetches = []
+    for attempt in range(3):
+        start = time.perf_counter()
+        entry = fetch_teacher(key, store, root / f"teacher-fetch-{attempt}")
+        teacher_fetches.append(time.perf_counter() - start)
+    size = f"{sum(path.stat().st_size for path in entry.iterdir()) / 1e3:.0f} kB"
+    rows.append(["teacher fetch, digests checked", f"micro teacher, {size}", median_ms(teacher_fetches)])
+    return rows
+
+
 def peak_memory(size: str) -> float:
     """Peak resident MB of a process that loads a stage-2 worker's models and data at `size` and
     runs training steps: 'demo' = the tiny preset (bundled teacher), 'paper' = H36M sizes."""
@@ -215,13 +301,35 @@ def demo_trial_seconds(root: Path) -> float:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--smoke", action="store_true", help="few trials and no paper-size step: checks the script")
+    parser.add_argument("--section", choices=("all", "overhead", "two-hosts"), default="all",
+                        help="the service's own overhead, the two hosts through an object store, or both")  # fmt: skip
     parser.add_argument("--postgresql", default=LOCAL_POSTGRESQL, help="server to make a scratch database on")
     parser.add_argument("--results", type=Path, default=RESULTS)
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args(argv)
     print(describe(), flush=True)
-    rows = []
+    sections = {"overhead": overhead_rows, "two-hosts": two_host_rows}
+    for name, rows_of in sections.items():
+        if args.section not in ("all", name):
+            continue
+        table = markdown_table(["measure", "setting", "value"], rows_of(args))
+        print("\n" + table)
+        if not args.no_record:
+            title = {"overhead": "Service overhead", "two-hosts": "Two hosts through an object store"}[name]
+            append_results(title + (" (smoke)" if args.smoke else ""), table, path=args.results)
+    return 0
 
+
+def two_host_rows(args: argparse.Namespace) -> list[list[str]]:
+    with tempfile.TemporaryDirectory() as folder:
+        root = Path(folder)
+        micro_setup(root)
+        workers, trials = (4, 8) if args.smoke else (16, 64)
+        return two_hosts(root, args.postgresql, workers, trials)
+
+
+def overhead_rows(args: argparse.Namespace) -> list[list[str]]:
+    rows = []
     sizes = (10,) if args.smoke else (10, 40, 100, 200, 300)
     for finished in sizes:
         seconds = suggest_time(finished, repeats=2 if args.smoke else 5)
@@ -262,11 +370,7 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(["peak resident memory of a worker", what, f"{peak_memory(size):.0f} MB"])
         print(rows[-1], flush=True)
 
-    table = markdown_table(["measure", "setting", "value"], rows)
-    print("\n" + table)
-    if not args.no_record:
-        append_results("Service overhead" + (" (smoke)" if args.smoke else ""), table, path=args.results)
-    return 0
+    return rows
 
 
 if __name__ == "__main__":

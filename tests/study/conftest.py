@@ -6,7 +6,6 @@ import os
 import shutil
 import subprocess
 import sys
-import time
 import uuid
 from pathlib import Path
 
@@ -109,15 +108,6 @@ def swiftdiff_process(*args: str, log: Path | None = None) -> subprocess.Popen:
 
 def load(url: str, name: str = "svc") -> optuna.Study:
     return optuna.load_study(study_name=name, storage=open_storage(url))
-
-
-def wait_for(condition, timeout: float, what: str, poll: float = 0.2):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if value := condition():
-            return value
-        time.sleep(poll)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
 def cli(capsys, *args: str) -> tuple[int, str, str]:

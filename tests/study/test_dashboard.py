@@ -15,7 +15,8 @@ from pathlib import Path
 import pytest
 
 from swiftdiff.cli import main
-from tests.study.conftest import wait_for, write_spec
+from tests.servers import wait_for
+from tests.study.conftest import write_spec
 
 pytestmark = pytest.mark.slow  # starts servers and drives a browser
 

@@ -10,7 +10,8 @@ import pytest
 
 from swiftdiff.locations import STORAGE_ENV
 from swiftdiff.study.launch import worker_command
-from tests.study.conftest import PASSWORD, cli, load, swiftdiff_process, wait_for
+from tests.servers import wait_for
+from tests.study.conftest import PASSWORD, cli, load, swiftdiff_process
 
 
 @pytest.mark.slow  # launches a worker

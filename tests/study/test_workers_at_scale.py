@@ -11,7 +11,8 @@ import optuna
 import pytest
 from optuna.trial import TrialState
 
-from tests.study.conftest import SLOW_TRAINING, cli, load, swiftdiff_process, wait_for
+from tests.servers import wait_for
+from tests.study.conftest import SLOW_TRAINING, cli, load, swiftdiff_process
 from tests.study.own_postgresql import OwnPostgreSQL
 
 pytestmark = pytest.mark.slow  # launches workers
