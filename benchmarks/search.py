@@ -1,16 +1,20 @@
-"""Search quality on the demo study, measured on the test split: for each approach, sampler and seed
-a real study (create, then launch with the demo's workers, real stage-2 trials), and after n
-completed trials the best trial by the study's objective with its test ADE-B and APD (K = 50) as
-ratios to the one-step teacher's, against the wall-clock minutes the study had run.
+"""The search's gain, measured on the test split: for each arm and seed a real study (create, then
+launch with the spec's workers, real stage-2 trials); each arm's winner is its best trial by the
+study's validation objective, reported with its test ADE-B and APD (K = 50) as ratios to the
+one-step teacher's and the wall-clock minutes the study had run.
 
-Approaches:
-    now      studies/demo.yaml as shipped
-    before   the demo as it was before the search-quality work: stage-2 batches of 128 (the tiny
-             preset's old setting), learning rates up to 0.1, no preset first trial. The value
-             softening above the last pose is in the code, so both run with it.
+Arms (the spec is studies/demo.yaml on the synthetic default, studies/mocap.yaml with --data):
+    preset     the preset's own student alone, trained with 5 seeds (5 trials of the same
+               parameters): its spread is the noise floor every search must beat
+    shipped    the spec as shipped: the preset's student first, then the GP
+    no-preset  the spec without the preset's first trial (start_with_preset: false)
+    random     the spec with random search in place of the GP
+    tpe        the spec with TPE in place of the GP
+    before     the demo as it was before the search-quality work: stage-2 batches of 128, learning
+               rates up to 0.1, no preset first trial
 
-    python -m benchmarks.search [--smoke] [--approaches now before] [--samplers GPSampler ...]
-                                [--seeds 0 1] [--trials 8]
+    python -m benchmarks.search [--smoke] [--arms preset shipped ...] [--seeds 0 1] [--trials 8]
+                                [--data DIR --home DIR [--weak-validation]]
 """
 
 import argparse
@@ -32,28 +36,45 @@ from swiftdiff.prediction import Predictor, evaluate
 from swiftdiff.study.artifacts import study_artifacts
 from swiftdiff.study.coordinator import spec_data, study_teacher
 from swiftdiff.study.reading import export_trial
-from swiftdiff.study.spec import SAMPLERS, spec_from_dict
+from swiftdiff.study.spec import preset_label, spec_from_dict
 from swiftdiff.study.storage import open_storage
 
-DEMO = Path("studies/demo.yaml")
+DEMO, MOCAP = Path("studies/demo.yaml"), Path("studies/mocap.yaml")
 CPU = torch.device("cpu")
 SAMPLES = 50
+ARMS = ("preset", "shipped", "no-preset", "random", "tpe", "before")
+PRESET_SEEDS = 5
 
 
-def approach_spec(base: dict, approach: str) -> dict:
-    if approach == "now":
-        return base
-    space = {**base["search_space"], "lr": {"low": 1.0e-3, "high": 1.0e-1, "log": True}}
-    return {**base, "search_space": space, "training": {**base.get("training", {}), "batch_size": 128},
-            "sampler": {**base["sampler"], "start_with_preset": False}}  # fmt: skip
+def arm_spec(base: dict, arm: str, seed: int, trials: int) -> dict:
+    """The spec `arm` runs with sampler seed `seed`; `trials` for a searching arm."""
+    sampler = {**base["sampler"], "seed": seed}
+    spec = {**base, "budget": {**base["budget"], "trials": trials}}
+    if arm == "preset":  # its trials are enqueued: the sampler proposes nothing
+        return {**spec, "budget": {**spec["budget"], "trials": PRESET_SEEDS},
+                "sampler": {**sampler, "start_with_preset": False}}  # fmt: skip
+    if arm == "no-preset":
+        sampler["start_with_preset"] = False
+    if arm in ("random", "tpe"):
+        sampler["type"] = {"random": "RandomSampler", "tpe": "TPESampler"}[arm]
+    if arm == "before":
+        space = {**base["search_space"], "lr": {"low": 1.0e-3, "high": 1.0e-1, "log": True}}
+        training = {**base.get("training", {}), "batch_size": 128}
+        return {**spec, "search_space": space, "training": training, "sampler": {**sampler, "start_with_preset": False}}
+    return {**spec, "sampler": sampler}
 
 
-def run_study(root: Path, spec: dict, name: str, home: Path) -> optuna.Study:
+def run_study(root: Path, spec: dict, name: str, home: Path, create_args: list[str], arm: str) -> optuna.Study:
     path = root / f"{name}.yaml"
     path.write_text(yaml.safe_dump({**spec, "name": name}))
     url = f"sqlite:///{root / 'search.db'}"
     common = ["--storage", url, "--home", str(home)]
-    swiftdiff("create", "--spec", str(path), "--quiet", *common)
+    swiftdiff("create", "--spec", str(path), "--quiet", *common, *create_args)
+    if arm == "preset":
+        study = optuna.load_study(study_name=name, storage=open_storage(url))
+        parsed = spec_from_dict(spec)
+        for _ in range(PRESET_SEEDS):  # each trial number draws its own training seed
+            study.enqueue_trial(parsed.preset_params(), user_attrs={"proposed_by": preset_label(parsed.preset)})
     swiftdiff("launch", "--study", name, "-n", str(spec["budget"]["parallel"]), "--quiet", *common)
     return optuna.load_study(study_name=name, storage=open_storage(url))
 
@@ -80,19 +101,6 @@ class TestScores:
         return student["ADE-B"] / teacher["ADE-B"], student["APD"] / teacher["APD"]
 
 
-def curve(study: optuna.Study, checkpoints: list[int], scores: TestScores) -> list[tuple[float, float, float, float]]:
-    """(minutes since the first trial started, best value, its test ADE-B ratio, APD ratio) after
-    the first n completed trials, for each n."""
-    done = sorted(study.get_trials(states=(TrialState.COMPLETE,)), key=lambda t: t.datetime_complete)
-    start = min(t.datetime_start for t in study.get_trials() if t.datetime_start)
-    points = []
-    for n in checkpoints:
-        best = min(done[:n], key=lambda t: t.value)
-        minutes = (done[n - 1].datetime_complete - start).total_seconds() / 60
-        points.append((minutes, best.value, *scores.ratios(study, best)))
-    return points
-
-
 def _mean(values: list[float], digits: int) -> str:
     spread = f" ± {statistics.stdev(values):.{digits}f}" if len(values) > 1 else ""
     return f"{statistics.mean(values):.{digits}f}{spread}"
@@ -101,56 +109,75 @@ def _mean(values: list[float], digits: int) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--smoke", action="store_true", help="3 micro trials per study, one seed")
-    parser.add_argument("--approaches", nargs="+", choices=("now", "before"), default=["now", "before"])
-    parser.add_argument("--samplers", nargs="+", choices=SAMPLERS, help="default: all three (--smoke: GPSampler)")
-    parser.add_argument("--trials", type=int, help="trials per study (default: the demo spec's)")
+    parser.add_argument("--arms", nargs="+", choices=ARMS, help="default: all but before (--smoke: preset, shipped)")
+    parser.add_argument("--trials", type=int, help="trials per searching study (default: the spec's)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
-    parser.add_argument("--home", type=Path, default=Path("storage"), help="where the demo's teacher is cached")
+    parser.add_argument("--data", type=Path, help="an imported dataset: studies/mocap.yaml on it (default: the demo)")
+    parser.add_argument("--home", type=Path, default=Path("storage"), help="where the spec's teacher is cached")
+    parser.add_argument("--weak-validation", action="store_true", help="passed to create: a validation split that "
+                        "barely separates the teacher from holding still")  # fmt: skip
     parser.add_argument("--results", type=Path, default=RESULTS)
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args(argv)
     print(describe(), flush=True)
     rows, started = [], time.perf_counter()
+    create_args = ["--weak-validation"] if args.weak_validation else []
     with tempfile.TemporaryDirectory() as folder:
         root = Path(folder)
         if args.smoke:  # the micro preset's trials, so the script's whole path runs in seconds
             home = micro_setup(root)
             base = yaml.safe_load(micro_study(root, "search", 3, parallel=2).read_text())
-            seeds = [0]
+            base["sampler"] |= {"start_with_preset": True}
+            seeds, source = [0], "micro study"
+        elif args.data is not None:
+            home, base, seeds = args.home, yaml.safe_load(MOCAP.read_text()), args.seeds
+            base["data"], source = str(args.data.resolve()), f"{MOCAP} on {args.data}"
         else:
-            home, base, seeds = args.home, yaml.safe_load(DEMO.read_text()), args.seeds
+            home, base, seeds, source = args.home, yaml.safe_load(DEMO.read_text()), args.seeds, str(DEMO)
         trials = 3 if args.smoke else args.trials or base["budget"]["trials"]
-        checkpoints = sorted({max(1, trials // 2), trials})
         scores = TestScores(home)
-        samplers = args.samplers or (["GPSampler"] if args.smoke else list(SAMPLERS))
-        for approach in args.approaches:
-            for sampler in samplers:
-                curves = []
-                for seed in seeds:
-                    spec = approach_spec(base, approach)
-                    spec = {**spec, "sampler": {**spec["sampler"], "type": sampler, "seed": seed},
-                            "budget": {**spec["budget"], "trials": trials}}  # fmt: skip
-                    study = run_study(root, spec, f"{approach}-{sampler}-{seed}", home)
-                    curves.append(curve(study, checkpoints, scores))
-                    print(approach, sampler, seed, [tuple(round(v, 3) for v in p) for p in curves[-1]], flush=True)
-                for index, n in enumerate(checkpoints):
-                    points = [c[index] for c in curves]
-                    rows.append([
-                        approach, sampler, str(n), _mean([p[0] for p in points], 1), _mean([p[1] for p in points], 3),
-                        _mean([p[2] for p in points], 3), _mean([p[3] for p in points], 3),
-                        " ".join(f"{p[2]:.3f}/{p[3]:.2f}" for p in points),
-                    ])  # fmt: skip
-    headers = ["approach", "sampler", "after n trials", "minutes", "best balance", "its test ADE-B / teacher",
-               "its test APD / teacher", "per seed (ADE-B / APD ratios)"]  # fmt: skip
+        arms = args.arms or (["preset", "shipped"] if args.smoke else [arm for arm in ARMS if arm != "before"])
+        for arm in arms:
+            points = []
+            for seed in seeds:
+                spec = arm_spec(base, arm, seed, trials)
+                study = run_study(root, spec, f"{arm}-{seed}", home, create_args, arm)
+                points += seed_points(study, arm, scores)
+                print(arm, seed, [tuple(round(v, 3) for v in p) for p in points[-PRESET_SEEDS:]], flush=True)
+                if arm == "preset":  # the preset's student is the same whatever the sampler's seed
+                    break
+            rows.append(arm_row(arm, points))
+    headers = ["arm", "studies", "minutes", "winner's validation value", "its test ADE-B / teacher",
+               "its test APD / teacher", "each (ADE-B / APD ratios)"]  # fmt: skip
     table = markdown_table(headers, rows)
     print("\n" + table)
     if not args.no_record:
-        what = "micro study" if args.smoke else f"demo study ({DEMO}), real stage-2 trials"
-        notes = (f"{what}, {trials} trials, seeds {' '.join(map(str, seeds))}, {base['budget']['parallel']} workers, "
-                 f"test split K = {SAMPLES}; {time.perf_counter() - started:.0f} s in all.")  # fmt: skip
-        append_results("Search quality on the test split" + (" (smoke)" if args.smoke else ""), table, notes,
+        notes = (f"{source}, {trials} trials a searching study ({PRESET_SEEDS} for the preset arm), seeds "
+                 f"{' '.join(map(str, seeds))}, {base['budget']['parallel']} workers, test split K = {SAMPLES}; "
+                 f"{time.perf_counter() - started:.0f} s in all.")  # fmt: skip
+        append_results("The search's gain on the test split" + (" (smoke)" if args.smoke else ""), table, notes,
                        args.results)  # fmt: skip
     return 0
+
+
+def seed_points(study: optuna.Study, arm: str, scores: "TestScores") -> list[tuple[float, float, float, float]]:
+    """(minutes, validation value, test ADE-B ratio, APD ratio): the study's winner by validation,
+    or for the preset arm every trial (each one seed of the same student)."""
+    done = study.get_trials(states=(TrialState.COMPLETE,))
+    start = min(t.datetime_start for t in done)
+    minutes = (max(t.datetime_complete for t in done) - start).total_seconds() / 60
+    chosen = done if arm == "preset" else [min(done, key=lambda t: t.value)]
+    return [(minutes, trial.value, *scores.ratios(study, trial)) for trial in chosen]
+
+
+def arm_row(arm: str, points: list[tuple[float, float, float, float]]) -> list[str]:
+    studies = f"{len(points)} stud{'y' if len(points) == 1 else 'ies'}"
+    what = f"{len(points)} seeds of one student" if arm == "preset" else studies
+    return [
+        arm, what, _mean([p[0] for p in points], 1), _mean([p[1] for p in points], 3),
+        _mean([p[2] for p in points], 3), _mean([p[3] for p in points], 3),
+        " ".join(f"{p[2]:.3f}/{p[3]:.2f}" for p in points),
+    ]  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -324,7 +324,7 @@ def two_host_rows(args: argparse.Namespace) -> list[list[str]]:
     with tempfile.TemporaryDirectory() as folder:
         root = Path(folder)
         micro_setup(root)
-        workers, trials = (4, 8) if args.smoke else (16, 64)
+        workers, trials = (2, 4) if args.smoke else (16, 64)
         return two_hosts(root, args.postgresql, workers, trials)
 
 
