@@ -1,0 +1,30 @@
+"""The arms of the search-gain benchmark: each changes only what its name says of the spec."""
+
+import yaml
+
+from benchmarks.search import DEMO, PRESET_SEEDS, arm_spec
+from swiftdiff.study.spec import spec_from_dict
+
+BASE = yaml.safe_load(DEMO.read_text())
+
+
+def test_every_arm_is_a_valid_spec_with_its_seed():
+    for arm in ("preset", "shipped", "no-preset", "random", "tpe", "before"):
+        spec = spec_from_dict(arm_spec(BASE, arm, seed=3, trials=12))
+        assert spec.sampler.seed == 3
+        assert spec.budget.trials == (PRESET_SEEDS if arm == "preset" else 12)
+
+
+def test_the_searching_arms_differ_from_the_shipped_spec_in_their_one_setting():
+    shipped = arm_spec(BASE, "shipped", 0, 8)
+    assert shipped["sampler"]["start_with_preset"] is True and shipped["search_space"] == BASE["search_space"]
+    changed = {"no-preset": {"start_with_preset": False}, "random": {"type": "RandomSampler"},
+               "tpe": {"type": "TPESampler"}}  # fmt: skip
+    for arm, setting in changed.items():
+        assert arm_spec(BASE, arm, 0, 8) == {**shipped, "sampler": {**shipped["sampler"], **setting}}
+
+
+def test_the_preset_arm_proposes_nothing_of_its_own():
+    spec = arm_spec(BASE, "preset", 0, 8)
+    assert spec["sampler"]["start_with_preset"] is False  # its five trials are enqueued by the benchmark
+    assert spec["search_space"] == BASE["search_space"] and spec["training"] == BASE["training"]
