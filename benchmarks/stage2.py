@@ -25,7 +25,7 @@ import torch
 from scipy.stats import spearmanr
 
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
-from swiftdiff.data import preset_data
+from swiftdiff.data import DEFAULT_VAL_FRACTION, preset_data
 from swiftdiff.data.synthetic import write_synthetic
 from swiftdiff.distill import distill_student
 from swiftdiff.objectives import balance
@@ -97,7 +97,7 @@ def teacher_and_data(preset, args: argparse.Namespace, scratch: Path):
         write_synthetic(scratch / "data", "h36m", seconds=26, per_subject=1)
         data = preset_data(preset, scratch / "data", home=scratch / "home")
         return build_teacher(preset, data, scratch / "home", device=CPU, progress=False)[0], data
-    data = preset_data(preset, args.data, home=args.home)
+    data = preset_data(preset, args.data, args.val_fraction, home=args.home)
     if args.data is None:
         return CachedTeacher(next(BUNDLED_TEACHERS.glob("*/manifest.json")).parent), data
     return find_teacher(args.home, preset, data), data
@@ -153,6 +153,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--grid", action="store_true", help="every combination of the settings below")
     parser.add_argument("--data", type=Path, help="an imported dataset folder (default: the synthetic default)")
     parser.add_argument("--home", type=Path, default=Path("storage"), help="where its tiny teacher is cached")
+    parser.add_argument("--val-fraction", type=float, default=DEFAULT_VAL_FRACTION,
+                        help="as `teacher build --val-fraction` built that teacher with")  # fmt: skip
     parser.add_argument("--lr", type=float, nargs="+")
     parser.add_argument("--grad-clip", type=grad_clip_arg, nargs="+", help="norms, or 'none'")
     parser.add_argument("--dropout", type=float, nargs="+")
