@@ -94,6 +94,9 @@ TINY = Preset(
     teacher_steps=20,
     teacher_training=TrainSettings(epochs=80, lr=2e-3, batch_size=256, windows_per_epoch=25_600),
     stage1=TrainSettings(epochs=250, lr=1e-3, batch_size=64, windows_per_epoch=1024),
+    # Dropout 0.0, not the reference's 0.2: at 0.2 (seed 0) the synthetic validation balance was 1.351 against
+    # 0.393-0.744 at 0.0 (3 seeds; validation ADE-B 0.586 against 0.562-0.567); on bandai1 0.961 against
+    # 0.875-0.985, within the seeds' spread (validation ADE-B 0.682 against 0.693-0.698). RESULTS.md, 2026-12-18.
     student=dict(num_layers=2, latent_dim=256, dropout=0.0),
     # Small batches: 4x the steps. lr 2e-2 with the gradient norm clipped at 1.0 converged in 3 of 3 seeds on
     # the synthetic default and on bandai1, where lr 4e-2 unclipped diverged in 2 of 3 on bandai1; on the
