@@ -30,7 +30,7 @@ import yaml
 from optuna.trial import TrialState
 
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
-from benchmarks.service import micro_setup, micro_study, swiftdiff
+from benchmarks.service import micro_setup, micro_study, swiftdiff, trial_span
 from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.prediction import Predictor, evaluate
 from swiftdiff.study.artifacts import study_artifacts
@@ -142,8 +142,9 @@ def main(argv: list[str] | None = None) -> int:
             for seed in seeds:
                 spec = arm_spec(base, arm, seed, trials)
                 study = run_study(root, spec, f"{arm}-{seed}", home, create_args, arm)
-                points += seed_points(study, arm, scores)
-                print(arm, seed, [tuple(round(v, 3) for v in p) for p in points[-PRESET_SEEDS:]], flush=True)
+                added = seed_points(study, arm, scores)
+                points += added
+                print(arm, seed, [tuple(round(v, 3) for v in p) for p in added], flush=True)
                 if arm == "preset":  # the preset's student is the same whatever the sampler's seed
                     break
             rows.append(arm_row(arm, points))
@@ -164,8 +165,7 @@ def seed_points(study: optuna.Study, arm: str, scores: "TestScores") -> list[tup
     """(minutes, validation value, test ADE-B ratio, APD ratio): the study's winner by validation,
     or for the preset arm every trial (each one seed of the same student)."""
     done = study.get_trials(states=(TrialState.COMPLETE,))
-    start = min(t.datetime_start for t in done)
-    minutes = (max(t.datetime_complete for t in done) - start).total_seconds() / 60
+    minutes = trial_span(done) / 60
     chosen = done if arm == "preset" else [min(done, key=lambda t: t.value)]
     return [(minutes, trial.value, *scores.ratios(study, trial)) for trial in chosen]
 

@@ -153,8 +153,7 @@ def throughput(root: Path, workers: int, trials: int) -> tuple[float, float]:
     wall = time.perf_counter() - start
     study = optuna.load_study(study_name=name, storage=open_storage(url))
     done = study.get_trials(states=(TrialState.COMPLETE,))
-    span = (max(t.datetime_complete for t in done) - min(t.datetime_start for t in done)).total_seconds()
-    return len(done) / span, wall
+    return len(done) / trial_span(done), wall
 
 
 def trial_span(trials: list) -> float:
