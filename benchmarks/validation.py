@@ -112,14 +112,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--home", type=Path, help="where the teachers are cached (default: a temporary folder)")
     parser.add_argument("--epochs", type=int, default=EPOCHS, help=f"stage-2 epochs a student (default: {EPOCHS})")
     parser.add_argument("--own-teachers", action="store_true", help="build each split's teacher (stages 0-1 twice)")
+    parser.add_argument("--threads", type=int, default=2, help="torch threads (default: 2)")
     parser.add_argument("--smoke", action="store_true", help="the micro preset on a small synthetic dataset")
     parser.add_argument("--results", type=Path, default=RESULTS)
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args(argv)
     if not args.smoke and args.data is None:
         parser.error("--data is required (or --smoke)")
+    torch.set_num_threads(args.threads)
     print(describe(), flush=True)
-    torch.set_num_threads(2)
     started = time.perf_counter()
     preset, students, epochs = (MICRO, SMOKE_STUDENTS, 1) if args.smoke else (TINY, STUDENTS, args.epochs)
     with tempfile.TemporaryDirectory() as scratch:
