@@ -6,14 +6,17 @@ split (new people, K = 50). The Spearman rank correlation of the validation bala
 ADE-B says which split the search can trust; holding the last pose on each validation set beside
 the teacher's Acc_t says whether that split can tell a model from standing still.
 
-    python -m benchmarks.validation --data DIR [--val-subjects NAME ...] [--home DIR] [--own-teachers] [--smoke]
+    python -m benchmarks.validation --data DIR [--val-subjects NAME ...] [--home DIR] [--own-teachers]
+                                    [--splits subjects tail] [--threads N] [--smoke]
 
 DIR is a folder `data import` wrote (its manifest names the validation subjects) or any H36M
 layout with --val-subjects naming training subjects. By default the one-step teacher is built
 once, on the subject split, and the tail split gets its own validation set (pairs, F_t, Acc_t)
 of that same teacher: stages 0 and 1 then saw the tails the tail split validates on, which can
 only flatter the tail split; its students still train without the tails. --own-teachers builds
-each split's teacher from scratch instead (stages 0 and 1 twice).
+each split's teacher from scratch instead (stages 0 and 1 twice). `--splits tail` alone still
+builds (or finds cached) the subject split's teacher first, so two processes of one thread each,
+`--splits subjects` and `--splits tail` on one home, measure the two splits side by side.
 """
 
 import argparse
@@ -49,6 +52,7 @@ STUDENTS = (
 )  # fmt: skip
 EPOCHS = 25
 SMOKE_STUDENTS = ((1, 16, 1e-3), (2, 16, 1e-3), (1, 32, 3e-3))
+SPLITS = ("subjects", "tail")
 
 
 def revalidated(teacher: CachedTeacher, preset, data, home: Path) -> CachedTeacher:
@@ -112,6 +116,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--home", type=Path, help="where the teachers are cached (default: a temporary folder)")
     parser.add_argument("--epochs", type=int, default=EPOCHS, help=f"stage-2 epochs a student (default: {EPOCHS})")
     parser.add_argument("--own-teachers", action="store_true", help="build each split's teacher (stages 0-1 twice)")
+    parser.add_argument("--splits", nargs="+", choices=SPLITS, default=list(SPLITS),
+                        help="which validation splits to measure (default: both)")
     parser.add_argument("--threads", type=int, default=2, help="torch threads (default: 2)")
     parser.add_argument("--smoke", action="store_true", help="the micro preset on a small synthetic dataset")
     parser.add_argument("--results", type=Path, default=RESULTS)
@@ -130,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
             path, subjects = Path(scratch) / "data", ("S8",)
             write_synthetic(path, "h36m", seconds=26, per_subject=1)
         rows, lines, correlations, first = [], [], [], None
-        for split_subjects in (subjects, ()):  # whole subjects, then the tail of each sequence
+        for split, split_subjects in zip(SPLITS, (subjects, ())):  # whole subjects, then sequence tails
             data = preset_data(preset, path, val_subjects=split_subjects, home=home)
             if split_subjects is None and not data.validation.startswith("whole subjects"):
                 parser.error(f"{path}: its import chose no validation subject; name some with --val-subjects")
@@ -142,6 +148,8 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 teacher = revalidated(first, preset, data, home)
                 built = f"teacher {first.key[:8]}'s one-step model, validated on this split"
+            if split not in args.splits:
+                continue
             built += f", {time.perf_counter() - begun:.0f} s"
             split_rows, correlation, line = measure_split(preset, data, teacher, built, students, epochs)
             rows += split_rows
@@ -152,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     print("\n" + table + "\nSpearman, validation balance vs test ADE-B: " + "; ".join(correlations))
     if not args.no_record:
         start = (" --own-teachers" if args.own_teachers else "") + (f" --epochs {epochs}" if epochs != EPOCHS else "")
+        start += f" --splits {' '.join(args.splits)}" if len(args.splits) < len(SPLITS) else ""
         notes = (f"`python -m benchmarks.validation --data {path if not args.smoke else 'SYNTHETIC'}{start}`; "
                  f"{preset.name} preset, {epochs} stage-2 epochs a student, test split K = {preset.eval_samples}. "
                  + " ".join(f"{line}." for line in lines)
