@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
             path, subjects = Path(scratch) / "data", ("S8",)
             write_synthetic(path, "h36m", seconds=26, per_subject=1)
         rows, lines, correlations, first = [], [], [], None
-        for split, split_subjects in zip(SPLITS, (subjects, ())):  # whole subjects, then sequence tails
+        for split, split_subjects in zip(SPLITS, (subjects, ()), strict=True):  # whole subjects, then sequence tails
             data = preset_data(preset, path, val_subjects=split_subjects, home=home)
             if split_subjects is None and not data.validation.startswith("whole subjects"):
                 parser.error(f"{path}: its import chose no validation subject; name some with --val-subjects")
