@@ -137,6 +137,8 @@ def main(argv: list[str] | None = None) -> int:
             write_synthetic(path, "h36m", seconds=26, per_subject=1)
         rows, lines, correlations, first = [], [], [], None
         for split, split_subjects in zip(SPLITS, (subjects, ()), strict=True):  # whole subjects, then sequence tails
+            if split not in args.splits and first is not None:
+                continue
             data = preset_data(preset, path, val_subjects=split_subjects, home=home)
             if split_subjects is None and not data.validation.startswith("whole subjects"):
                 parser.error(f"{path}: its import chose no validation subject; name some with --val-subjects")
@@ -148,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 teacher = revalidated(first, preset, data, home)
                 built = f"teacher {first.key[:8]}'s one-step model, validated on this split"
-            if split not in args.splits:
+            if split not in args.splits:  # only its teacher was wanted, for the tail split
                 continue
             built += f", {time.perf_counter() - begun:.0f} s"
             split_rows, correlation, line = measure_split(preset, data, teacher, built, students, epochs)
