@@ -1,7 +1,9 @@
 """The search's gain, measured on the test split: for each arm and seed a real study (create, then
 launch with the spec's workers, real stage-2 trials); each arm's winner is its best trial by the
 study's validation objective, reported with its test ADE-B and APD (K = 50) as ratios to the
-one-step teacher's and the wall-clock minutes the study had run.
+one-step teacher's, its balance on the test split (eq. 14 with Ratio_err on test pairs built as the
+validation pairs are, Ratio_acc from the test ADE-B at K = 50, Ratio_inf as the trial timed it: a
+student's time does not depend on the split) and the wall-clock minutes the study had run.
 
 Arms (the spec is studies/demo.yaml on the synthetic default, studies/mocap.yaml with --data):
     preset     the preset's own student alone, trained with 5 seeds (5 trials of the same
@@ -12,9 +14,14 @@ Arms (the spec is studies/demo.yaml on the synthetic default, studies/mocap.yaml
     tpe        the spec with TPE in place of the GP
     before     the demo as it was before the search-quality work: stage-2 batches of 128, learning
                rates up to 0.1, no preset first trial
+    narrow     the shipped spec in the part of its space where the searching arms' students scored
+               well on validation (NARROW): the GP's proposals no longer spent on its corners
 
     python -m benchmarks.search [--smoke] [--arms preset shipped ...] [--seeds 0 1] [--trials 8]
-                                [--data DIR --home DIR [--weak-validation]]
+                                [--data DIR --home DIR [--weak-validation]] [--db FILE]
+
+--db FILE keeps the studies (named ARM-SEED) in that SQLite file: a run stopped early goes on where
+it stopped, and a finished one is scored again without training anything.
 """
 
 import argparse
@@ -22,6 +29,7 @@ import statistics
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import optuna
@@ -32,17 +40,31 @@ from optuna.trial import TrialState
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
 from benchmarks.service import micro_setup, micro_study, swiftdiff, trial_span
 from swiftdiff.checkpoint import load_checkpoint
-from swiftdiff.prediction import Predictor, evaluate
+from swiftdiff.objectives import balance, error_ratio, relative_change
+from swiftdiff.prediction import Predictor, evaluate, outputs_on_pairs
 from swiftdiff.study.artifacts import study_artifacts
 from swiftdiff.study.coordinator import spec_data, study_teacher
 from swiftdiff.study.reading import export_trial
 from swiftdiff.study.spec import preset_label, spec_from_dict
 from swiftdiff.study.storage import open_storage
+from swiftdiff.teachers.build import validation_set
+from swiftdiff.teachers.entry import ValidationSet
 
 DEMO, MOCAP = Path("studies/demo.yaml"), Path("studies/mocap.yaml")
 CPU = torch.device("cpu")
 SAMPLES = 50
-ARMS = ("preset", "shipped", "no-preset", "random", "tpe", "before")
+DEFAULT_ARMS = ("preset", "shipped", "no-preset", "random", "tpe")
+ARMS = (*DEFAULT_ARMS, "before", "narrow")
+# From the validation balance of the 64 trials of the eight searching studies (four arms, seeds 0
+# and 1) on the synthetic default (RESULTS.md, "The search's gain on the synthetic default, seeds 0
+# and 1"): 22 of the 23 that scored under 1.9 were 128 wide or more (the other a 3 x 96), all at lr
+# 5.1e-3 to 3.0e-2; all 12 of width 64 scored 2.28-3.62, 9 of the 10 below lr 6e-3 2.30-3.72, and
+# all 12 above lr 3.5e-2 2.28-8.53.
+NARROW = {
+    "lr": {"low": 6.0e-3, "high": 3.5e-2, "log": True},
+    "num_layers": {"low": 1, "high": 4},
+    "latent_dim": {"low": 128, "high": 256, "step": 32},
+}
 PRESET_SEEDS = 5
 
 
@@ -61,44 +83,81 @@ def arm_spec(base: dict, arm: str, seed: int, trials: int) -> dict:
         space = {**base["search_space"], "lr": {"low": 1.0e-3, "high": 1.0e-1, "log": True}}
         training = {**base.get("training", {}), "batch_size": 128}
         return {**spec, "search_space": space, "training": training, "sampler": {**sampler, "start_with_preset": False}}
+    if arm == "narrow":
+        return {**spec, "search_space": NARROW, "sampler": sampler}
     return {**spec, "sampler": sampler}
 
 
-def run_study(root: Path, spec: dict, name: str, home: Path, create_args: list[str], arm: str) -> optuna.Study:
-    path = root / f"{name}.yaml"
-    path.write_text(yaml.safe_dump({**spec, "name": name}))
-    url = f"sqlite:///{root / 'search.db'}"
+def run_study(
+    root: Path, url: str, spec: dict, name: str, home: Path, create_args: list[str], arm: str
+) -> optuna.Study:
+    """The study `name` run to its budget: created first unless the database holds it (then it is
+    resumed; a complete one is only read)."""
     common = ["--storage", url, "--home", str(home)]
-    swiftdiff("create", "--spec", str(path), "--quiet", *common, *create_args)
-    if arm == "preset":
-        study = optuna.load_study(study_name=name, storage=open_storage(url))
-        parsed = spec_from_dict(spec)
-        for _ in range(PRESET_SEEDS):  # each trial number draws its own training seed
-            study.enqueue_trial(parsed.preset_params(), user_attrs={"proposed_by": preset_label(parsed.preset)})
+    if name not in optuna.get_all_study_names(storage=open_storage(url)):
+        path = root / f"{name}.yaml"
+        path.write_text(yaml.safe_dump({**spec, "name": name}))
+        swiftdiff("create", "--spec", str(path), "--quiet", *common, *create_args)
+        if arm == "preset":
+            study = optuna.load_study(study_name=name, storage=open_storage(url))
+            parsed = spec_from_dict(spec)
+            for _ in range(PRESET_SEEDS):  # each trial number draws its own training seed
+                study.enqueue_trial(parsed.preset_params(), user_attrs={"proposed_by": preset_label(parsed.preset)})
     swiftdiff("launch", "--study", name, "-n", str(spec["budget"]["parallel"]), "--quiet", *common)
     return optuna.load_study(study_name=name, storage=open_storage(url))
 
 
+@dataclass(frozen=True)
+class Point:
+    """One winner (or, for the preset arm, one seed) as the table reports it."""
+
+    minutes: float
+    student: str
+    validation: float
+    ratio_inf: float
+    test_balance: float
+    ade_b: float  # test ADE-B / the teacher's
+    apd: float  # test APD / the teacher's
+
+
 class TestScores:
-    """Test ADE-B and APD of trials' students and of their teacher, each evaluated once."""
+    """Test ADE-B, APD and Ratio_err of trials' students and of their teacher, each evaluated once."""
 
     def __init__(self, home: Path) -> None:
         self.home, self.cache, self.teachers = home, {}, {}
 
-    def ratios(self, study: optuna.Study, trial) -> tuple[float, float]:
-        record = study.user_attrs["swiftdiff"]
-        data = spec_data(spec_from_dict(record["spec"]), self.home)
+    def _teacher(self, record: dict, data) -> tuple[dict, ValidationSet]:
+        """The teacher's test metrics and its outputs on test pairs drawn as its validation pairs are."""
         if record["teacher_key"] not in self.teachers:
-            teacher = study_teacher(record, self.home).predictor(CPU)
-            self.teachers[record["teacher_key"]] = evaluate(teacher, data, samples=SAMPLES, progress=False)
+            cached = study_teacher(record, self.home)
+            teacher = cached.predictor(CPU)
+            metrics = evaluate(teacher, data, samples=SAMPLES, progress=False)
+            size = len(cached.validation.x_obs)
+            pairs, _ = validation_set(teacher, data, pairs=size, acc_samples=1, seed=0, split="test")
+            self.teachers[record["teacher_key"]] = metrics, pairs
+        return self.teachers[record["teacher_key"]]
+
+    def point(self, study: optuna.Study, trial, minutes: float) -> Point:
+        record = study.user_attrs["swiftdiff"]
+        spec = spec_from_dict(record["spec"])
+        data = spec_data(spec, self.home)
+        teacher, pairs = self._teacher(record, data)
         key = (study.study_name, trial.number)
         if key not in self.cache:
             with tempfile.TemporaryDirectory() as folder:
                 path = export_trial(study, trial, study_artifacts(record, self.home), Path(folder) / "trial.pt")
                 predictor = Predictor.from_checkpoint(load_checkpoint(path), CPU)
-            self.cache[key] = evaluate(predictor, data, samples=SAMPLES, progress=False)
-        student, teacher = self.cache[key], self.teachers[record["teacher_key"]]
-        return student["ADE-B"] / teacher["ADE-B"], student["APD"] / teacher["APD"]
+            metrics = evaluate(predictor, data, samples=SAMPLES, progress=False)
+            f_student = outputs_on_pairs(predictor, pairs.x_obs, pairs.eps, pairs.inpaint_noise)
+            self.cache[key] = metrics, error_ratio(pairs.teacher_outputs, f_student)
+        student, ratio_err = self.cache[key]
+        ratio_inf = trial.user_attrs["ratio_inf"]
+        ratio_acc = relative_change(student["ADE-B"], teacher["ADE-B"])
+        return Point(
+            minutes, f"{trial.params['num_layers']} x {trial.params['latent_dim']}, lr {trial.params['lr']:.2g}",
+            trial.value, ratio_inf, balance(ratio_err, ratio_acc, ratio_inf, spec.weights),
+            student["ADE-B"] / teacher["ADE-B"], student["APD"] / teacher["APD"],
+        )  # fmt: skip
 
 
 def _mean(values: list[float], digits: int) -> str:
@@ -109,13 +168,16 @@ def _mean(values: list[float], digits: int) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--smoke", action="store_true", help="3 micro trials per study, one seed")
-    parser.add_argument("--arms", nargs="+", choices=ARMS, help="default: all but before (--smoke: preset, shipped)")
+    parser.add_argument("--arms", nargs="+", choices=ARMS,
+                        help=f"default: {' '.join(DEFAULT_ARMS)} (--smoke: preset, shipped)")  # fmt: skip
     parser.add_argument("--trials", type=int, help="trials per searching study (default: the spec's)")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--data", type=Path, help="an imported dataset: studies/mocap.yaml on it (default: the demo)")
     parser.add_argument("--home", type=Path, default=Path("storage"), help="where the spec's teacher is cached")
     parser.add_argument("--weak-validation", action="store_true", help="passed to create: a validation split that "
                         "barely separates the teacher from holding still")  # fmt: skip
+    parser.add_argument("--db", type=Path, help="the studies' SQLite file, kept (default: a temporary one); "
+                        "a study ARM-SEED it already holds is resumed, or only scored when complete")  # fmt: skip
     parser.add_argument("--results", type=Path, default=RESULTS)
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args(argv)
@@ -124,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     create_args = ["--weak-validation"] if args.weak_validation else []
     with tempfile.TemporaryDirectory() as folder:
         root = Path(folder)
+        url = f"sqlite:///{(args.db or root / 'search.db').resolve()}"
         if args.smoke:  # the micro preset's trials, so the script's whole path runs in seconds
             home = micro_setup(root)
             base = yaml.safe_load(micro_study(root, "search", 3, parallel=2).read_text())
@@ -136,20 +199,21 @@ def main(argv: list[str] | None = None) -> int:
             home, base, seeds, source = args.home, yaml.safe_load(DEMO.read_text()), args.seeds, str(DEMO)
         trials = 3 if args.smoke else args.trials or base["budget"]["trials"]
         scores = TestScores(home)
-        arms = args.arms or (["preset", "shipped"] if args.smoke else [arm for arm in ARMS if arm != "before"])
+        arms = args.arms or (["preset", "shipped"] if args.smoke else list(DEFAULT_ARMS))
         for arm in arms:
             points = []
             for seed in seeds:
                 spec = arm_spec(base, arm, seed, trials)
-                study = run_study(root, spec, f"{arm}-{seed}", home, create_args, arm)
+                study = run_study(root, url, spec, f"{arm}-{seed}", home, create_args, arm)
                 added = seed_points(study, arm, scores)
                 points += added
-                print(arm, seed, [tuple(round(v, 3) for v in p) for p in added], flush=True)
+                print(arm, seed, *(f"{p.student}: {p.validation:.3f} / {p.test_balance:.3f} / {p.ade_b:.3f}"
+                                   for p in added), flush=True)  # fmt: skip
                 if arm == "preset":  # the preset's student is the same whatever the sampler's seed
                     break
             rows.append(arm_row(arm, points))
-    headers = ["arm", "studies", "minutes", "winner's validation value", "its test ADE-B / teacher",
-               "its test APD / teacher", "each (ADE-B / APD ratios)"]  # fmt: skip
+    headers = ["arm", "studies", "minutes", "winner's validation balance", "its test balance", "its Ratio_inf",
+               "its test ADE-B / teacher", "its test APD / teacher", "each winner (ADE-B / APD ratios)"]  # fmt: skip
     table = markdown_table(headers, rows)
     print("\n" + table)
     if not args.no_record:
@@ -161,23 +225,27 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def seed_points(study: optuna.Study, arm: str, scores: "TestScores") -> list[tuple[float, float, float, float]]:
-    """(minutes, validation value, test ADE-B ratio, APD ratio): the study's winner by validation,
-    or for the preset arm every trial (each one seed of the same student)."""
+def seed_points(study: optuna.Study, arm: str, scores: TestScores) -> list[Point]:
+    """The study's winner by validation, or for the preset arm every trial (each one seed of the
+    same student)."""
     done = study.get_trials(states=(TrialState.COMPLETE,))
     minutes = trial_span(done) / 60
     chosen = done if arm == "preset" else [min(done, key=lambda t: t.value)]
-    return [(minutes, trial.value, *scores.ratios(study, trial)) for trial in chosen]
+    return [scores.point(study, trial, minutes) for trial in chosen]
 
 
-def arm_row(arm: str, points: list[tuple[float, float, float, float]]) -> list[str]:
+def arm_row(arm: str, points: list[Point]) -> list[str]:
     studies = f"{len(points)} stud{'y' if len(points) == 1 else 'ies'}"
     what = f"{len(points)} seeds of one student" if arm == "preset" else studies
-    return [
-        arm, what, _mean([p[0] for p in points], 1), _mean([p[1] for p in points], 3),
-        _mean([p[2] for p in points], 3), _mean([p[3] for p in points], 3),
-        " ".join(f"{p[2]:.3f}/{p[3]:.2f}" for p in points),
-    ]  # fmt: skip
+
+    def column(name: str, digits: int) -> str:
+        return _mean([getattr(p, name) for p in points], digits)
+
+    each = "; ".join(f"{p.student}: {p.ade_b:.3f}/{p.apd:.2f}" for p in points)
+    if arm == "preset":
+        each = f"{points[0].student}: " + " ".join(f"{p.ade_b:.3f}/{p.apd:.2f}" for p in points)
+    return [arm, what, column("minutes", 1), column("validation", 3), column("test_balance", 3),
+            column("ratio_inf", 3), column("ade_b", 3), column("apd", 3), each]  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import optuna
 import pytest
 import torch
 
@@ -39,3 +40,21 @@ def test_benchmark_smoke(name, extra, tmp_path):
     text = results.read_text()
     assert text.startswith("# Benchmark results") and "(smoke)" in text and "Machine: " in text
     assert text.count("\n| ") >= 3  # a table with rows
+
+
+def test_search_goes_on_from_its_database(tmp_path):
+    """A second run on the same --db trains nothing: every study is complete, and is only scored."""
+    database = tmp_path / "search.db"
+    command = [sys.executable, "-m", "benchmarks.search", "--smoke", "--home", str(tmp_path / "home"),
+               "--db", str(database), "--no-record"]  # fmt: skip
+    tables = []
+    for _ in range(2):
+        done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr[-2000:]
+        tables.append(done.stdout[done.stdout.index("| arm") :])
+        storage = f"sqlite:///{database}"
+        counts = {name: len(optuna.load_study(study_name=name, storage=storage).trials)
+                  for name in optuna.get_all_study_names(storage)}  # fmt: skip
+        assert counts == {"preset-0": 5, "shipped-0": 3}
+    # the same trials, scored the same
+    assert tables[0] == tables[1]

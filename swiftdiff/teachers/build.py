@@ -92,9 +92,11 @@ def building(root: Path, name: str, what: str, progress: bool) -> Iterator[None]
 
 
 def validation_set(
-    one_step: Predictor, data: MotionData, *, pairs: int, acc_samples: int, seed: int
+    one_step: Predictor, data: MotionData, *, pairs: int, acc_samples: int, seed: int, split: str = "val"
 ) -> tuple[ValidationSet, float]:
-    windows = torch.from_numpy(data.windows("val"))
+    """The pairs of eq. 10-11 with the teacher's outputs on them, and its Acc (eq. 12), drawn from
+    the windows of `split`: the validation split for the search, the test split to report."""
+    windows = torch.from_numpy(data.windows(split))
     generator = torch.Generator().manual_seed(seed)
     x_obs = windows[torch.arange(pairs) % len(windows), : data.config.t_his]
     eps = torch.randn(one_step.coefficient_shape(pairs), generator=generator)
