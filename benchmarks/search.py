@@ -188,8 +188,9 @@ def main(argv: list[str] | None = None) -> int:
         root = Path(folder)
         url = f"sqlite:///{(args.db or root / 'search.db').resolve()}"
         if args.smoke:  # the micro preset's trials, so the script's whole path runs in seconds
-            home = micro_setup(root)
-            base = yaml.safe_load(micro_study(root, "search", 3, parallel=2).read_text())
+            work = root if args.db is None else args.db.with_suffix(".smoke")  # kept beside a kept database
+            home = work / "home" if (work / "home").is_dir() else micro_setup(work)
+            base = yaml.safe_load(micro_study(work, "search", 3, parallel=2).read_text())
             base["sampler"] |= {"start_with_preset": True}
             seeds, source = [0], "micro study"
         elif args.data is not None:
