@@ -18,10 +18,12 @@ Arms (the spec is studies/demo.yaml on the synthetic default, studies/mocap.yaml
                well on validation (NARROW): the GP's proposals no longer spent on its corners
 
     python -m benchmarks.search [--smoke] [--arms preset shipped ...] [--seeds 0 1] [--trials 8]
-                                [--data DIR --home DIR [--weak-validation]] [--db FILE]
+                                [--data DIR --home DIR [--weak-validation]] [--db FILE] [--every-trial]
 
 --db FILE keeps the studies (named ARM-SEED) in that SQLite file: a run stopped early goes on where
-it stopped, and a finished one is scored again without training anything.
+it stopped, and a finished one is scored again without training anything. --every-trial scores
+every trained student of those studies on the test split too and reports how well the validation
+balance ranks them (Spearman against the test balance and the test ADE-B ratio).
 """
 
 import argparse
@@ -36,6 +38,7 @@ import optuna
 import torch
 import yaml
 from optuna.trial import TrialState
+from scipy.stats import spearmanr
 
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
 from benchmarks.service import micro_setup, micro_study, swiftdiff, trial_span
@@ -124,7 +127,7 @@ class TestScores:
     """Test ADE-B, APD and Ratio_err of trials' students and of their teacher, each evaluated once."""
 
     def __init__(self, home: Path) -> None:
-        self.home, self.cache, self.teachers = home, {}, {}
+        self.home, self.cache, self.teachers, self.data = home, {}, {}, {}
 
     def _teacher(self, record: dict, data) -> tuple[dict, ValidationSet]:
         """The teacher's test metrics and its outputs on test pairs drawn as its validation pairs are."""
@@ -140,7 +143,9 @@ class TestScores:
     def point(self, study: optuna.Study, trial, minutes: float) -> Point:
         record = study.user_attrs["swiftdiff"]
         spec = spec_from_dict(record["spec"])
-        data = spec_data(spec, self.home)
+        if record["teacher_key"] not in self.data:  # a teacher key names its data
+            self.data[record["teacher_key"]] = spec_data(spec, self.home)
+        data = self.data[record["teacher_key"]]
         teacher, pairs = self._teacher(record, data)
         key = (study.study_name, trial.number)
         if key not in self.cache:
@@ -178,11 +183,13 @@ def main(argv: list[str] | None = None) -> int:
                         "barely separates the teacher from holding still")  # fmt: skip
     parser.add_argument("--db", type=Path, help="the studies' SQLite file, kept (default: a temporary one); "
                         "a study ARM-SEED it already holds is resumed, or only scored when complete")  # fmt: skip
+    parser.add_argument("--every-trial", action="store_true", help="also score every trained student on the "
+                        "test split: how validation ranks them")  # fmt: skip
     parser.add_argument("--results", type=Path, default=RESULTS)
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args(argv)
     print(describe(), flush=True)
-    rows, started = [], time.perf_counter()
+    rows, studies, started = [], [], time.perf_counter()
     create_args = ["--weak-validation"] if args.weak_validation else []
     with tempfile.TemporaryDirectory() as folder:
         root = Path(folder)
@@ -206,6 +213,7 @@ def main(argv: list[str] | None = None) -> int:
             for seed in seeds:
                 spec = arm_spec(base, arm, seed, trials)
                 study = run_study(root, url, spec, f"{arm}-{seed}", home, create_args, arm)
+                studies.append(study)
                 added = seed_points(study, arm, scores)
                 points += added
                 print(arm, seed, *(f"{p.student}: {p.validation:.3f} / {p.test_balance:.3f} / {p.ade_b:.3f}"
@@ -213,14 +221,15 @@ def main(argv: list[str] | None = None) -> int:
                 if arm == "preset":  # the preset's student is the same whatever the sampler's seed
                     break
             rows.append(arm_row(arm, points))
+        ranking = validation_ranking(studies, scores) if args.every_trial else ""
     headers = ["arm", "studies", "minutes", "winner's validation balance", "its test balance", "its Ratio_inf",
                "its test ADE-B / teacher", "its test APD / teacher", "each winner (ADE-B / APD ratios)"]  # fmt: skip
     table = markdown_table(headers, rows)
-    print("\n" + table)
+    print("\n" + table + (f"\n\n{ranking}" if ranking else ""))
     if not args.no_record:
         notes = (f"{source}, {trials} trials a searching study ({PRESET_SEEDS} for the preset arm), seeds "
                  f"{' '.join(map(str, seeds))}, {base['budget']['parallel']} workers, test split K = {SAMPLES}; "
-                 f"{time.perf_counter() - started:.0f} s in all.")  # fmt: skip
+                 f"{time.perf_counter() - started:.0f} s in all.{' ' + ranking if ranking else ''}")  # fmt: skip
         append_results("The search's gain on the test split" + (" (smoke)" if args.smoke else ""), table, notes,
                        args.results)  # fmt: skip
     return 0
@@ -233,6 +242,21 @@ def seed_points(study: optuna.Study, arm: str, scores: TestScores) -> list[Point
     minutes = trial_span(done) / 60
     chosen = done if arm == "preset" else [min(done, key=lambda t: t.value)]
     return [scores.point(study, trial, minutes) for trial in chosen]
+
+
+def validation_ranking(studies: list[optuna.Study], scores: TestScores) -> str:
+    """How the validation balance ranks every trained student of `studies` on the test split."""
+    trained = [(study, trial) for study in studies for trial in study.get_trials(states=(TrialState.COMPLETE,))
+               if "diverged" not in trial.user_attrs]  # fmt: skip
+    points = [scores.point(study, trial, 0.0) for study, trial in trained]
+    validation = [p.validation for p in points]
+    if len(points) < 3:
+        return f"Too few trained students ({len(points)}) to rank."
+    balance = spearmanr(validation, [p.test_balance for p in points]).statistic
+    ade_b = spearmanr(validation, [p.ade_b for p in points]).statistic
+    return (f"Over all {len(points)} trained students of these studies, the Spearman rank correlation of the "
+            f"validation balance with the test balance is {balance:.2f}, with the test ADE-B ratio "
+            f"{ade_b:.2f}.")  # fmt: skip
 
 
 def arm_row(arm: str, points: list[Point]) -> list[str]:

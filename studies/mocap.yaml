@@ -7,7 +7,7 @@
 # names others, `subjects: []` takes the tail of each training sequence instead.
 name: mocap
 dataset: h36m
-preset: tiny                      # stages 0-1 train here: about 80 min on a 2-core CPU, once per data set
+preset: tiny                      # stages 0-1 train here: about 50 min on a quiet 2-core CPU, once per data set
 data: data/mocap                  # the folder `data import --out` wrote; `create --data DIR` replaces it
 case: balance
 weights: {a: 15, b: 15, c: 1}

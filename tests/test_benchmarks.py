@@ -1,6 +1,7 @@
 """Each benchmark in its smoke mode, as CI runs them: it finishes and appends its section. (Speed
 is what they measure; nothing here asserts on it.)"""
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -43,18 +44,23 @@ def test_benchmark_smoke(name, extra, tmp_path):
 
 
 def test_search_goes_on_from_its_database(tmp_path):
-    """A second run on the same --db trains nothing: every study is complete, and is only scored."""
+    """A second run on the same --db trains nothing: every study is complete, and is only scored
+    (the second time with every trained student ranked too)."""
     database = tmp_path / "search.db"
     command = [sys.executable, "-m", "benchmarks.search", "--smoke", "--home", str(tmp_path / "home"),
                "--db", str(database), "--no-record"]  # fmt: skip
     tables = []
-    for _ in range(2):
-        done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    for extra in ([], ["--every-trial"]):
+        done = subprocess.run([*command, *extra], capture_output=True, text=True, timeout=600)
         assert done.returncode == 0, done.stderr[-2000:]
-        tables.append(done.stdout[done.stdout.index("| arm") :])
+        table, _, ranking = done.stdout[done.stdout.index("| arm") :].strip().partition("\n\n")
+        tables.append(table)
         storage = f"sqlite:///{database}"
         counts = {name: len(optuna.load_study(study_name=name, storage=storage).trials)
                   for name in optuna.get_all_study_names(storage)}  # fmt: skip
         assert counts == {"preset-0": 5, "shipped-0": 3}
     # the same trials, scored the same
     assert tables[0] == tables[1]
+    assert re.fullmatch(r"Over all \d+ trained students of these studies, the Spearman rank correlation of the "
+                        r"validation balance with the test balance is -?[\d.]+, with the test ADE-B ratio -?[\d.]+\.",
+                        ranking), done.stdout  # fmt: skip
