@@ -16,6 +16,10 @@ Arms (the spec is studies/demo.yaml on the synthetic default, studies/mocap.yaml
                rates up to 0.1, no preset first trial
     narrow     the shipped spec in the part of its space where the searching arms' students scored
                well on validation (NARROW): the GP's proposals no longer spent on its corners
+    confirm    the shipped spec, then its CONFIRM_TOP best architectures by validation trained again
+               with CONFIRM_SEEDS fresh seeds each; the winner is the architecture with the best mean
+               validation balance, and its best-validated seed the student reported (a study of
+               trials + CONFIRM_TOP x CONFIRM_SEEDS trials: more wall clock than the other arms)
 
     python -m benchmarks.search [--smoke] [--arms preset shipped ...] [--seeds 0 1] [--trials 8]
                                 [--data DIR --home DIR [--weak-validation]] [--db FILE] [--every-trial]
@@ -57,7 +61,7 @@ DEMO, MOCAP = Path("studies/demo.yaml"), Path("studies/mocap.yaml")
 CPU = torch.device("cpu")
 SAMPLES = 50
 DEFAULT_ARMS = ("preset", "shipped", "no-preset", "random", "tpe")
-ARMS = (*DEFAULT_ARMS, "before", "narrow")
+ARMS = (*DEFAULT_ARMS, "before", "narrow", "confirm")
 # From the validation balance of the 64 trials of the eight searching studies (four arms, seeds 0
 # and 1) on the synthetic default (RESULTS.md, "The search's gain on the synthetic default, seeds 0
 # and 1"): 22 of the 23 that scored under 1.9 were 128 wide or more (the other a 3 x 96), all at lr
@@ -69,6 +73,10 @@ NARROW = {
     "latent_dim": {"low": 128, "high": 256, "step": 32},
 }
 PRESET_SEEDS = 5
+# One student's training seed moves its validation balance as much as the gaps between
+# architectures (RESULTS.md, both corpora): the confirm arm averages that out over the leaders.
+CONFIRM_TOP, CONFIRM_SEEDS = 2, 2
+CONFIRMATION = "the confirmation of a leading architecture"
 
 
 def arm_spec(base: dict, arm: str, seed: int, trials: int) -> dict:
@@ -106,8 +114,48 @@ def run_study(
             parsed = spec_from_dict(spec)
             for _ in range(PRESET_SEEDS):  # each trial number draws its own training seed
                 study.enqueue_trial(parsed.preset_params(), user_attrs={"proposed_by": preset_label(parsed.preset)})
-    swiftdiff("launch", "--study", name, "-n", str(spec["budget"]["parallel"]), "--quiet", *common)
-    return optuna.load_study(study_name=name, storage=open_storage(url))
+    launch = ["launch", "--study", name, "-n", str(spec["budget"]["parallel"]), "--quiet", *common]
+    swiftdiff(*launch)
+    study = optuna.load_study(study_name=name, storage=open_storage(url))
+    if arm == "confirm" and not any(t.user_attrs.get("proposed_by") == CONFIRMATION for t in study.trials):
+        enqueue_confirmation(study)
+        swiftdiff(*launch)
+        study = optuna.load_study(study_name=name, storage=open_storage(url))
+    return study
+
+
+def architecture(trial) -> tuple:
+    return tuple(sorted(trial.params.items()))
+
+
+def trained(study: optuna.Study) -> list:
+    return [t for t in study.get_trials(states=(TrialState.COMPLETE,)) if "diverged" not in t.user_attrs]
+
+
+def enqueue_confirmation(study: optuna.Study) -> None:
+    """The finished search's CONFIRM_TOP best architectures, each enqueued CONFIRM_SEEDS more times
+    (a trial's training seed follows its number), and the study's budget grown to hold them."""
+    leaders = []
+    for trial in sorted(trained(study), key=lambda t: t.value):
+        if architecture(trial) not in map(architecture, leaders):
+            leaders.append(trial)
+    for trial in leaders[:CONFIRM_TOP]:
+        for _ in range(CONFIRM_SEEDS):
+            study.enqueue_trial(trial.params, user_attrs={"proposed_by": CONFIRMATION})
+    record = study.user_attrs["swiftdiff"]
+    budget = record["spec"]["budget"]
+    budget["trials"] += CONFIRM_SEEDS * len(leaders[:CONFIRM_TOP])
+    study.set_user_attr("swiftdiff", record)
+
+
+def confirmed_winner(study: optuna.Study):
+    """The best-validated trial of the confirmed architecture whose seeds score the best mean."""
+    seeds: dict[tuple, list] = {}
+    for trial in trained(study):
+        seeds.setdefault(architecture(trial), []).append(trial)
+    confirmed = [group for group in seeds.values() if len(group) > 1]
+    best = min(confirmed, key=lambda group: statistics.mean(t.value for t in group))
+    return min(best, key=lambda t: t.value)
 
 
 @dataclass(frozen=True)
@@ -240,15 +288,16 @@ def seed_points(study: optuna.Study, arm: str, scores: TestScores) -> list[Point
     same student)."""
     done = study.get_trials(states=(TrialState.COMPLETE,))
     minutes = trial_span(done) / 60
-    chosen = done if arm == "preset" else [min(done, key=lambda t: t.value)]
+    if arm == "preset":
+        chosen = done
+    else:
+        chosen = [confirmed_winner(study) if arm == "confirm" else min(done, key=lambda t: t.value)]
     return [scores.point(study, trial, minutes) for trial in chosen]
 
 
 def validation_ranking(studies: list[optuna.Study], scores: TestScores) -> str:
     """How the validation balance ranks every trained student of `studies` on the test split."""
-    trained = [(study, trial) for study in studies for trial in study.get_trials(states=(TrialState.COMPLETE,))
-               if "diverged" not in trial.user_attrs]  # fmt: skip
-    points = [scores.point(study, trial, 0.0) for study, trial in trained]
+    points = [scores.point(study, trial, 0.0) for study in studies for trial in trained(study)]
     validation = [p.validation for p in points]
     if len(points) < 3:
         return f"Too few trained students ({len(points)}) to rank."

@@ -2,6 +2,7 @@
 is what they measure; nothing here asserts on it.)"""
 
 import re
+import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -45,10 +46,11 @@ def test_benchmark_smoke(name, extra, tmp_path):
 
 def test_search_goes_on_from_its_database(tmp_path):
     """A second run on the same --db trains nothing: every study is complete, and is only scored
-    (the second time with every trained student ranked too)."""
+    (the second time with every trained student ranked too). The confirm arm trains its two best
+    architectures again, twice each, and reports one of them."""
     database = tmp_path / "search.db"
     command = [sys.executable, "-m", "benchmarks.search", "--smoke", "--home", str(tmp_path / "home"),
-               "--db", str(database), "--no-record"]  # fmt: skip
+               "--db", str(database), "--no-record", "--arms", "preset", "shipped", "confirm"]  # fmt: skip
     tables = []
     for extra in ([], ["--every-trial"]):
         done = subprocess.run([*command, *extra], capture_output=True, text=True, timeout=600)
@@ -58,9 +60,18 @@ def test_search_goes_on_from_its_database(tmp_path):
         storage = f"sqlite:///{database}"
         counts = {name: len(optuna.load_study(study_name=name, storage=storage).trials)
                   for name in optuna.get_all_study_names(storage)}  # fmt: skip
-        assert counts == {"preset-0": 5, "shipped-0": 3}
+        assert counts == {"preset-0": 5, "shipped-0": 3, "confirm-0": 7}
     # the same trials, scored the same
     assert tables[0] == tables[1]
     assert re.fullmatch(r"Over all \d+ trained students of these studies, the Spearman rank correlation of the "
                         r"validation balance with the test balance is -?[\d.]+, with the test ADE-B ratio -?[\d.]+\.",
                         ranking), done.stdout  # fmt: skip
+    confirm = optuna.load_study(study_name="confirm-0", storage=storage).trials
+    searched = sorted((t for t in confirm[:3] if "diverged" not in t.user_attrs), key=lambda t: t.value)
+    leaders = [t.params for t in searched[:2]]  # three draws of a continuous lr: three architectures
+    assert [t.params for t in confirm[3:]] == [leaders[0], leaders[0], leaders[1], leaders[1]]
+    means = [statistics.mean(t.value for t in confirm if t.params == params and "diverged" not in t.user_attrs)
+             for params in leaders]  # fmt: skip
+    winner = leaders[means.index(min(means))]
+    row = next(line for line in tables[0].splitlines() if line.startswith("| confirm |"))
+    assert f"{winner['num_layers']} x {winner['latent_dim']}, lr {winner['lr']:.2g}" in row, row
