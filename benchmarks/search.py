@@ -275,7 +275,8 @@ def main(argv: list[str] | None = None) -> int:
     table = markdown_table(headers, rows)
     print("\n" + table + (f"\n\n{ranking}" if ranking else ""))
     if not args.no_record:
-        notes = (f"{source}, {trials} trials a searching study ({PRESET_SEEDS} for the preset arm), seeds "
+        confirming = f", {trials + CONFIRM_TOP * CONFIRM_SEEDS} for the confirm arm" if "confirm" in arms else ""
+        notes = (f"{source}, {trials} trials a searching study ({PRESET_SEEDS} for the preset arm{confirming}), seeds "
                  f"{' '.join(map(str, seeds))}, {base['budget']['parallel']} workers, test split K = {SAMPLES}; "
                  f"{time.perf_counter() - started:.0f} s in all.{' ' + ranking if ranking else ''}")  # fmt: skip
         append_results("The search's gain on the test split" + (" (smoke)" if args.smoke else ""), table, notes,
