@@ -51,7 +51,7 @@ def test_search_goes_on_from_its_database(tmp_path):
     database = tmp_path / "search.db"
     command = [sys.executable, "-m", "benchmarks.search", "--smoke", "--home", str(tmp_path / "home"),
                "--db", str(database), "--no-record", "--arms", "preset", "shipped", "confirm"]  # fmt: skip
-    tables = []
+    tables, seen = [], {}
     for extra in ([], ["--every-trial"]):
         done = subprocess.run([*command, *extra], capture_output=True, text=True, timeout=600)
         assert done.returncode == 0, done.stderr[-2000:]
@@ -60,16 +60,22 @@ def test_search_goes_on_from_its_database(tmp_path):
         storage = f"sqlite:///{database}"
         counts = {name: len(optuna.load_study(study_name=name, storage=storage).trials)
                   for name in optuna.get_all_study_names(storage)}  # fmt: skip
-        assert counts == {"preset-0": 5, "shipped-0": 3, "confirm-0": 7}
+        # two workers can both take a study's last slot: one trial past the budget (see the notes)
+        assert counts["preset-0"] == 5 and counts["shipped-0"] in (3, 4) and counts["confirm-0"] in (7, 8, 9)
+        assert counts == seen.setdefault("counts", counts)  # the second run trained nothing
     # the same trials, scored the same
     assert tables[0] == tables[1]
     assert re.fullmatch(r"Over all \d+ trained students of these studies, the Spearman rank correlation of the "
                         r"validation balance with the test balance is -?[\d.]+, with the test ADE-B ratio -?[\d.]+\.",
                         ranking), done.stdout  # fmt: skip
     confirm = optuna.load_study(study_name="confirm-0", storage=storage).trials
-    searched = sorted((t for t in confirm[:3] if "diverged" not in t.user_attrs), key=lambda t: t.value)
-    leaders = [t.params for t in searched[:2]]  # three draws of a continuous lr: three architectures
-    assert [t.params for t in confirm[3:]] == [leaders[0], leaders[0], leaders[1], leaders[1]]
+    confirmations = [
+        t for t in confirm if t.user_attrs.get("proposed_by") == "the confirmation of a leading architecture"
+    ]
+    searched = sorted((t for t in confirm[: confirm.index(confirmations[0])] if "diverged" not in t.user_attrs),
+                      key=lambda t: t.value)  # fmt: skip
+    leaders = [t.params for t in searched[:2]]  # draws of a continuous lr: each its own architecture
+    assert [t.params for t in confirmations] == [leaders[0], leaders[0], leaders[1], leaders[1]]
     means = [statistics.mean(t.value for t in confirm if t.params == params and "diverged" not in t.user_attrs)
              for params in leaders]  # fmt: skip
     winner = leaders[means.index(min(means))]
