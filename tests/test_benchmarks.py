@@ -60,7 +60,7 @@ def test_search_goes_on_from_its_database(tmp_path):
         storage = f"sqlite:///{database}"
         counts = {name: len(optuna.load_study(study_name=name, storage=storage).trials)
                   for name in optuna.get_all_study_names(storage)}  # fmt: skip
-        # two workers can both take a study's last slot: one trial past the budget (see the notes)
+        # two workers can both start a study's last trial: one past the budget (a known race)
         assert counts["preset-0"] == 5 and counts["shipped-0"] in (3, 4) and counts["confirm-0"] in (7, 8, 9)
         assert counts == seen.setdefault("counts", counts)  # the second run trained nothing
     # the same trials, scored the same
