@@ -11,6 +11,7 @@ import optuna
 import pytest
 import torch
 
+from benchmarks.search import CONFIRMATION
 from swiftdiff.checkpoint import Checkpoint, save_checkpoint
 from swiftdiff.models import SwiftDiffConfig, build_denoiser
 
@@ -69,9 +70,7 @@ def test_search_goes_on_from_its_database(tmp_path):
                         r"validation balance with the test balance is -?[\d.]+, with the test ADE-B ratio -?[\d.]+\.",
                         ranking), done.stdout  # fmt: skip
     confirm = optuna.load_study(study_name="confirm-0", storage=storage).trials
-    confirmations = [
-        t for t in confirm if t.user_attrs.get("proposed_by") == "the confirmation of a leading architecture"
-    ]
+    confirmations = [t for t in confirm if t.user_attrs.get("proposed_by") == CONFIRMATION]
     searched = sorted((t for t in confirm[: confirm.index(confirmations[0])] if "diverged" not in t.user_attrs),
                       key=lambda t: t.value)  # fmt: skip
     leaders = [t.params for t in searched[:2]]  # draws of a continuous lr: each its own architecture
