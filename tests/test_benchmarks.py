@@ -10,6 +10,7 @@ from pathlib import Path
 import optuna
 import pytest
 import torch
+from optuna.trial import TrialState
 
 from benchmarks.search import CONFIRMATION
 from swiftdiff.checkpoint import Checkpoint, save_checkpoint
@@ -59,10 +60,13 @@ def test_search_goes_on_from_its_database(tmp_path):
         table, _, ranking = done.stdout[done.stdout.index("| arm") :].strip().partition("\n\n")
         tables.append(table)
         storage = f"sqlite:///{database}"
-        counts = {name: len(optuna.load_study(study_name=name, storage=storage).trials)
-                  for name in optuna.get_all_study_names(storage)}  # fmt: skip
-        # two workers can both start a study's last trial: one past the budget (a known race)
-        assert counts["preset-0"] == 5 and counts["shipped-0"] in (3, 4) and counts["confirm-0"] in (7, 8, 9)
+        studies = {name: optuna.load_study(study_name=name, storage=storage).trials
+                   for name in optuna.get_all_study_names(storage)}  # fmt: skip
+        # two workers can both start a study's last slot: the later one ends at once as a failed surplus
+        surplus = [t for trials in studies.values() for t in trials if "surplus" in t.user_attrs]
+        assert all(t.state == TrialState.FAIL and not t.params for t in surplus)
+        counts = {name: sum("surplus" not in t.user_attrs for t in trials) for name, trials in studies.items()}
+        assert counts == {"preset-0": 5, "shipped-0": 3, "confirm-0": 7}
         assert counts == seen.setdefault("counts", counts)  # the second run trained nothing
     # the same trials, scored the same
     assert tables[0] == tables[1]
@@ -71,7 +75,8 @@ def test_search_goes_on_from_its_database(tmp_path):
                         ranking), done.stdout  # fmt: skip
     confirm = optuna.load_study(study_name="confirm-0", storage=storage).trials
     confirmations = [t for t in confirm if t.user_attrs.get("proposed_by") == CONFIRMATION]
-    searched = sorted((t for t in confirm[: confirm.index(confirmations[0])] if "diverged" not in t.user_attrs),
+    searched = sorted((t for t in confirm[: confirm.index(confirmations[0])]
+                       if t.state == TrialState.COMPLETE and "diverged" not in t.user_attrs),
                       key=lambda t: t.value)  # fmt: skip
     leaders = [t.params for t in searched[:2]]  # draws of a continuous lr: each its own architecture
     assert [t.params for t in confirmations] == [leaders[0], leaders[0], leaders[1], leaders[1]]
