@@ -29,30 +29,33 @@ def trained_student(folder: Path) -> Path:
 
 @pytest.mark.parametrize(
     ("name", "extra"),
-    [("latency", []), ("latency", ["--breakdown"]), ("service", []), ("search", ["--home", "{home}"]),
-     ("realtime", []), ("realtime", ["--student", "{student}"]), ("stage2", []), ("validation", []),
-     ("timing", []), ("int8", [])],
+    [("latency", []), ("latency", ["--breakdown"]), ("service", []), ("realtime", []),
+     ("realtime", ["--student", "{student}"]), ("stage2", []), ("validation", []), ("timing", []), ("int8", [])],
 )  # fmt: skip
 def test_benchmark_smoke(name, extra, tmp_path):
     results = tmp_path / "RESULTS.md"
-    extra = [argument.format(home=tmp_path / "home", student=trained_student(tmp_path)) for argument in extra]
+    extra = [argument.format(student=trained_student(tmp_path)) for argument in extra]
     done = subprocess.run(
         [sys.executable, "-m", f"benchmarks.{name}", "--smoke", "--results", str(results), *extra],
         capture_output=True, text=True, timeout=600,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]
-    text = results.read_text()
+    assert_recorded(results.read_text())
+
+
+def assert_recorded(text: str) -> None:
+    """A smoke run's RESULTS file: its heading, the machine and a table with rows."""
     assert text.startswith("# Benchmark results") and "(smoke)" in text and "Machine: " in text
-    assert text.count("\n| ") >= 3  # a table with rows
+    assert text.count("\n| ") >= 3
 
 
 def test_search_goes_on_from_its_database(tmp_path):
     """A second run on the same --db trains nothing: every study is complete, and is only scored
     (the second time with every trained student ranked too). The confirm arm trains its two best
-    architectures again, twice each, and reports one of them."""
-    database = tmp_path / "search.db"
+    architectures again, twice each, and reports one of them. Each run records its table."""
+    database, results = tmp_path / "search.db", tmp_path / "RESULTS.md"
     command = [sys.executable, "-m", "benchmarks.search", "--smoke", "--home", str(tmp_path / "home"),
-               "--db", str(database), "--no-record", "--arms", "preset", "shipped", "confirm"]  # fmt: skip
+               "--db", str(database), "--results", str(results), "--arms", "preset", "shipped", "confirm"]  # fmt: skip
     tables, seen = [], {}
     for extra in ([], ["--every-trial"]):
         done = subprocess.run([*command, *extra], capture_output=True, text=True, timeout=600)
@@ -70,6 +73,8 @@ def test_search_goes_on_from_its_database(tmp_path):
         assert counts == seen.setdefault("counts", counts)  # the second run trained nothing
     # the same trials, scored the same
     assert tables[0] == tables[1]
+    assert_recorded(results.read_text())
+    assert results.read_text().count(tables[0]) == 2
     assert re.fullmatch(r"Over all \d+ trained students of these studies, the Spearman rank correlation of the "
                         r"validation balance with the test balance is -?[\d.]+, with the test ADE-B ratio -?[\d.]+\.",
                         ranking), done.stdout  # fmt: skip
