@@ -56,7 +56,7 @@ def test_search_goes_on_from_its_database(tmp_path):
     database, results = tmp_path / "search.db", tmp_path / "RESULTS.md"
     command = [sys.executable, "-m", "benchmarks.search", "--smoke", "--home", str(tmp_path / "home"),
                "--db", str(database), "--results", str(results), "--arms", "preset", "shipped", "confirm"]  # fmt: skip
-    tables, seen = [], {}
+    tables = []
     for extra in ([], ["--every-trial"]):
         done = subprocess.run([*command, *extra], capture_output=True, text=True, timeout=600)
         assert done.returncode == 0, done.stderr[-2000:]
@@ -69,8 +69,7 @@ def test_search_goes_on_from_its_database(tmp_path):
         surplus = [t for trials in studies.values() for t in trials if "surplus" in t.user_attrs]
         assert all(t.state == TrialState.FAIL and not t.params for t in surplus)
         counts = {name: sum("surplus" not in t.user_attrs for t in trials) for name, trials in studies.items()}
-        assert counts == {"preset-0": 5, "shipped-0": 3, "confirm-0": 7}
-        assert counts == seen.setdefault("counts", counts)  # the second run trained nothing
+        assert counts == {"preset-0": 5, "shipped-0": 3, "confirm-0": 7}  # after both runs: the second trained nothing
     # the same trials, scored the same
     assert tables[0] == tables[1]
     assert_recorded(results.read_text())
