@@ -5,8 +5,8 @@ test split (K = 50) as ratios to the teacher's ADE-B and APD. The rank correlati
 says whether what the search rewards on validation is what the test shows.
 
     python -m benchmarks.stage2 [--smoke] [--configs NAME ...]
-    python -m benchmarks.stage2 --grid [--data DIR --home HOME] [--lr ...] [--grad-clip ...]
-                                [--dropout ...] [--seeds ...] [--epochs N]
+    python -m benchmarks.stage2 --grid [--data DIR --home HOME] [--archs LxW ...] [--lr ...]
+                                [--grad-clip ...] [--dropout ...] [--seeds ...] [--epochs N]
 
 `--grid` runs every combination of the listed settings (each defaults to the tiny preset's own);
 without `--data` it runs on the synthetic default against the bundled teacher, with it against
@@ -28,13 +28,13 @@ from benchmarks.machine import RESULTS, append_results, describe, markdown_table
 from swiftdiff.data import DEFAULT_VAL_FRACTION, preset_data
 from swiftdiff.data.synthetic import write_synthetic
 from swiftdiff.distill import distill_student
-from swiftdiff.objectives import balance
+from swiftdiff.objectives import Weights, balance
 from swiftdiff.prediction import evaluate
 from swiftdiff.presets import MICRO, TINY
 from swiftdiff.scoring import StudentScorer
 from swiftdiff.teachers.build import build_teacher
 from swiftdiff.teachers.entry import BUNDLED_TEACHERS, CachedTeacher, find_teacher
-from swiftdiff.training.loop import DivergedError
+from swiftdiff.training.loop import Callback, DivergedError, TrainingRun
 
 CPU = torch.device("cpu")
 
@@ -70,22 +70,49 @@ CONFIGS = {
     "batch 16, lr 8e-2": StudentRun(2, 256, 8e-2, 20, 16),
     "tiny chain (80 epochs, batch 32)": StudentRun(2, 256, 4e-2, 80, 32),
 }
+# The epochs at which a study's pruner could judge a trial (the tiny preset warms up for 8 of 80).
+RUNGS = (8, 16, 24, 32, 48)
+
+
+class RungEstimates(Callback):
+    """The estimated objective a pruner sees (StudentScorer.estimate), recorded at each rung epoch."""
+
+    def __init__(self, scorer: StudentScorer, timing: dict[str, float], rungs: tuple[int, ...]) -> None:
+        self.scorer, self.timing, self.rungs = scorer, timing, rungs
+        self.values: dict[int, float] = {}
+
+    def on_epoch_end(self, run: TrainingRun) -> None:
+        if run.state.epoch in self.rungs:
+            self.values[run.state.epoch] = self.scorer.estimate(
+                run.model, case="balance", weights=Weights(), timing=self.timing
+            )
+
+
 SMOKE = {"micro": StudentRun(1, 16, 1e-3, 1, 16), "micro, 2 layers": StudentRun(2, 16, 1e-3, 1, 16)}
 
 
 def grid(args: argparse.Namespace, preset) -> dict[str, StudentRun]:
     """Every combination of the listed settings, named by what differs from the preset."""
     stage2, student = preset.stage2, preset.student
+    archs = args.archs or [(student["num_layers"], student["latent_dim"])]
     lrs = args.lr or [stage2.lr]
     clips = args.grad_clip or [stage2.grad_clip]
     dropouts = args.dropout or [student["dropout"]]
     runs = {}
-    for lr, clip, dropout, seed in itertools.product(lrs, clips, dropouts, args.seeds):
-        run = StudentRun(student["num_layers"], student["latent_dim"], lr, args.epochs or stage2.epochs,
+    for (layers, width), lr, clip, dropout, seed in itertools.product(archs, lrs, clips, dropouts, args.seeds):
+        run = StudentRun(layers, width, lr, args.epochs or stage2.epochs,
                          stage2.batch_size, seed=seed, grad_clip=clip, dropout=dropout)  # fmt: skip
         name = f"lr {lr:g}, clip {clip if clip is not None else 'none'}, dropout {dropout:g}, seed {seed}"
-        runs[name] = run
+        runs[f"{layers} x {width}, {name}" if args.archs else name] = run
     return runs
+
+
+def architecture_arg(text: str) -> tuple[int, int]:
+    """'2x256': (layers, width)."""
+    layers, _, width = text.lower().partition("x")
+    if not (layers.isdigit() and width.isdigit() and int(layers) > 0 and int(width) > 0):
+        raise argparse.ArgumentTypeError(f"'{text}' is not LAYERSxWIDTH (e.g. 2x256)")
+    return int(layers), int(width)
 
 
 def grad_clip_arg(text: str) -> float | None:
@@ -103,8 +130,9 @@ def teacher_and_data(preset, args: argparse.Namespace, scratch: Path):
     return find_teacher(args.home, preset, data), data
 
 
-def measure(preset, args: argparse.Namespace, scratch: Path) -> tuple[list[list[str]], list[float], list[float]]:
-    """Table rows, and the validation balance and test ADE-B ratio of every student that did not diverge."""
+def measure(preset, args: argparse.Namespace, scratch: Path) -> tuple[list[list[str]], list[float], list[float], dict]:
+    """Table rows, the validation balance and test ADE-B ratio of every student that did not diverge,
+    and those students' estimated objective at each rung epoch they reached."""
     teacher, data = teacher_and_data(preset, args, scratch)
     if args.smoke:
         configs = SMOKE
@@ -118,18 +146,25 @@ def measure(preset, args: argparse.Namespace, scratch: Path) -> tuple[list[list[
     print(f"teacher {teacher.key}: test ADE-B {reference['ADE-B']:.4f} m, APD {reference['APD']:.4f} m; "
           f"validation Acc_t {teacher.acc_teacher:.4f} m, holding the last pose {still:.4f} m", flush=True)
     rows, balances, ade_ratios = [], [], []
+    at_rungs: dict[int, list[float]] = {}
     for name, run in configs.items():
+        rungs = tuple(epoch for epoch in RUNGS if epoch < run.epochs)
+        recorders: list[RungEstimates] = []
+
+        def recorder(timing: dict[str, float], rungs=rungs, recorders=recorders) -> list[Callback]:
+            recorders.append(RungEstimates(scorer, timing, rungs))
+            return recorders
         settings = replace(preset.stage2, lr=run.lr, epochs=run.epochs, batch_size=run.batch, augment=run.augment,
                            grad_clip=run.grad_clip)  # fmt: skip
         begun = time.perf_counter()
         try:
             result = distill_student(
                 teacher, data, settings, num_layers=run.layers, latent_dim=run.width, dropout=run.dropout,
-                device=CPU, seed=run.seed, progress=False, scorer=scorer,
+                device=CPU, seed=run.seed, progress=False, scorer=scorer, callbacks=recorder,
             )  # fmt: skip
         except DivergedError as error:
             rows.append([name, f"{run.layers} x {run.width}", f"{time.perf_counter() - begun:.0f}", "diverged", "-",
-                         "-", "-", "-"])  # fmt: skip
+                         "-", "-", "-", "-", "-"])  # fmt: skip
             print(" | ".join(rows[-1]), f"({error})", flush=True)
             continue
         seconds = time.perf_counter() - begun
@@ -140,10 +175,27 @@ def measure(preset, args: argparse.Namespace, scratch: Path) -> tuple[list[list[
         if value < 100:  # exploded students are left out of the correlation
             balances.append(value)
             ade_ratios.append(ade)
-        rows.append([name, f"{run.layers} x {run.width}", f"{seconds:.0f}", f"{value:.3f}", f"{terms.ratio_acc:.4f}",
+            for epoch, estimate in recorders[0].values.items():
+                at_rungs.setdefault(epoch, []).append(estimate)
+        rows.append([name, f"{run.layers} x {run.width}", f"{seconds:.0f}", f"{value:.3f}", f"{terms.ratio_err:.4f}",
+                     f"{terms.ratio_acc:.4f}", f"{terms.ratio_inf:.3f}",
                      f"{terms.ade_b:.4f}", f"{ade:.3f}", f"{apd:.3f}"])  # fmt: skip
-        print(" | ".join(rows[-1]), flush=True)
-    return rows, balances, ade_ratios
+        estimates = ", ".join(f"epoch {epoch}: {value:.3f}" for epoch, value in recorders[0].values.items())
+        print(" | ".join(rows[-1]), f"(estimated at {estimates})" if estimates else "", flush=True)
+    return rows, balances, ade_ratios, at_rungs
+
+
+def rung_table(at_rungs: dict[int, list[float]], balances: list[float], ade_ratios: list[float]) -> str:
+    """How each rung's estimate ranks the students against their full-length validation balance
+    and test ADE-B ratio (only rungs every student reached)."""
+    rows = []
+    for epoch, estimates in sorted(at_rungs.items()):
+        if len(estimates) == len(balances) > 2:
+            rows.append([str(epoch), str(len(estimates)), f"{spearmanr(estimates, balances).statistic:.3f}",
+                         f"{spearmanr(estimates, ade_ratios).statistic:.3f}"])  # fmt: skip
+    headers = ["rung epoch", "students", "Spearman with the final validation balance",
+               "Spearman with the test ADE-B ratio"]  # fmt: skip
+    return markdown_table(headers, rows) if rows else ""
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -155,6 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--home", type=Path, default=Path("storage"), help="where its tiny teacher is cached")
     parser.add_argument("--val-fraction", type=float, default=DEFAULT_VAL_FRACTION,
                         help="as `teacher build --val-fraction` built that teacher with")  # fmt: skip
+    parser.add_argument("--archs", type=architecture_arg, nargs="+", help="students as LAYERSxWIDTH")
     parser.add_argument("--lr", type=float, nargs="+")
     parser.add_argument("--grad-clip", type=grad_clip_arg, nargs="+", help="norms, or 'none'")
     parser.add_argument("--dropout", type=float, nargs="+")
@@ -169,10 +222,14 @@ def main(argv: list[str] | None = None) -> int:
     started = time.perf_counter()
     preset = MICRO if args.smoke else TINY
     with tempfile.TemporaryDirectory() as scratch:
-        rows, balances, ade_ratios = measure(preset, args, Path(scratch))
-    headers = ["configuration", "student", "seconds", "validation balance", "Ratio_acc", "validation ADE-B (m)",
+        rows, balances, ade_ratios, at_rungs = measure(preset, args, Path(scratch))
+    headers = ["configuration", "student", "seconds", "validation balance", "Ratio_err", "Ratio_acc", "Ratio_inf",
+               "validation ADE-B (m)",
                "test ADE-B / teacher", "test APD / teacher"]  # fmt: skip
     table = markdown_table(headers, rows)
+    rungs = rung_table(at_rungs, balances, ade_ratios)
+    if rungs:
+        table += f"\n\nThe estimated objective a pruner sees at each rung epoch, against the full length:\n\n{rungs}"
     correlation = spearmanr(balances, ade_ratios).statistic if len(balances) > 2 else float("nan")
     print("\n" + table + f"\nSpearman rank correlation, validation balance vs test ADE-B ratio: {correlation:.3f}")
     if not args.no_record:
