@@ -46,10 +46,12 @@ def distill_student(
     callbacks: Sequence[Callback] | CallbackFactory = (),
     progress: bool = True,
     scorer: StudentScorer | None = None,
+    timing: dict[str, object] | None = None,
 ) -> StudentResult:
-    """Time a randomly initialised SwiftDiff MLP against the one-step teacher, train it on eq. 3
-    against that frozen teacher, then measure it (every term through its timed form). A NaN or
-    infinite loss raises `DivergedError`; a callback may raise to prune."""
+    """Time a randomly initialised SwiftDiff MLP against the one-step teacher (unless `timing`
+    gives its architecture's timing already), train it on eq. 3 against that frozen teacher, then
+    measure it (every term through its timed form). A NaN or infinite loss raises `DivergedError`;
+    a callback may raise to prune."""
     teacher.check_data(data)
     scorer = scorer or StudentScorer(teacher, device)
     model_config = SwiftDiffConfig(
@@ -59,7 +61,7 @@ def distill_student(
     torch.manual_seed(seed)
     student = build_denoiser(model_config).to(device)
     started = time.perf_counter()
-    timing = scorer.time(student)
+    timing = timing if timing is not None else scorer.time(student)
     timed = time.perf_counter()
     state = train_student(
         student, scorer.one_step, data, settings, seed=seed,

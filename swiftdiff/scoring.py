@@ -5,7 +5,8 @@ trial's precision): F_s for eq. 10-11, the futures of Acc for eq. 12 and Time_s 
 teacher's and the student's times are taken in alternation in one exclusive hold of the host's gate
 in every trial, and Ratio_inf is the median of their paired ratios (swiftdiff/timing.py), so a
 busy host does not choose the winner; a student's time depends only on its architecture, so it is
-timed before its training starts, and Ratio_inf is known from the first epoch on.
+timed before its training starts (a study times each architecture once per host:
+swiftdiff/study/latency.py), and Ratio_inf is known from the first epoch on.
 
 While training, the objective can be estimated (`estimate`): Ratio_err on all M validation pairs,
 Ratio_acc on `ESTIMATE_WINDOWS` evenly spaced validation windows (the teacher's Acc on the same
@@ -84,6 +85,13 @@ class StudentScorer:
         sampler, config = self.one_step.sampler, self.one_step.config
         return Predictor(model.eval(), sampler, config, final=True, precision=self.precision)
 
+    def untrained(self, num_layers: int, latent_dim: int) -> nn.Module:
+        """A randomly initialised student of this architecture: what its time is measured on."""
+        config = self.one_step.config
+        architecture = SwiftDiffConfig(input_feats=config.input_feats, num_frames=self.one_step.basis.n_pre,
+                                       num_layers=num_layers, latent_dim=latent_dim)  # fmt: skip
+        return build_denoiser(architecture).to(self.device)
+
     def time(self, model: nn.Module) -> dict[str, object]:
         """Eq. 13 and its parts: Time = the median of the runs, Ratio_inf from the median of the
         paired ratios (the paper's means recorded beside them)."""
@@ -102,9 +110,7 @@ class StudentScorer:
         from swiftdiff.api import MotionPredictor  # the API's runtimes, measured as deployed
 
         config = self.one_step.config
-        architecture = SwiftDiffConfig(input_feats=config.input_feats, num_frames=self.one_step.basis.n_pre,
-                                       num_layers=num_layers, latent_dim=latent_dim)  # fmt: skip
-        model = build_denoiser(architecture).to(self.device)
+        model = self.untrained(num_layers, latent_dim)
         joints = max(layout.num_joints for layout in LAYOUTS[config.name])
         history = np.random.default_rng(0).normal(0.0, 0.3, (config.t_his, joints, 3)).astype(np.float32)
         with tempfile.TemporaryDirectory() as cache:  # a graph exported for untrained weights is not kept

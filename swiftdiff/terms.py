@@ -2,8 +2,7 @@
 obtained, and the study's value made of them. Light on purpose: reading a study (`status`, `best`)
 needs these and no model."""
 
-import statistics
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from typing import ClassVar
 
 from swiftdiff.objectives import Weights, balance
@@ -27,7 +26,7 @@ class TrialTerms:
     ratio_inf_mean: float  # eq. 13 as the paper computes it, from the means
     timing_spread: float  # the paired ratios' IQR over their median
     timing_noisy: bool  # still above timing.NOISY_SPREAD after every round
-    timing_ratios: tuple[float, ...]  # the paired ratios; a study pools them by architecture
+    timing_ratios: tuple[float, ...]  # the paired ratios
     params: int
     epochs_run: int
     final_loss: float  # eq. 3 over the last epoch
@@ -39,11 +38,6 @@ class TrialTerms:
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
-
-    def pooled(self, ratios: list[float]) -> "TrialTerms":
-        """These terms with Ratio_inf the median over this student's paired ratios and `ratios`,
-        those of other runs of the same architecture (its own stay recorded as measured)."""
-        return replace(self, ratio_inf=statistics.median([*self.timing_ratios, *ratios]) - 1.0)
 
     def objective(self, case: str, weights: Weights) -> tuple[float, ...]:
         """The study's values: eq. 10 (mse), eq. 14 (balance), (Ratio_err, Time_s in ms) (pareto),

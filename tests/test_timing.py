@@ -103,16 +103,15 @@ def test_timing_runs_on_the_threads_asked_for_and_gives_them_back():
         torch.set_num_threads(before)
 
 
-def test_a_study_pools_the_pairs_of_one_architecture():
-    """The median over this run's paired ratios and those of earlier runs of the same student."""
+def test_ratio_inf_is_the_median_of_the_paired_ratios():
+    """One slow student run in three moves a mean, not the median of the pairs."""
     timing, _, _ = timed(BusyHostClock(), student_s=[0.001, 0.001, 0.005])  # ratios 0.1, 0.1, 0.5 ...
     terms = TrialTerms(
         mse=0.0, ratio_err=0.0, ade_b=0.0, teacher_ade_b=1.0, ratio_acc=0.0, **timing_terms(timing), params=1,
         epochs_run=1, final_loss=0.0,
     )  # fmt: skip
     assert terms.ratio_inf == pytest.approx(-0.9)  # 0.1 in most pairs
-    pooled = terms.pooled([0.5] * 30)  # another run of the same architecture, timed slower throughout
-    assert pooled.ratio_inf == pytest.approx(0.5 - 1) and pooled.timing_ratios == terms.timing_ratios
+    assert terms.ratio_inf_mean > -0.9
 
 
 def test_a_deadline_is_judged_on_the_quantile_of_whole_calls():

@@ -209,7 +209,26 @@ def run_status(args: argparse.Namespace) -> int:
             print(f"  trial {trial['number']}: {format_values(trial['values'])}, {trial['params']}")
     for trial in report["running"]:
         print(f"running: trial {trial['number']} on {trial['worker']} ({trial['device']}) for {trial['age_s']} s")
+    _print_latency_table(report["latency_table"])
     return 0
+
+
+def _print_latency_table(rows: list[dict]) -> None:
+    from swiftdiff.tables import align
+
+    if not rows:
+        return
+    print("latency table (each architecture timed once per host and device; every trial of it uses that timing):")
+    header = ["student", "host", "device", "Time_s (ms)", "Time_t (ms)", "Ratio_inf", "latency (ms)", "uses",
+              "re-timed", "largest drift"]  # fmt: skip
+    cells = []
+    for row in rows:
+        drift = "-" if row["largest_drift"] is None else f"{row['largest_drift']:.1%}"
+        latency = "-" if row["latency_ms"] is None else f"{row['latency_ms']:.3g}"
+        cells.append([row["architecture"], row["host"], row["device"], f"{row['student_ms']:.3g}",
+                      f"{row['teacher_ms']:.3g}", f"{row['ratio_inf']:.3f}" + (" (noisy)" if row["noisy"] else ""),
+                      latency, str(row["uses"]), str(row["retimings"]), drift])  # fmt: skip
+    print("\n".join("  " + line for line in align(header, cells).splitlines()))
 
 
 def run_best(args: argparse.Namespace) -> int:

@@ -11,6 +11,7 @@ from optuna.trial import FrozenTrial, TrialState
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import written_whole
 from swiftdiff.study.artifacts import ArtifactStore, one_line, store_errors
+from swiftdiff.study.latency import latency_rows, read_table
 from swiftdiff.terms import TrialTerms
 
 TERMS = (*TrialTerms.SUMMARY, "device", "latency_ms", "latency_budget_ms", "feasible")  # the last three: realtime
@@ -33,6 +34,7 @@ def status(study: optuna.Study, budget: int) -> dict:
         "diverged": sum("diverged" in t.user_attrs for t in trials),
         "timing_noisy": [t.number for t in trials if t.user_attrs.get("timing_noisy")],
         "running": running,
+        "latency_table": latency_rows(read_table(study)),
     }
     if is_multi_objective(study):
         front = pareto_front(study) if counts["COMPLETE"] else []

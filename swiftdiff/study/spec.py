@@ -2,6 +2,7 @@
 weights, the validation size, the budget and the sampler. Validated on load; every problem is one
 line naming the file and the field."""
 
+import math
 from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import get_type_hints
@@ -51,10 +52,12 @@ class Training:
     weight_decay: float | None = None
     grad_clip: float | None = None
     dropout: float | None = None
+    seed: int | None = None  # one training seed for every trial (common random numbers); None: one per trial
 
     def overrides(self) -> dict[str, float]:
-        """The `TrainSettings` fields given (dropout is the model's, not the schedule's)."""
-        return {key: value for key, value in asdict(self).items() if value is not None and key != "dropout"}
+        """The `TrainSettings` fields given (dropout is the model's, seed the trial's, not the schedule's)."""
+        return {key: value for key, value in asdict(self).items()
+                if value is not None and key not in ("dropout", "seed")}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -178,7 +181,7 @@ SECTIONS = {
 _REQUIRED = ("name", "dataset", "preset", "case", "search_space", "budget")
 _OPTIONAL = (*(name for name in SECTIONS if name != "budget"), "pruner", "data")
 _POSITIVE = {"training", "validation", "timing", "budget", "heartbeat", "realtime"}
-_NOT_POSITIVE = {"weight_decay", "dropout", "precision", "subjects"}  # may be zero, or are not numbers
+_NOT_POSITIVE = {"weight_decay", "dropout", "precision", "subjects", "seed"}  # may be zero, or are not numbers
 
 
 def check_positive(where: str, value: float | None) -> None:
@@ -222,6 +225,8 @@ def _section(source: str, name: str, raw: object) -> object:
             check_positive(f"{where}.{key}", values[key])
         if key == "fraction" and values[key] >= 1:
             raise SpecError(f"{where}.{key}: a share of the training data, below 1; got {value}")
+        if key == "seed" and values[key] < 0:
+            raise SpecError(f"{where}.{key}: a seed is 0 or more; got {value}")
         if key == "quantile" and values[key] >= 1:
             raise SpecError(f"{where}.{key}: a quantile below 1 (0.99 for p99); got {value}")
     return section(**values)
@@ -285,6 +290,30 @@ def check_in_space(spec: StudySpec, params: dict[str, float], where: str) -> Non
             raise SpecError(f"{where}: the preset's {name} {value:g} lies outside search_space.{name}")
 
 
+# Pruners that judge trials at rungs from `min_resource` epochs on: Optuna's default (`auto`, or 1)
+# judges them inside the warm-up, whose loss spike (74x the best at the end of the tiny preset's)
+# ranks nothing.
+RUNG_PRUNERS = ("SuccessiveHalvingPruner", "HyperbandPruner")
+
+
+def warmup_epochs(preset: str, training: Training) -> int:
+    """The epochs of stage 2's linear warm-up with these settings."""
+    stage2 = PRESETS[preset].stage2.with_overrides(**training.overrides())
+    return math.ceil(stage2.warmup_fraction * stage2.epochs)
+
+
+def check_pruner(source: str, pruner: dict | None, preset: str, training: Training) -> None:
+    if pruner is None or pruner["type"] not in RUNG_PRUNERS:
+        return
+    first = pruner.get("min_resource")
+    warmup = warmup_epochs(preset, training)
+    if not isinstance(first, int) or isinstance(first, bool) or first <= warmup:
+        raise SpecError(
+            f"{source}: pruner.min_resource: the first rung must lie past stage 2's warm-up ({warmup} epochs), "
+            f"where losses rank nothing; give an epoch count above {warmup}, got {first!r}"
+        )
+
+
 def check_case(source: str, case: str, pruner: dict | None) -> None:
     if case not in CASES:
         raise SpecError(f"{source}: case: '{case}' does not exist (choose from: {', '.join(CASES)})")
@@ -323,6 +352,8 @@ def parse_spec(raw: object, source: str = "spec") -> StudySpec:
     if pruner is not None and (not isinstance(pruner, dict) or not isinstance(pruner.get("type"), str)):
         raise SpecError(f"{source}: pruner: expected a mapping with a type (an optuna.pruners class name)")
     check_case(source, case, pruner)
+    training = _section(source, "training", raw.get("training", {}))
+    check_pruner(source, pruner, preset, training)
     data = raw.get("data")
     budget = _section(source, "budget", raw["budget"])
     spec = StudySpec(
@@ -331,7 +362,7 @@ def parse_spec(raw: object, source: str = "spec") -> StudySpec:
         case=case,
         weights=_section(source, "weights", raw.get("weights", {})),
         search_space={key: _parameter(source, key, value) for key, value in space.items()},
-        training=_section(source, "training", raw.get("training", {})),
+        training=training,
         validation=_section(source, "validation", raw.get("validation", {})),
         timing=_section(source, "timing", raw.get("timing", {})),
         budget=budget,

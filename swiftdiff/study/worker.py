@@ -16,7 +16,7 @@ import tempfile
 import threading
 import time
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -32,16 +32,15 @@ from swiftdiff.presets import get_preset
 from swiftdiff.scoring import StudentScorer
 from swiftdiff.study.artifacts import ArtifactStore, study_artifacts
 from swiftdiff.study.coordinator import OpenStudy, StudyError, open_study, spec_data, study_teacher, trial_seed
+from swiftdiff.study.latency import DRIFT_WARNING, LatencyTable, TableUse
 from swiftdiff.study.reading import failure_reason
 from swiftdiff.study.spec import PARAMETERS, RANDOM_STARTUP, StudySpec
 from swiftdiff.study.stopping import StopSignal, StopWhenAsked
 from swiftdiff.study.storage import StorageError, StorageSession
 from swiftdiff.teachers.entry import CachedTeacher
-from swiftdiff.terms import TrialTerms
 from swiftdiff.training.loop import Callback, DivergedError, TrainingRun
 
 FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
-ARCHITECTURE = ("num_layers", "latent_dim")
 LIVE = (TrialState.RUNNING, TrialState.WAITING, *FINISHED)
 WAIT_POLL_S = 1.0
 FAILED_ELSEWHERE = "another worker failed the trial while its heartbeat was late (it runs its parameters again)"
@@ -53,20 +52,28 @@ def finished_trials(study: optuna.Study) -> int:
 
 
 class ReportObjective(Callback):
-    """Reports the estimated objective every `every` epochs and lets the pruner stop the trial."""
+    """Reports the estimated objective every `every` epochs, says so in the worker's log, and lets
+    the pruner stop the trial (recording the epoch it stopped at)."""
 
     def __init__(
-        self, trial: optuna.Trial, scorer: StudentScorer, spec: StudySpec, timing: dict[str, float], every: int
+        self, trial: optuna.Trial, scorer: StudentScorer, spec: StudySpec, timing: dict[str, float], every: int,
+        record: Callable[..., None],
     ) -> None:  # fmt: skip
         self.trial, self.scorer, self.spec, self.timing, self.every = trial, scorer, spec, timing, every
+        self.record = record
 
     def on_epoch_end(self, run: TrainingRun) -> None:
-        if run.state.epoch % self.every:
+        epoch = run.state.epoch
+        if epoch % self.every:
             return
         value = self.scorer.estimate(run.model, case=self.spec.case, weights=self.spec.weights, timing=self.timing)
-        self.trial.report(value, step=run.state.epoch)
-        if self.trial.should_prune():
-            raise optuna.TrialPruned(f"pruned at epoch {run.state.epoch} (estimated objective {value:.4g})")
+        self.trial.report(value, step=epoch)
+        pruned = self.trial.should_prune()
+        print(f"trial {self.trial.number}: epoch {epoch} of {run.settings.epochs}, loss {run.state.epoch_loss:.4g}, "
+              f"estimated {self.spec.objectives[0]} {value:.4g}{'; pruned' if pruned else ''}", flush=True)  # fmt: skip
+        if pruned:
+            self.record(self.trial, pruned_at_epoch=epoch)
+            raise optuna.TrialPruned(f"pruned at epoch {epoch} (estimated objective {value:.4g})")
 
 
 class Objective:
@@ -93,6 +100,7 @@ class Objective:
         )  # fmt: skip
         self.host = socket.gethostname()
         self.worker = f"{self.host}:{os.getpid()}"
+        self.latency = LatencyTable(opened.session, opened.study, home, host=self.host, device=str(device))
         self.answered: optuna.Trial | None = None  # the last trial whose value this worker returned
 
     def _surplus(self, trial: optuna.Trial) -> bool:
@@ -125,34 +133,44 @@ class Objective:
         self._record(trial, diverged=reason)
         return self.scorer.searched_values(worst, self.spec.case, self.spec.weights)
 
-    def _pool_timing(self, trial: optuna.Trial, terms: TrialTerms) -> TrialTerms:
-        """Ratio_inf from this trial's paired ratios and those of the completed trials of the same
-        architecture timed on the same host and device: a student's time depends on nothing else."""
-        same = [
-            t for t in self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-            if all(t.params.get(name) == trial.params[name] for name in ARCHITECTURE)
-            and "timing_ratios" in t.user_attrs and t.user_attrs.get("device") == str(self.device)
-            and host_of(t.user_attrs.get("worker")) == self.host
-        ]  # fmt: skip
-        if same:
-            self._record(trial, timing_pooled_with=[t.number for t in same])
-            terms = terms.pooled([ratio for t in same for ratio in t.user_attrs["timing_ratios"]])
-        if terms.timing_noisy:
-            print(f"trial {trial.number}: its timing stayed noisy (paired ratios spread {terms.timing_spread:.2f} "
-                  f"over {len(terms.timing_ratios)} pairs); Ratio_inf {terms.ratio_inf:.4g} is a median", flush=True)
-        return terms
+    def _architecture_timing(self, trial: optuna.Trial, params: dict[str, float]) -> TableUse:
+        """The student's timing (and in the realtime case its latency, the sampler's constraint:
+        `latency_ms` and `feasible`, read by swiftdiff/study/coordinator.py) from the study's
+        latency table, measured there first where this host has not timed the architecture."""
+        layers, width = params["num_layers"], params["latent_dim"]
+        realtime = self.spec.realtime if self.spec.case == "realtime" else None
 
-    def _measure_latency(self, trial: optuna.Trial, params: dict[str, float]) -> None:
-        """The realtime case's constraint, measured before training (the time depends on the
-        architecture alone): recorded as `latency_ms` and `feasible` (the sampler's constraint,
-        swiftdiff/study/coordinator.py, reads it)."""
-        realtime = self.spec.realtime
-        latency = self.scorer.latency(
-            params["num_layers"], params["latent_dim"], samples=realtime.samples, runs=realtime.runs,
-            quantile=realtime.quantile,
+        def latency() -> dict:
+            return self.scorer.latency(layers, width, samples=realtime.samples, runs=realtime.runs,
+                                       quantile=realtime.quantile)  # fmt: skip
+
+        use = self.latency.use(
+            trial.number, layers, width, time=lambda: self.scorer.time(self.scorer.untrained(layers, width)),
+            latency=latency if realtime else None,
         )  # fmt: skip
-        feasible = latency["latency_ms"] <= realtime.budget_ms
-        self._record(trial, **latency, latency_budget_ms=realtime.budget_ms, feasible=feasible)
+        self._record(trial, latency_entry=use.key, latency_timed_here=use.timed_here)
+        timing = use.timing
+        if use.timed_here and timing["timing_noisy"]:
+            print(f"trial {trial.number}: its timing stayed noisy (paired ratios spread {timing['timing_spread']:.2f} "
+                  f"over {len(timing['timing_ratios'])} pairs); Ratio_inf {timing['ratio_inf']:.4g} is a median",
+                  flush=True)  # fmt: skip
+        if use.drift is not None:
+            self._record(trial, latency_drift=use.drift)
+            if abs(use.drift) > DRIFT_WARNING:
+                print(f"trial {trial.number}: {layers} x {width} timed again {use.drift:+.0%} off the latency table's "
+                      "Time_s / Time_t; the table keeps its first timing", flush=True)  # fmt: skip
+        if realtime:
+            feasible = use.latency["latency_ms"] <= realtime.budget_ms
+            self._record(trial, **use.latency, latency_budget_ms=realtime.budget_ms, feasible=feasible)
+        return use
+
+    def _over_budget(self, trial: optuna.Trial, use: TableUse) -> tuple[float, ...]:
+        """A realtime trial whose architecture the latency table puts over the deadline: not
+        trained; it completes with the worst value the search can be told, beside its constraint."""
+        realtime = self.spec.realtime
+        self._record(trial, untrained=f"over the latency budget: {use.latency['latency_ms']:.3g} ms at quantile "
+                                      f"{realtime.quantile:g} against {realtime.budget_ms:g} ms")  # fmt: skip
+        return self.scorer.searched_values((math.inf,), self.spec.case, self.spec.weights)
 
     def _ask_again(self, trial: optuna.Trial, params: dict[str, float], proposed_by: str) -> None:
         """A trial whose checkpoint could not be stored runs its parameters again (the disk may have
@@ -187,32 +205,34 @@ class Objective:
         startup = sampler == "GPSampler" and not trial.relative_params
         proposed_by = trial.user_attrs.get("proposed_by") or (RANDOM_STARTUP if startup else sampler)
         self._record(trial, proposed_by=proposed_by, device=str(self.device), worker=self.worker)
-        if self.spec.case == "realtime":
-            self._measure_latency(trial, params)
+        use = self._architecture_timing(trial, params)
+        if self.spec.case == "realtime" and use.latency["latency_ms"] > self.spec.realtime.budget_ms:
+            return self._over_budget(trial, use)
         preset = get_preset(self.spec.preset)
         training = self.spec.training
         dropout = preset.student["dropout"] if training.dropout is None else training.dropout
         settings = preset.stage2.with_overrides(lr=params["lr"], **training.overrides())
+        seed = trial_seed(self.spec.sampler.seed, trial.number) if training.seed is None else training.seed
 
         def callbacks(timing: dict[str, float]) -> list[Callback]:
             hooks: list[Callback] = [StopWhenAsked(self.stop)]
             if self.spec.pruner is not None:
                 every = max(1, settings.epochs // 10)
-                hooks.append(ReportObjective(trial, self.scorer, self.spec, timing, every))
+                hooks.append(ReportObjective(trial, self.scorer, self.spec, timing, every, self._record))
             return hooks
 
         try:
             result = distill_student(
                 self.teacher, self.data, settings, num_layers=params["num_layers"], latent_dim=params["latent_dim"],
-                dropout=dropout, device=self.device, seed=trial_seed(self.spec.sampler.seed, trial.number),
-                callbacks=callbacks, progress=False, scorer=self.scorer,
+                dropout=dropout, device=self.device, seed=seed, callbacks=callbacks, progress=False,
+                scorer=self.scorer, timing=use.timing,
             )  # fmt: skip
         except DivergedError as error:
             return self._diverged(trial, str(error).splitlines()[0])
         except torch.cuda.OutOfMemoryError as error:
             self._record(trial, failure=str(error).splitlines()[0])
             return self._no_value()
-        terms = self._pool_timing(trial, result.terms)
+        terms = result.terms
         self._record(trial, **terms.as_dict())
         saving = time.perf_counter()
         try:

@@ -38,9 +38,14 @@ def test_the_best_student_is_the_most_accurate_that_meets_the_deadline(micro_spe
         assert trial.user_attrs["latency_ms"] == latency and trial.user_attrs["feasible"] == (latency <= BUDGET_MS)
         assert trial.constraints == {"0": latency - BUDGET_MS}
         assert serialize_frozen_trial(0, trial, {})["constraints"] == [latency - BUDGET_MS]  # as the dashboard shows it
-        assert trial.value == trial.user_attrs["ratio_err"]
     feasible = [t for t in trials if t.user_attrs["feasible"]]
     assert feasible and len(feasible) < len(trials), [t.params for t in trials]
+    for trial in feasible:
+        assert trial.value == trial.user_attrs["ratio_err"] and "artifact_id" in trial.user_attrs
+    for trial in (t for t in trials if not t.user_attrs["feasible"]):  # never trained, told the worst
+        assert "untrained" in trial.user_attrs and "ratio_err" not in trial.user_attrs
+        assert "artifact_id" not in trial.user_attrs and "seconds" not in trial.user_attrs
+        assert trial.value > max(t.value for t in feasible)
     expected = min(feasible, key=lambda t: t.value)
     code, out, _ = cli(capsys, "best", "--study", "svc", "--storage", url, "--format", "json")
     best = json.loads(out)
@@ -59,6 +64,7 @@ def test_a_deadline_no_student_meets_is_said_in_one_line(micro_spec, home, tmp_p
     trials = load(url).trials
     assert all(t.user_attrs["latency_ms"] > 0.01 and not t.user_attrs["feasible"] for t in trials)
     assert all(t.user_attrs["latency_runtime"] in ("torch", "onnx") for t in trials)
+    assert all("over the latency budget" in t.user_attrs["untrained"] for t in trials)
     for command in (["best", "--study", "svc", "--storage", url],
                     ["export", "--study", "svc", "--out", str(tmp_path / "best.pt"), *common]):  # fmt: skip
         code, _, error = cli(capsys, *command)

@@ -38,9 +38,9 @@ def test_worker_plan_round_robin_and_thread_split():
     assert worker_plan(3, ["cpu"], cores=2) == [("cpu", 1)] * 3
 
 
-def test_trials_of_one_architecture_pool_their_timings(micro_spec, home, tmp_path, capsys):
-    """Two trials of the same 1 x 16 student (different learning rates): the second's Ratio_inf is
-    the median over both trials' paired ratios; a trial of another shape pools nothing."""
+def test_trials_of_one_architecture_take_its_timing_from_the_latency_table(micro_spec, home, tmp_path, capsys):
+    """Two trials of the same 1 x 16 student (different learning rates): the second is scored with
+    the first's timing, untimed; a trial of another shape is timed itself. `status` shows the table."""
     url = f"sqlite:///{tmp_path / 'study.db'}"
     common = ["--storage", url, "--home", str(home)]
     spec = micro_spec(budget={"trials": 3, "parallel": 1}, sampler={"type": "RandomSampler", "seed": 0})
@@ -49,9 +49,54 @@ def test_trials_of_one_architecture_pool_their_timings(micro_spec, home, tmp_pat
     for lr, layers in ((1e-3, 1), (2e-3, 1), (1e-3, 2)):
         study.enqueue_trial({"lr": lr, "num_layers": layers, "latent_dim": 16})
     code, _, error = cli(capsys, "worker", "--study", "svc", *common)
-    trials = load(url).trials
-    assert code == 0 and [trial.state for trial in trials] == [TrialState.COMPLETE] * 3, error
-    first, second, other = (trial.user_attrs for trial in trials)
-    assert second["timing_pooled_with"] == [0] and "timing_pooled_with" not in other
-    assert second["ratio_inf"] == pytest.approx(statistics.median(first["timing_ratios"] + second["timing_ratios"]) - 1)
+    study = load(url)
+    assert code == 0 and [trial.state for trial in study.trials] == [TrialState.COMPLETE] * 3, error
+    first, second, other = (trial.user_attrs for trial in study.trials)
+    assert first["latency_timed_here"] and not second["latency_timed_here"] and other["latency_timed_here"]
+    assert first["latency_entry"] == second["latency_entry"] != other["latency_entry"]
+    for name in ("ratio_inf", "inference_time", "teacher_inference_time", "timing_ratios"):
+        assert second[name] == first[name], name
     assert first["ratio_inf"] == pytest.approx(statistics.median(first["timing_ratios"]) - 1)
+    entries = {key: value for key, value in study.user_attrs.items() if key.startswith("latency:")}
+    assert sorted(entries) == sorted([first["latency_entry"], other["latency_entry"]])
+    assert entries[first["latency_entry"]]["uses"] == 2 and entries[other["latency_entry"]]["uses"] == 1
+    code, out, _ = cli(capsys, "status", "--study", "svc", "--storage", url)
+    assert code == 0 and "latency table" in out
+    assert len([line for line in out.splitlines() if line.lstrip().startswith(("1 x 16", "2 x 16"))]) == 2, out
+
+
+def test_a_pruned_trial_keeps_its_intermediate_values_and_no_checkpoint(micro_spec, home, tmp_path, capsys):
+    """A pruner that stops every trial at its first report (above any balance): the trial ends
+    PRUNED at that epoch, with the estimate it was judged by, and stores no student."""
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    common = ["--storage", url, "--home", str(home)]
+    spec = micro_spec(
+        budget={"trials": 1, "parallel": 1}, training={"epochs": 4, "batch_size": 16, "windows_per_epoch": 32},
+        pruner={"type": "ThresholdPruner", "upper": -100.0},
+    )  # fmt: skip
+    assert cli(capsys, "create", "--spec", str(spec), "--no-build", "--quiet", *common)[0] == 0
+    code, out, error = cli(capsys, "worker", "--study", "svc", *common)
+    (trial,) = load(url).trials
+    assert code == 0 and trial.state == TrialState.PRUNED, error
+    assert list(trial.intermediate_values) == [1] and trial.user_attrs["pruned_at_epoch"] == 1
+    assert trial.value == trial.intermediate_values[1]
+    assert "artifact_id" not in trial.user_attrs and "ratio_err" not in trial.user_attrs
+    assert "trial 0: epoch 1 of 4" in out and "pruned" in out
+
+
+def test_a_full_length_trial_reports_at_every_tenth_and_a_successive_halving_pruner_judges_it(
+    micro_spec, home, tmp_path, capsys
+):
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    common = ["--storage", url, "--home", str(home)]
+    spec = micro_spec(
+        budget={"trials": 1, "parallel": 1}, training={"epochs": 10, "batch_size": 16, "windows_per_epoch": 32},
+        pruner={"type": "SuccessiveHalvingPruner", "min_resource": 2, "reduction_factor": 3},
+    )  # fmt: skip
+    assert cli(capsys, "create", "--spec", str(spec), "--no-build", "--quiet", *common)[0] == 0
+    assert cli(capsys, "worker", "--study", "svc", *common)[0] == 0
+    (trial,) = load(url).trials
+    assert trial.state == TrialState.COMPLETE and sorted(trial.intermediate_values) == list(range(1, 11))
+    assert trial.user_attrs["epochs_run"] == 10 and "artifact_id" in trial.user_attrs
+    rungs = {key: value for key, value in trial.system_attrs.items() if key.startswith("completed_rung_")}
+    assert rungs == {"completed_rung_0": trial.intermediate_values[2], "completed_rung_1": trial.intermediate_values[6]}
