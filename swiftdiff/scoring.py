@@ -31,6 +31,7 @@ from swiftdiff.models import SwiftDiffConfig, build_denoiser
 from swiftdiff.objectives import Weights, balance, distillation_mse, error_ratio, relative_change, soften_above
 from swiftdiff.prediction import Predictor, best_of_k_ade, outputs_on_pairs
 from swiftdiff.teachers.entry import CachedTeacher
+from swiftdiff.teachers.validation import ValidationSet
 from swiftdiff.timing import PairedTiming, time_against_teacher, time_calls
 
 ESTIMATE_WINDOWS = 32
@@ -71,11 +72,15 @@ class StudentScorer:
         timing_threads: int | None = None,
         precision: str = "float32",
         gate: Gate = OPEN,
+        validation: ValidationSet | None = None,
     ) -> None:
+        """`validation`: the set students are scored on; default: the teacher's own M and K, spread
+        over every validation window (swiftdiff/teachers/validation.py)."""
         self.teacher, self.device, self.gate = teacher, device, gate
         self.timing_samples, self.timing_runs, self.precision = timing_samples, timing_runs, precision
         self.timing_threads = timing_threads
         self.one_step = teacher.predictor(device)
+        self.validation = validation or teacher.study_validation(device, gate=gate)
         self._estimate_windows: np.ndarray | None = None
         self._estimated_acc_teacher: float | None = None
         self._last_pose: dict[str, float] | None = None
@@ -123,7 +128,7 @@ class StudentScorer:
 
     def validation_gap(self, predictor: Predictor) -> dict[str, float]:
         """Eq. 10 and 11 against the cached teacher outputs."""
-        validation = self.teacher.validation
+        validation = self.validation
         f_student = outputs_on_pairs(
             predictor, validation.x_obs, validation.eps, validation.inpaint_noise, gate=self.gate
         )
@@ -131,21 +136,21 @@ class StudentScorer:
         return {"mse": distillation_mse(f_teacher, f_student), "ratio_err": error_ratio(f_teacher, f_student)}
 
     def _acc(self, predictor: Predictor, windows: np.ndarray) -> float:
-        validation = self.teacher.validation
+        validation = self.validation
         return best_of_k_ade(
             predictor, windows, samples=validation.acc_samples, seed=validation.acc_seed, gate=self.gate
         )
 
     def accuracy(self, predictor: Predictor) -> dict[str, float]:
         """Eq. 12 on every validation window."""
-        acc = self._acc(predictor, self.teacher.validation.windows.numpy())
-        acc_teacher = self.teacher.acc_teacher
+        acc = self._acc(predictor, self.validation.windows.numpy())
+        acc_teacher = self.validation.acc_teacher
         return {"ade_b": acc, "teacher_ade_b": acc_teacher, "ratio_acc": relative_change(acc, acc_teacher)}
 
     def estimated_ratio_acc(self, predictor: Predictor) -> float:
         """Eq. 12 on the estimation windows, against the teacher's Acc on the same windows."""
         if self._estimate_windows is None:
-            self._estimate_windows = estimate_windows(self.teacher.validation.windows)
+            self._estimate_windows = estimate_windows(self.validation.windows)
             self._estimated_acc_teacher = self._acc(self.one_step, self._estimate_windows)
         return relative_change(self._acc(predictor, self._estimate_windows), self._estimated_acc_teacher)
 
@@ -153,14 +158,14 @@ class StudentScorer:
         """Eq. 10-12 of holding the last observed pose: its outputs are the condition c, its Acc
         the ADE of the last pose (every sample alike)."""
         if self._last_pose is None:
-            validation, t_his = self.teacher.validation, self.one_step.config.t_his
+            validation, t_his = self.validation, self.one_step.config.t_his
             f_last = self.one_step.basis.condition(validation.x_obs.to(self.device)).cpu()
             windows = validation.windows.double()
             still = torch.linalg.vector_norm(windows[:, t_his:] - windows[:, t_his - 1 : t_his], dim=-1).mean(dim=-1)
             f_teacher = validation.teacher_outputs
             self._last_pose = {
                 "mse": distillation_mse(f_teacher, f_last), "ratio_err": error_ratio(f_teacher, f_last),
-                "ratio_acc": relative_change(still.mean().item(), self.teacher.acc_teacher),
+                "ratio_acc": relative_change(still.mean().item(), self.validation.acc_teacher),
             }  # fmt: skip
         return self._last_pose
 

@@ -185,7 +185,7 @@ def run_launch(args: argparse.Namespace) -> int:
 
 def run_status(args: argparse.Namespace) -> int:
     from swiftdiff.study.coordinator import open_study
-    from swiftdiff.study.reading import format_values, status
+    from swiftdiff.study.reading import format_values, status, versus_preset_line
 
     opened = open_study(args.study, session_from(args))
     report = status(opened.study, opened.spec.trials)
@@ -203,6 +203,8 @@ def run_status(args: argparse.Namespace) -> int:
     if report.get("best"):
         best = report["best"]
         print(f"best so far: trial {best['number']}, value {best['value']:.6g}, {best['params']}")
+        if report.get("versus_preset"):
+            print(f"  {versus_preset_line(report['versus_preset'])}")
     if report.get("front"):
         print(f"Pareto front so far: {len(report['front'])} trial(s)")
         for trial in report["front"]:
@@ -238,7 +240,7 @@ def run_best(args: argparse.Namespace) -> int:
 
 
 def _print_best(opened: "OpenStudy", output: str) -> int:
-    from swiftdiff.study.reading import best_trial, is_multi_objective, trial_summary
+    from swiftdiff.study.reading import best_trial, is_multi_objective, trial_summary, versus_preset_line
 
     study, record = opened.study, opened.record
     if is_multi_objective(study):
@@ -252,6 +254,8 @@ def _print_best(opened: "OpenStudy", output: str) -> int:
         print(f"  {name:<16} {value:.6g}" if isinstance(value, float) else f"  {name:<16} {value}")
     if summary["timing_note"]:
         print(f"note: {summary['timing_note']}")
+    if summary["versus_preset"]:
+        print(versus_preset_line(summary["versus_preset"]))
     return 0
 
 

@@ -8,7 +8,7 @@ import os
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -20,7 +20,7 @@ from swiftdiff import __version__
 from swiftdiff.data import DEFAULT_VAL_FRACTION, MotionData, preset_data
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.locations import ARTIFACTS_ENV
-from swiftdiff.presets import Preset, get_preset
+from swiftdiff.presets import get_preset
 from swiftdiff.study.artifacts import (
     ArtifactStore,
     ArtifactStoreError,
@@ -147,16 +147,6 @@ def make_pruner(spec: StudySpec) -> optuna.pruners.BasePruner:
         raise StudyError(f"pruner: {name}: {error}") from None
 
 
-def teacher_preset(spec: StudySpec) -> Preset:
-    """The spec's preset with its validation settings, which are part of the teacher's key."""
-    preset = get_preset(spec.preset)
-    return replace(
-        preset,
-        validation_pairs=preset.validation_pairs if spec.validation.pairs is None else spec.validation.pairs,
-        acc_samples=preset.acc_samples if spec.validation.acc_samples is None else spec.validation.acc_samples,
-    )
-
-
 def spec_data(spec: StudySpec, home: Path) -> MotionData:
     """The spec's data, or without one the preset's synthetic dataset in `home`."""
     preset = get_preset(spec.preset)
@@ -166,10 +156,8 @@ def spec_data(spec: StudySpec, home: Path) -> MotionData:
 
 
 def build_command(spec: StudySpec) -> str:
-    """The command that builds the spec's teacher; `create` without --no-build where the spec's
-    validation settings are not the preset's (`teacher build` takes the preset's)."""
-    if spec.validation.given:
-        return "swiftdiff-study create without --no-build"
+    """The command that builds the spec's teacher (its validation M and K need none: a study makes
+    its validation set from any teacher of its data in seconds)."""
     parts = ["swiftdiff-study", "teacher", "build", "--preset", spec.preset]
     if spec.data:
         parts += ["--data", spec.data]
@@ -193,7 +181,7 @@ def ensure_teacher(
     from swiftdiff.teachers.entry import TeacherCacheError, find_teacher
 
     checkpoint = spec.teacher.checkpoint
-    preset, seed = teacher_preset(spec), spec.teacher.seed
+    preset, seed = get_preset(spec.preset), spec.teacher.seed
     teacher_checkpoint = Path(checkpoint) if checkpoint else None
     if not build:
         try:
@@ -258,7 +246,9 @@ def create_study(
             study.set_metric_names(list(spec.objectives))
     if spec.sampler.start_with_preset:
         with session.failures("enqueue a trial in"):
-            study.enqueue_trial(spec.preset_params(), user_attrs={"proposed_by": preset_label(spec.preset)})
+            study.enqueue_trial(
+                spec.preset_params(), user_attrs={"proposed_by": preset_label(spec.preset), "preset_trial": True}
+            )
     session.set_user_attr(study, RECORD, {
         "version": __version__,
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

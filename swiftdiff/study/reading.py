@@ -3,6 +3,7 @@ terms, running trials, and exporting a trial's student checkpoint from the artif
 
 import datetime
 import math
+import statistics
 from pathlib import Path
 
 import optuna
@@ -46,6 +47,7 @@ def status(study: optuna.Study, budget: int) -> dict:
         except NoFeasibleStudent as none:
             best, out["no_feasible"] = None, str(none)
         out["best"] = None if best is None else {"number": best.number, "value": best.value, "params": best.params}
+        out["versus_preset"] = versus_preset(study) if best is not None else None
     return out
 
 
@@ -88,6 +90,8 @@ def run_summary(study: optuna.Study, budget: int) -> list[str]:
         shown = ", ".join(f"{name} {terms[name]:.4g}" for name in named if name in terms)
         lines.append(f"best: trial {best['number']}, value {best['value']:.6g}, {best['params']}" +
                      (f" ({shown})" if shown else ""))  # fmt: skip
+        if report.get("versus_preset"):
+            lines.append(f"  {versus_preset_line(report['versus_preset'])}")
     elif report.get("front"):
         lines.append(f"Pareto front: {len(report['front'])} trial(s)")
     if report.get("best") or report.get("front"):
@@ -100,6 +104,58 @@ def run_summary(study: optuna.Study, budget: int) -> list[str]:
             "  swiftdiff-study dashboard                              every trial in the browser",
         ]  # fmt: skip
     return lines
+
+
+def _side(trial: FrozenTrial, complete: list[FrozenTrial]) -> dict:
+    """One side of `versus_preset`: the trial's terms, and the spread of the values of every trained
+    trial of its parameters where the study has more than one (the seed's share of the gap)."""
+    same = [t.value for t in complete if t.params == trial.params and "diverged" not in t.user_attrs]
+    attrs = trial.user_attrs
+    return {
+        "number": trial.number, "params": trial.params, "value": trial.value, "ade_b_m": attrs.get("ade_b"),
+        "time_s_ms": 1e3 * attrs["inference_time"] if "inference_time" in attrs else None,
+        "latency_ms": attrs.get("latency_ms"), "trained": len(same),
+        "value_sd": statistics.stdev(same) if len(same) > 1 else None,
+    }  # fmt: skip
+
+
+def versus_preset(study: optuna.Study) -> dict | None:
+    """The best trial beside the preset's own student (the trial `start_with_preset` enqueued) on the
+    same terms: the value, the validation ADE-B, Time_s from the latency table and, in the realtime
+    case, the latency; `gain` is how much lower the best's value is. None where the study trained no
+    preset's student to the end (or it diverged), or has no single best."""
+    if is_multi_objective(study):
+        return None
+    complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+    preset = [t for t in complete if t.user_attrs.get("preset_trial") and "diverged" not in t.user_attrs
+              and "untrained" not in t.user_attrs]  # fmt: skip
+    if not preset:
+        return None
+    best = best_trial(study)
+    reference = min(preset, key=lambda t: t.number)
+    return {"metric": (study.metric_names or ["value"])[0], "best": _side(best, complete),
+            "preset": _side(reference, complete), "gain": reference.value - best.value,
+            "preset_is_best": best.number == reference.number}  # fmt: skip
+
+
+def versus_preset_line(comparison: dict) -> str:
+    """What the search earned, in one line (lower values are better in every case)."""
+    best, preset, metric = comparison["best"], comparison["preset"], comparison["metric"]
+    if comparison["preset_is_best"]:
+        return (f"the preset's own student (trial {preset['number']}) is the best: the search found nothing better "
+                f"({metric} {preset['value']:.4g})")  # fmt: skip
+    parts = [f"{metric} {best['value']:.4g} against {preset['value']:.4g}"]
+    if best["ade_b_m"] is not None and preset["ade_b_m"] is not None:
+        parts.append(f"validation ADE-B {best['ade_b_m']:.4f} m against {preset['ade_b_m']:.4f} m")
+    if best["time_s_ms"] is not None and preset["time_s_ms"] is not None:
+        parts.append(f"Time_s {best['time_s_ms']:.3g} ms against {preset['time_s_ms']:.3g} ms")
+    if best["latency_ms"] is not None and preset["latency_ms"] is not None:
+        parts.append(f"latency {best['latency_ms']:.3g} ms against {preset['latency_ms']:.3g} ms")
+    spreads = [f"sd {side['value_sd']:.3g} over {side['trained']} trainings of trial {side['number']}'s parameters"
+               for side in (best, preset) if side["value_sd"] is not None]  # fmt: skip
+    seeds = f"; seed spread: {', '.join(spreads)}" if spreads else "; the seed's spread is not measured in this study"
+    return (f"the search gained {comparison['gain']:.4g} over the preset's own student (trial {preset['number']}): "
+            f"{', '.join(parts)}{seeds}")
 
 
 def is_multi_objective(study: optuna.Study) -> bool:
@@ -178,6 +234,7 @@ def trial_summary(study: optuna.Study, trial: FrozenTrial) -> dict:
         "terms": {name: trial.user_attrs[name] for name in TERMS if name in trial.user_attrs},
         "timing_note": timing_note(trial),
         "artifact_id": trial.user_attrs.get("artifact_id"),
+        "versus_preset": versus_preset(study) if not is_multi_objective(study) else None,
     }
 
 

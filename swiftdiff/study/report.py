@@ -21,7 +21,15 @@ from swiftdiff.prediction import Predictor
 from swiftdiff.presets import get_preset
 from swiftdiff.study.artifacts import study_artifacts
 from swiftdiff.study.coordinator import StudyError, open_study, spec_data, study_teacher
-from swiftdiff.study.reading import export_trial, has_completed, is_multi_objective, reported_trials, timing_note
+from swiftdiff.study.reading import (
+    export_trial,
+    has_completed,
+    is_multi_objective,
+    reported_trials,
+    timing_note,
+    versus_preset,
+    versus_preset_line,
+)
 from swiftdiff.study.spec import RANDOM_STARTUP, SAMPLERS, spec_from_dict
 from swiftdiff.study.storage import StorageSession
 from swiftdiff.tables import model_row, write_tables
@@ -126,7 +134,7 @@ class StudyReport:
     results: list[dict]  # the table's rows
     tables: tuple[Path, Path]  # report.csv, report.md
     figures: list[Path]
-    notes: list[str]  # what a reader must know first (a smoke-test preset)
+    notes: list[str]  # what a reader must know first (a smoke-test preset), and what each search earned
 
 
 def write_report(
@@ -141,7 +149,7 @@ def write_report(
     studies = swiftdiff_studies(session, names)
     if not names:  # named studies must have a completed trial; of the rest, those that have one
         studies = [(study, record) for study, record in studies if has_completed(study)]
-    results, teacher_rows, drawn, noisy = [], {}, [], []
+    results, teacher_rows, drawn, noisy, searched = [], {}, [], [], []
     for study, record in studies:
         teacher = study_teacher(record, home, artifacts)
         spec = spec_from_dict(record["spec"])
@@ -154,12 +162,20 @@ def write_report(
         trials = reported_trials(study)
         noisy += [f"{study.study_name}: {note}" for trial in trials if (note := timing_note(trial))]
         store = study_artifacts(record, home, artifacts)
+        rows = {}
         for trial in trials:
+            label = f"trial {trial.number}, " if is_multi_objective(study) else ""
+            rows[f"SwiftDiff, {record['case']} ({label}{study.study_name})"] = trial
+        comparison = versus_preset(study)
+        if comparison is not None:  # the search's winner beside the student it would have had without searching
+            searched.append(f"{study.study_name}: {versus_preset_line(comparison)}")
+            if not comparison["preset_is_best"]:
+                preset = study.trials[comparison["preset"]["number"]]
+                rows[f"SwiftDiff, the preset's own (trial {preset.number}, {study.study_name})"] = preset
+        for name, trial in rows.items():
             with tempfile.TemporaryDirectory() as folder:
                 path = export_trial(study, trial, store, Path(folder) / "chosen.pt")
                 predictor = Predictor.from_checkpoint(load_checkpoint(path), device, spec.timing.precision)
-            label = f"trial {trial.number}, " if is_multi_objective(study) else ""
-            name = f"SwiftDiff, {record['case']} ({label}{study.study_name})"
             results.append(model_row(name, predictor, data, samples=samples, progress=progress))
         drawn += draw_predictions(study, record, trials[0], home, out_dir, device=device, progress=progress,
                                   artifacts=artifacts)  # fmt: skip
@@ -167,6 +183,6 @@ def write_report(
         raise SwiftDiffError(f"no swiftdiff study with a completed trial in {session.masked}")
     figures = [path for path in draw_progress(studies, out_dir) + drawn if path.suffix == ".png"]
     presets = dict.fromkeys(record["spec"]["preset"] for _, record in studies)
-    notes = [warning for name in presets if (warning := get_preset(name).warning())] + noisy
+    notes = [warning for name in presets if (warning := get_preset(name).warning())] + noisy + searched
     tables = write_tables(results, out_dir, stem="report", figures=figures, notes=notes)
     return StudyReport(results=results, tables=tables, figures=figures, notes=notes)

@@ -62,18 +62,14 @@ class Training:
 
 @dataclass(frozen=True)
 class Validation:
-    """M and K of eq. 10-12 replacing the preset's (None: the preset's), and the share of the
-    training data held out for validation; all part of the teacher's key."""
+    """M and K of eq. 10-12 replacing the preset's (None: the preset's), which make the study's own
+    validation set from its teacher (swiftdiff/teachers/validation.py), and the share of the training
+    data held out for validation, part of the teacher's key."""
 
     pairs: int | None = None
     acc_samples: int | None = None
     fraction: float = DEFAULT_VAL_FRACTION  # the tail split's share, where no subject is held out
     subjects: tuple[str, ...] | None = None  # held out whole; None: the import's choice; (): the tail split
-
-    @property
-    def given(self) -> bool:
-        """Whether M or K differ from the preset's, which `teacher build` cannot be told."""
-        return self.pairs is not None or self.acc_samples is not None
 
 
 @dataclass(frozen=True)

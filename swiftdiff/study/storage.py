@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 
 SQLITE_BUSY_TIMEOUT_S = 60
 OUTAGE_POLL_S = 1.0  # how often a worker asks a database that went away whether it is back
-ASKED_BEFORE_RUNNING = ("proposed_by", "retry_of")  # the user attributes a trial has before it runs
+ASKED_BEFORE_RUNNING = ("proposed_by", "retry_of", "preset_trial")  # the user attributes a trial has before it runs
 
 
 class StorageError(SwiftDiffError):
@@ -165,7 +165,8 @@ class StorageSession:
 class RetryWithoutResults(optuna.storages.RetryHeartbeatStaleTrialCallback):
     """Optuna's retry of a trial whose worker died, carrying its question (parameters, who proposed
     them, the retry history) but not what the dead run had recorded: Optuna copies every attribute,
-    so a retried trial would also show the failed run's terms and checkpoint as its own."""
+    so a retried trial would also show the failed run's terms and checkpoint as its own, and start
+    at the rung of a successive-halving pruner the dead run had reached."""
 
     def __init__(self, max_retry: int) -> None:
         with warnings.catch_warnings():  # heartbeats and their retry callback are marked experimental
@@ -176,8 +177,9 @@ class RetryWithoutResults(optuna.storages.RetryHeartbeatStaleTrialCallback):
         question = copy.copy(trial)
         question.user_attrs = {key: trial.user_attrs[key] for key in ASKED_BEFORE_RUNNING if key in trial.user_attrs}
         question.system_attrs = {
-            key: value for key, value in trial.system_attrs.items() if not key.startswith("artifacts:")
-        }
+            key: value for key, value in trial.system_attrs.items()
+            if not key.startswith(("artifacts:", "completed_rung_"))
+        }  # fmt: skip
         super().__call__(study, question)
 
 

@@ -36,7 +36,7 @@ from swiftdiff.study.latency import DRIFT_WARNING, LatencyTable, TableUse
 from swiftdiff.study.reading import failure_reason
 from swiftdiff.study.spec import PARAMETERS, RANDOM_STARTUP, StudySpec
 from swiftdiff.study.stopping import StopSignal, StopWhenAsked
-from swiftdiff.study.storage import StorageError, StorageSession
+from swiftdiff.study.storage import ASKED_BEFORE_RUNNING, StorageError, StorageSession
 from swiftdiff.teachers.entry import CachedTeacher
 from swiftdiff.training.loop import Callback, DivergedError, TrainingRun
 
@@ -94,9 +94,12 @@ class Objective:
             )
         teacher.check_data(self.data)
         self.gate = host_gate(home)
+        validation = teacher.study_validation(
+            device, pairs=spec.validation.pairs, acc_samples=spec.validation.acc_samples, gate=self.gate
+        )
         self.scorer = StudentScorer(
             teacher, device, timing_samples=spec.timing.samples, timing_runs=spec.timing.runs,
-            precision=spec.timing.precision, gate=self.gate,
+            precision=spec.timing.precision, gate=self.gate, validation=validation,
         )  # fmt: skip
         self.host = socket.gethostname()
         self.worker = f"{self.host}:{os.getpid()}"
@@ -176,9 +179,23 @@ class Objective:
         """A trial whose checkpoint could not be stored runs its parameters again (the disk may have
         room, the store may be back, by then); `budget.max_failed` stops a worker whose store stays
         away, leaving the retry waiting for the next one."""
-        origin = trial.user_attrs.get("retry_of", trial.number)
+        asked = {key: trial.user_attrs[key] for key in ASKED_BEFORE_RUNNING if key in trial.user_attrs}
+        asked |= {"proposed_by": proposed_by, "retry_of": trial.user_attrs.get("retry_of", trial.number)}
         with self.session.failures("enqueue a retry in"):
-            self.study.enqueue_trial(params, user_attrs={"proposed_by": proposed_by, "retry_of": origin})
+            self.study.enqueue_trial(params, user_attrs=asked)
+
+    def _versus_preset(self, trial: optuna.Trial, searched: tuple[float, ...]) -> None:
+        """`versus_preset`: this trial's value minus the preset's own student's (negative: better),
+        once that one has completed, so the dashboard shows what each trial earned."""
+        if len(searched) > 1:
+            return
+        if trial.user_attrs.get("preset_trial"):
+            self._record(trial, versus_preset=0.0)
+            return
+        done = [t for t in self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+                if t.user_attrs.get("preset_trial") and "diverged" not in t.user_attrs]  # fmt: skip
+        if done:
+            self._record(trial, versus_preset=searched[0] - done[0].value)
 
     def _record(self, trial: optuna.Trial, **attributes: object) -> None:
         for key, value in attributes.items():
@@ -249,6 +266,7 @@ class Objective:
         values = terms.objective(self.spec.case, self.spec.weights)
         searched = self.scorer.searched_values(values, self.spec.case, self.spec.weights)
         self._record(trial, artifact_id=artifact_id, objective=list(values))
+        self._versus_preset(trial, searched)
         if searched != values:
             self._record(trial, softened="worse than holding the last pose: the search sees it squashed above that")
         return searched

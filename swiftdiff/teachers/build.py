@@ -23,7 +23,7 @@ from swiftdiff.checkpoint import (
 )
 from swiftdiff.data import MotionData
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.prediction import Predictor, best_of_k_ade, last_pose_metrics, outputs_on_pairs
+from swiftdiff.prediction import Predictor, last_pose_metrics
 from swiftdiff.presets import Preset, TrainSettings
 from swiftdiff.teachers import keys
 from swiftdiff.teachers.entry import (
@@ -34,9 +34,9 @@ from swiftdiff.teachers.entry import (
     CachedTeacher,
     Manifest,
     TeacherCacheError,
-    ValidationSet,
     teacher_folder,
 )
+from swiftdiff.teachers.validation import ValidationSet, first_windows, make_validation_set
 from swiftdiff.training.stages import distill_one_step, train_teacher
 
 
@@ -94,19 +94,12 @@ def building(root: Path, name: str, what: str, progress: bool) -> Iterator[None]
 def validation_set(
     one_step: Predictor, data: MotionData, *, pairs: int, acc_samples: int, seed: int, split: str = "val"
 ) -> tuple[ValidationSet, float]:
-    """The pairs of eq. 10-11 with the teacher's outputs on them, and its Acc (eq. 12), drawn from
-    the windows of `split`: the validation split for the search, the test split to report."""
+    """The pairs of eq. 10-11 on the first M windows of `split` with the teacher's outputs on them,
+    and its Acc (eq. 12): an entry's own set, made as it always was so that entries keep their keys
+    (studies score on swiftdiff/teachers/validation.py's spread sets), and the test split's pairs."""
     windows = torch.from_numpy(data.windows(split))
-    generator = torch.Generator().manual_seed(seed)
-    x_obs = windows[torch.arange(pairs) % len(windows), : data.config.t_his]
-    eps = torch.randn(one_step.coefficient_shape(pairs), generator=generator)
-    noise = one_step.sampler.draw_inpaint_noise(eps.shape, generator, torch.device("cpu"))
-    acc = best_of_k_ade(one_step, windows.numpy(), samples=acc_samples, seed=seed + 1)
-    validation = ValidationSet(
-        x_obs=x_obs, eps=eps, inpaint_noise=noise, teacher_outputs=outputs_on_pairs(one_step, x_obs, eps, noise),
-        windows=windows, acc_samples=acc_samples, acc_seed=seed + 1,
-    )  # fmt: skip
-    return validation, acc
+    made = make_validation_set(one_step, windows, pairs=pairs, acc_samples=acc_samples, seed=seed, select=first_windows)
+    return made, made.acc_teacher
 
 
 def build_teacher(

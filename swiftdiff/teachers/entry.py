@@ -12,9 +12,11 @@ from swiftdiff.checkpoint import Checkpoint, check_digest, load_checkpoint, read
 from swiftdiff.data import MotionData
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import content_digest, read_json, written_whole
+from swiftdiff.host_gate import OPEN, Gate
 from swiftdiff.prediction import Predictor, last_pose_metrics
 from swiftdiff.presets import Preset
 from swiftdiff.teachers import keys
+from swiftdiff.teachers.validation import ValidationSet, study_validation
 
 BUNDLED_TEACHERS = Path(__file__).parents[1] / "assets" / "teachers"
 MANIFEST = "manifest.json"
@@ -88,17 +90,6 @@ def _has_type(value: object, annotation: object) -> bool:
     return isinstance(value, _JSON_TYPES[kind]) and not isinstance(value, bool)
 
 
-@dataclass(frozen=True)
-class ValidationSet:
-    x_obs: torch.Tensor  # (M, t_his, D)
-    eps: torch.Tensor  # (M, L, D)
-    inpaint_noise: torch.Tensor  # (1, M, L, D), the one-step models' single inpainting
-    teacher_outputs: torch.Tensor  # (M, L, D), F_t
-    windows: torch.Tensor  # (V, N, D), the validation windows Acc is measured on
-    acc_samples: int  # K of the best-of-K ADE
-    acc_seed: int
-
-
 class CachedTeacher:
     """A complete teacher folder, read lazily."""
 
@@ -141,6 +132,18 @@ class CachedTeacher:
             except TypeError as error:
                 raise TeacherCacheError(f"{path}: malformed validation set ({error})") from None
         return self._validation
+
+    def study_validation(
+        self, device: torch.device, *, pairs: int | None = None, acc_samples: int | None = None, gate: Gate = OPEN
+    ) -> ValidationSet:
+        """The validation set students are scored on (swiftdiff/teachers/validation.py): M pairs
+        spread over every validation window, Acc_t with K samples; M and K the given ones, else those
+        the entry was built with. Made once per (M, K) and kept in the entry."""
+        built = self.manifest.validation
+        return study_validation(
+            self.folder, self.predictor(device), self.validation.windows, pairs=pairs or built["pairs"],
+            acc_samples=acc_samples or built["acc_samples"], seed=built["seed"], gate=gate,
+        )  # fmt: skip
 
     def predictor(self, device: torch.device) -> Predictor:
         """The frozen one-step model on `device`, built once: trials, pruning reports and timing share it."""

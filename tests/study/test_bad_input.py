@@ -125,8 +125,6 @@ def test_a_validation_split_where_the_last_pose_rivals_the_teacher_is_refused(
 
 
 NO_BUILD_CASES = {
-    "other validation pairs": ({"validation": {"pairs": 8}}, "validation pairs 16 (wanted 8)", "create without"),
-    "other acc samples": ({"validation": {"acc_samples": 3}}, "acc_samples 2 (wanted 3)", "create without"),
     "other teacher seed": ({"teacher": {"seed": 4}}, "seed 0 (wanted 4)", "teacher build --preset micro"),
     "other validation fraction": ({"validation": {"fraction": 0.2}}, "for this data", "--val-fraction 0.2"),
 }
@@ -140,6 +138,21 @@ def test_create_without_building_needs_the_teacher_the_spec_asks_for(case, micro
             "--home", str(home), "--quiet"]  # fmt: skip
     assert_one_line_error(capsys, args, "no cached teacher", difference, hint)
     assert not database.exists()
+
+
+def test_another_validation_size_needs_no_other_teacher(micro_spec, home, tmp_path, capsys):
+    """M and K make the study's validation set from the cached teacher: nothing trains again."""
+    teachers = sorted(path.name for path in (home / "teachers").iterdir())
+    url = f"sqlite:///{tmp_path / 'new.db'}"
+    spec = micro_spec(validation={"pairs": 8, "acc_samples": 3}, budget={"trials": 1, "parallel": 1})
+    common = ["--storage", url, "--home", str(home)]
+    assert cli(capsys, "create", "--spec", str(spec), "--no-build", "--quiet", *common)[0] == 0
+    assert cli(capsys, "worker", "--study", "svc", *common)[0] == 0
+    assert sorted(path.name for path in (home / "teachers").iterdir()) == teachers
+    (entry,) = [path for path in (home / "teachers").iterdir() if (path / "manifest.json").is_file()]
+    (made,) = (entry / "validation").glob("*.pt")
+    saved = torch.load(made, weights_only=True)
+    assert saved["x_obs"].shape[0] == 8 and saved["acc_samples"] == 3
 
 
 @pytest.fixture

@@ -47,3 +47,37 @@ def test_the_time_left_comes_from_the_trials_own_durations():
     assert time_left(trials, budget=5, workers=2) == "63 s"
     assert time_left(trials, budget=3, workers=2) == "0 s"
     assert time_left([], budget=3, workers=2) == "?"
+
+
+def _searched(preset_value: float, other_value: float, repeat: float | None = None) -> optuna.Study:
+    """The preset's own student (trial 0), another trial, and a second training of the other's parameters."""
+    study = optuna.create_study(study_name="svc")
+    study.set_metric_names(["balance"])
+    study.add_trial(_trial(TrialState.COMPLETE, 60, preset_value, preset_trial=True, ade_b=0.5650,
+                           inference_time=0.00045))  # fmt: skip
+    other = _trial(TrialState.COMPLETE, 60, other_value, ade_b=0.5612, inference_time=0.00031)
+    other.params, other.distributions = {"lr": 0.02}, {"lr": FloatDistribution(1e-3, 0.1, log=True)}
+    study.add_trial(other)
+    if repeat is not None:
+        again = _trial(TrialState.COMPLETE, 60, repeat, ade_b=0.5630, inference_time=0.00031)
+        again.params, again.distributions = other.params, other.distributions
+        study.add_trial(again)
+    return study
+
+
+def test_the_end_of_a_run_sets_the_winner_beside_the_preset_s_own_student():
+    lines = run_summary(_searched(0.40, 0.30), budget=2)
+    assert lines[2] == (
+        "  the search gained 0.1 over the preset's own student (trial 0): balance 0.3 against 0.4, validation "
+        "ADE-B 0.5612 m against 0.5650 m, Time_s 0.31 ms against 0.45 ms; the seed's spread is not measured in "
+        "this study"
+    )
+
+
+def test_a_preset_that_stays_best_is_said_plainly_and_repeats_give_the_seed_spread():
+    assert run_summary(_searched(0.30, 0.40), budget=2)[2] == (
+        "  the preset's own student (trial 0) is the best: the search found nothing better (balance 0.3)"
+    )
+    line = run_summary(_searched(0.40, 0.30, repeat=0.34), budget=3)[2]
+    # the two trainings of lr 0.02 scored 0.30 and 0.34: sample sd sqrt(2 * 0.02^2 / 1) = 0.02828
+    assert line.endswith("; seed spread: sd 0.0283 over 2 trainings of trial 1's parameters"), line
