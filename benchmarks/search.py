@@ -54,8 +54,7 @@ from swiftdiff.study.coordinator import spec_data, study_teacher
 from swiftdiff.study.reading import export_trial
 from swiftdiff.study.spec import preset_label, spec_from_dict
 from swiftdiff.study.storage import open_storage
-from swiftdiff.teachers.build import validation_set
-from swiftdiff.teachers.entry import ValidationSet
+from swiftdiff.teachers.validation import ValidationSet, make_validation_set
 
 DEMO, MOCAP = Path("studies/demo.yaml"), Path("studies/mocap.yaml")
 CPU = torch.device("cpu")
@@ -178,13 +177,15 @@ class TestScores:
         self.home, self.cache, self.teachers, self.data = home, {}, {}, {}
 
     def _teacher(self, record: dict, data) -> tuple[dict, ValidationSet]:
-        """The teacher's test metrics and its outputs on test pairs drawn as its validation pairs are."""
+        """The teacher's test metrics and its outputs on test pairs drawn as its validation pairs are
+        (as many, spread over every test window)."""
         if record["teacher_key"] not in self.teachers:
             cached = study_teacher(record, self.home)
             teacher = cached.predictor(CPU)
             metrics = evaluate(teacher, data, samples=SAMPLES, progress=False)
-            size = len(cached.validation.x_obs)
-            pairs, _ = validation_set(teacher, data, pairs=size, acc_samples=1, seed=0, split="test")
+            size = spec_from_dict(record["spec"]).validation.pairs or cached.manifest.validation["pairs"]
+            test = torch.from_numpy(data.windows("test"))
+            pairs = make_validation_set(teacher, test, pairs=size, acc_samples=1, seed=0)
             self.teachers[record["teacher_key"]] = metrics, pairs
         return self.teachers[record["teacher_key"]]
 

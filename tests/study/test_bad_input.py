@@ -65,6 +65,15 @@ SPEC_CASES = {
         "sampler.start_with_preset: the preset's latent_dim 16 lies outside search_space.latent_dim",
     ),
     "unknown precision": ({"timing": {"precision": "half"}}, "timing.precision: 'half' is not one of float32"),
+    "a negative training seed": ({"training": {"epochs": 1, "seed": -1}}, "training.seed: a seed is 0 or more"),
+    # 20 epochs warm up for 2 (10 %): a first rung at 2 judges students in the warm-up's loss spike
+    "a first rung in the warm-up": (
+        {"training": {"epochs": 20}, "pruner": {"type": "SuccessiveHalvingPruner", "min_resource": 2}},
+        "pruner.min_resource: the first rung must lie past stage 2's warm-up (2 epochs)",
+    ),
+    "a first rung left to Optuna": (
+        {"training": {"epochs": 20}, "pruner": {"type": "HyperbandPruner"}}, "give an epoch count above 2, got None"
+    ),
     "validation subjects not a list": ({"validation": {"subjects": "S1"}}, "validation.subjects: expected a list"),
     "unknown validation subject": ({"validation": {"subjects": ["S99"]}}, "no training subject S99"),
     "missing dataset": (lambda tmp: {"data": str(tmp / "nowhere")}, "not found"),
