@@ -23,6 +23,14 @@ Arms (the spec is studies/demo.yaml on the synthetic default, studies/mocap.yaml
 
     python -m benchmarks.search [--smoke] [--arms preset shipped ...] [--seeds 0 1] [--trials 8]
                                 [--data DIR --home DIR [--weak-validation]] [--db FILE] [--every-trial]
+                                [--equal-compute]
+
+Every study is charged in core-minutes: from its first trial's start to its last trial's end, times
+the host's cores (its workers use them all; the teacher is built before and is not charged).
+--equal-compute gives the preset arm the searching arms' mean charge instead of its 5 seeds: the
+preset's student is trained in rounds of the spec's workers for as long as another round fits that
+charge (one round at least), and reported twice, as the mean of its seeds and as its best-validated
+seed (the one a user who trained that many seeds would keep).
 
 --db FILE keeps the studies (named ARM-SEED) in that SQLite file: a run stopped early goes on where
 it stopped, and a finished one is scored again without training anything. --every-trial scores
@@ -31,6 +39,8 @@ balance ranks them (Spearman against the test balance and the test ADE-B ratio).
 """
 
 import argparse
+import math
+import os
 import statistics
 import sys
 import tempfile
@@ -78,12 +88,14 @@ CONFIRM_TOP, CONFIRM_SEEDS = 2, 2
 CONFIRMATION = "the confirmation of a leading architecture"
 
 
-def arm_spec(base: dict, arm: str, seed: int, trials: int) -> dict:
-    """The spec `arm` runs with sampler seed `seed`; `trials` for a searching arm."""
+def arm_spec(base: dict, arm: str, seed: int, trials: int, equal_compute: bool = False) -> dict:
+    """The spec `arm` runs with sampler seed `seed`; `trials` for a searching arm (the preset arm
+    starts with PRESET_SEEDS, or with one round of its workers where its charge buys the rest)."""
     sampler = {**base["sampler"], "seed": seed}
     spec = {**base, "budget": {**base["budget"], "trials": trials}}
     if arm == "preset":  # its trials are enqueued: the sampler proposes nothing
-        return {**spec, "budget": {**spec["budget"], "trials": PRESET_SEEDS},
+        seeds = base["budget"]["parallel"] if equal_compute else PRESET_SEEDS
+        return {**spec, "budget": {**spec["budget"], "trials": seeds},
                 "sampler": {**sampler, "start_with_preset": False}}  # fmt: skip
     if arm == "no-preset":
         sampler["start_with_preset"] = False
@@ -99,10 +111,12 @@ def arm_spec(base: dict, arm: str, seed: int, trials: int) -> dict:
 
 
 def run_study(
-    root: Path, url: str, spec: dict, name: str, home: Path, create_args: list[str], arm: str
-) -> optuna.Study:
+    root: Path, url: str, spec: dict, name: str, home: Path, create_args: list[str], arm: str,
+    preset_budget: float | None = None,
+) -> optuna.Study:  # fmt: skip
     """The study `name` run to its budget: created first unless the database holds it (then it is
-    resumed; a complete one is only read)."""
+    resumed; a complete one is only read). `preset_budget`: the preset arm's core-minutes, its
+    seeds bought with them (buy_preset_seeds) instead of PRESET_SEEDS."""
     common = ["--storage", url, "--home", str(home)]
     if name not in optuna.get_all_study_names(storage=open_storage(url)):
         path = root / f"{name}.yaml"
@@ -111,8 +125,9 @@ def run_study(
         if arm == "preset":
             study = optuna.load_study(study_name=name, storage=open_storage(url))
             parsed = spec_from_dict(spec)
-            for _ in range(PRESET_SEEDS):  # each trial number draws its own training seed
-                study.enqueue_trial(parsed.preset_params(), user_attrs={"proposed_by": preset_label(parsed.preset)})
+            for _ in range(spec["budget"]["trials"]):  # each trial number draws its own training seed
+                study.enqueue_trial(parsed.preset_params(), user_attrs={"proposed_by": preset_label(parsed.preset),
+                                                                        "preset_trial": True})  # fmt: skip
     launch = ["launch", "--study", name, "-n", str(spec["budget"]["parallel"]), "--quiet", *common]
     swiftdiff(*launch)
     study = optuna.load_study(study_name=name, storage=open_storage(url))
@@ -120,11 +135,43 @@ def run_study(
         enqueue_confirmation(study)
         swiftdiff(*launch)
         study = optuna.load_study(study_name=name, storage=open_storage(url))
+    if arm == "preset" and preset_budget is not None:
+        buy_preset_seeds(study, launch, preset_budget)
+        study = optuna.load_study(study_name=name, storage=open_storage(url))
     return study
 
 
 def architecture(trial) -> tuple:
     return tuple(sorted(trial.params.items()))
+
+
+CORES = os.cpu_count() or 1
+FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
+
+
+def core_minutes(study: optuna.Study) -> float:
+    """The study's charge: its finished trials' span in minutes times the host's cores."""
+    done = study.get_trials(states=FINISHED)
+    return trial_span(done) / 60 * CORES if done else 0.0
+
+
+def buy_preset_seeds(study: optuna.Study, launch: list[str], budget: float) -> None:
+    """More seeds of the preset's student, a round of `parallel` at a time, while another round
+    fits in `budget` core-minutes (the study's first round measured what a round costs)."""
+    record = study.user_attrs["swiftdiff"]
+    parallel, parsed = record["spec"]["budget"]["parallel"], spec_from_dict(record["spec"])
+    while True:
+        done = study.get_trials(states=FINISHED)
+        spent = core_minutes(study)
+        per_round = spent / max(1, math.ceil(len(done) / parallel))
+        if spent + per_round > budget:
+            return
+        for _ in range(parallel):
+            study.enqueue_trial(parsed.preset_params(), user_attrs={"proposed_by": preset_label(parsed.preset),
+                                                                    "preset_trial": True})  # fmt: skip
+        record["spec"]["budget"]["trials"] += parallel
+        study.set_user_attr("swiftdiff", record)
+        swiftdiff(*launch)
 
 
 def trained(study: optuna.Study) -> list:
@@ -162,6 +209,7 @@ class Point:
     """One winner (or, for the preset arm, one seed) as the table reports it."""
 
     minutes: float
+    core_minutes: float
     student: str
     validation: float
     ratio_inf: float
@@ -190,6 +238,7 @@ class TestScores:
         return self.teachers[record["teacher_key"]]
 
     def point(self, study: optuna.Study, trial, minutes: float) -> Point:
+        """`minutes`: the study's wall clock, charged as `minutes` x the host's cores."""
         record = study.user_attrs["swiftdiff"]
         spec = spec_from_dict(record["spec"])
         if record["teacher_key"] not in self.data:  # a teacher key names its data
@@ -208,7 +257,8 @@ class TestScores:
         ratio_inf = trial.user_attrs["ratio_inf"]
         ratio_acc = relative_change(student["ADE-B"], teacher["ADE-B"])
         return Point(
-            minutes, f"{trial.params['num_layers']} x {trial.params['latent_dim']}, lr {trial.params['lr']:.2g}",
+            minutes, minutes * CORES,
+            f"{trial.params['num_layers']} x {trial.params['latent_dim']}, lr {trial.params['lr']:.2g}",
             trial.value, ratio_inf, balance(ratio_err, ratio_acc, ratio_inf, spec.weights),
             student["ADE-B"] / teacher["ADE-B"], student["APD"] / teacher["APD"],
         )  # fmt: skip
@@ -234,6 +284,8 @@ def main(argv: list[str] | None = None) -> int:
                         "a study ARM-SEED it already holds is resumed, or only scored when complete")  # fmt: skip
     parser.add_argument("--every-trial", action="store_true", help="also score every trained student on the "
                         "test split: how validation ranks them")  # fmt: skip
+    parser.add_argument("--equal-compute", action="store_true", help="give the preset arm the searching arms' mean "
+                        "core-minutes and report its best-validated seed too")  # fmt: skip
     parser.add_argument("--results", type=Path, default=RESULTS)
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args(argv)
@@ -257,12 +309,18 @@ def main(argv: list[str] | None = None) -> int:
         trials = 3 if args.smoke else args.trials or base["budget"]["trials"]
         scores = TestScores(home)
         arms = args.arms or (["preset", "shipped"] if args.smoke else list(DEFAULT_ARMS))
+        if args.equal_compute:  # the preset arm last: it is charged what the searching arms spent
+            arms = [arm for arm in arms if arm != "preset"] + ["preset"]
+        charges = []
         for arm in arms:
             points = []
             for seed in seeds:
-                spec = arm_spec(base, arm, seed, trials)
-                study = run_study(root, url, spec, f"{arm}-{seed}", home, create_args, arm)
+                budget = statistics.mean(charges) if args.equal_compute and arm == "preset" and charges else None
+                spec = arm_spec(base, arm, seed, trials, equal_compute=budget is not None)
+                study = run_study(root, url, spec, f"{arm}-{seed}", home, create_args, arm, preset_budget=budget)
                 studies.append(study)
+                if arm != "preset":
+                    charges.append(core_minutes(study))
                 added = seed_points(study, arm, scores)
                 points += added
                 print(arm, seed, *(f"{p.student}: {p.validation:.3f} / {p.test_balance:.3f} / {p.ade_b:.3f}"
@@ -270,14 +328,18 @@ def main(argv: list[str] | None = None) -> int:
                 if arm == "preset":  # the preset's student is the same whatever the sampler's seed
                     break
             rows.append(arm_row(arm, points))
+            if arm == "preset" and args.equal_compute:
+                rows.append(arm_row("preset, best-validated seed", [min(points, key=lambda p: p.validation)]))
         ranking = validation_ranking(studies, scores) if args.every_trial else ""
-    headers = ["arm", "studies", "minutes", "winner's validation balance", "its test balance", "its Ratio_inf",
-               "its test ADE-B / teacher", "its test APD / teacher", "each winner (ADE-B / APD ratios)"]  # fmt: skip
+    headers = ["arm", "studies", "minutes", "core-minutes", "winner's validation balance", "its test balance",
+               "its Ratio_inf", "its test ADE-B / teacher", "its test APD / teacher",
+               "each winner (ADE-B / APD ratios)"]  # fmt: skip
     table = markdown_table(headers, rows)
     print("\n" + table + (f"\n\n{ranking}" if ranking else ""))
     if not args.no_record:
         confirming = f", {trials + CONFIRM_TOP * CONFIRM_SEEDS} for the confirm arm" if "confirm" in arms else ""
-        notes = (f"{source}, {trials} trials a searching study ({PRESET_SEEDS} for the preset arm{confirming}), seeds "
+        preset_seeds = "as many as the searching arms' mean core-minutes buy" if args.equal_compute else PRESET_SEEDS
+        notes = (f"{source}, {trials} trials a searching study ({preset_seeds} for the preset arm{confirming}), seeds "
                  f"{' '.join(map(str, seeds))}, {base['budget']['parallel']} workers, test split K = {SAMPLES}; "
                  f"{time.perf_counter() - started:.0f} s in all.{' ' + ranking if ranking else ''}")  # fmt: skip
         append_results("The search's gain on the test split" + (" (smoke)" if args.smoke else ""), table, notes,
@@ -289,7 +351,7 @@ def seed_points(study: optuna.Study, arm: str, scores: TestScores) -> list[Point
     """The study's winner by validation, or for the preset arm every trial (each one seed of the
     same student)."""
     done = study.get_trials(states=(TrialState.COMPLETE,))
-    minutes = trial_span(done) / 60
+    minutes = trial_span(study.get_trials(states=FINISHED)) / 60
     if arm == "preset":
         chosen = done
     else:
@@ -312,7 +374,8 @@ def validation_ranking(studies: list[optuna.Study], scores: TestScores) -> str:
 
 def arm_row(arm: str, points: list[Point]) -> list[str]:
     studies = f"{len(points)} stud{'y' if len(points) == 1 else 'ies'}"
-    what = f"{len(points)} seeds of one student" if arm == "preset" else studies
+    what = {"preset": f"{len(points)} seeds of one student", "preset, best-validated seed": "1 of those seeds"}
+    what = what.get(arm, studies)
 
     def column(name: str, digits: int) -> str:
         return _mean([getattr(p, name) for p in points], digits)
@@ -320,8 +383,8 @@ def arm_row(arm: str, points: list[Point]) -> list[str]:
     each = "; ".join(f"{p.student}: {p.ade_b:.3f}/{p.apd:.2f}" for p in points)
     if arm == "preset":
         each = f"{points[0].student}: " + " ".join(f"{p.ade_b:.3f}/{p.apd:.2f}" for p in points)
-    return [arm, what, column("minutes", 1), column("validation", 3), column("test_balance", 3),
-            column("ratio_inf", 3), column("ade_b", 3), column("apd", 3), each]  # fmt: skip
+    return [arm, what, column("minutes", 1), column("core_minutes", 1), column("validation", 3),
+            column("test_balance", 3), column("ratio_inf", 3), column("ade_b", 3), column("apd", 3), each]  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """Each benchmark in its smoke mode, as CI runs them: it finishes and appends its section. (Speed
 is what they measure; nothing here asserts on it.)"""
 
+import os
 import re
 import statistics
 import subprocess
@@ -89,3 +90,29 @@ def test_search_goes_on_from_its_database(tmp_path):
     winner = leaders[means.index(min(means))]
     row = next(line for line in tables[0].splitlines() if line.startswith("| confirm |"))
     assert f"{winner['num_layers']} x {winner['latent_dim']}, lr {winner['lr']:.2g}" in row, row
+
+
+def test_equal_compute_buys_the_preset_as_many_seeds_as_the_search_spent(tmp_path):
+    """The preset arm runs last, in rounds of the spec's two workers, while another round fits in
+    what the searching study was charged (one round at least), and reports its best-validated seed."""
+    database = tmp_path / "search.db"
+    done = subprocess.run(
+        [sys.executable, "-m", "benchmarks.search", "--smoke", "--home", str(tmp_path / "home"), "--db", str(database),
+         "--no-record", "--arms", "preset", "shipped", "--equal-compute"],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    storage = f"sqlite:///{database}"
+    charge = {}
+    for name in ("shipped-0", "preset-0"):
+        finished = optuna.load_study(study_name=name, storage=storage).get_trials(
+            states=(TrialState.COMPLETE, TrialState.PRUNED)
+        )
+        span = max(t.datetime_complete for t in finished) - min(t.datetime_start for t in finished)
+        charge[name] = (span.total_seconds() / 60 * (os.cpu_count() or 1), len(finished))
+    (preset_charge, seeds), (search_charge, _) = charge["preset-0"], charge["shipped-0"]
+    assert seeds % 2 == 0 and seeds >= 2
+    assert seeds == 2 or preset_charge <= search_charge * 1.05  # a round more only where it fitted
+    rows = [line for line in done.stdout.splitlines() if line.startswith("| preset")]
+    assert [row.split(" | ")[0] for row in rows] == ["| preset", "| preset, best-validated seed"]
+    assert f"| {seeds} seeds of one student |" in rows[0] and "| core-minutes |" in done.stdout
