@@ -216,21 +216,18 @@ def run_status(args: argparse.Namespace) -> int:
 
 
 def _print_latency_table(rows: list[dict]) -> None:
-    from swiftdiff.tables import align
-
+    """The study's latency table, one line per architecture, host and device (tables.align would
+    import torch, which `status` never needs)."""
     if not rows:
         return
     print("latency table (each architecture timed once per host and device; every trial of it uses that timing):")
-    header = ["student", "host", "device", "Time_s (ms)", "Time_t (ms)", "Ratio_inf", "latency (ms)", "uses",
-              "re-timed", "largest drift"]  # fmt: skip
-    cells = []
     for row in rows:
-        drift = "-" if row["largest_drift"] is None else f"{row['largest_drift']:.1%}"
-        latency = "-" if row["latency_ms"] is None else f"{row['latency_ms']:.3g}"
-        cells.append([row["architecture"], row["host"], row["device"], f"{row['student_ms']:.3g}",
-                      f"{row['teacher_ms']:.3g}", f"{row['ratio_inf']:.3f}" + (" (noisy)" if row["noisy"] else ""),
-                      latency, str(row["uses"]), str(row["retimings"]), drift])  # fmt: skip
-    print("\n".join("  " + line for line in align(header, cells).splitlines()))
+        noisy = " (noisy)" if row["noisy"] else ""
+        latency = "" if row["latency_ms"] is None else f", latency {row['latency_ms']:.3g} ms"
+        drift = "" if row["largest_drift"] is None else f", largest drift {row['largest_drift']:.1%}"
+        print(f"  {row['architecture']:<9} on {row['host']} ({row['device']}): Time_s {row['student_ms']:.3g} ms, "
+              f"Time_t {row['teacher_ms']:.3g} ms, Ratio_inf {row['ratio_inf']:.3f}{noisy}{latency}; "
+              f"used by {row['uses']} trial(s), re-timed {row['retimings']} time(s){drift}")  # fmt: skip
 
 
 def run_best(args: argparse.Namespace) -> int:

@@ -1,6 +1,7 @@
 """What launch says at the end of a run and while it runs, on a study built by hand."""
 
 import datetime
+import warnings
 
 import optuna
 from optuna.distributions import FloatDistribution
@@ -52,7 +53,9 @@ def test_the_time_left_comes_from_the_trials_own_durations():
 def _searched(preset_value: float, other_value: float, repeat: float | None = None) -> optuna.Study:
     """The preset's own student (trial 0), another trial, and a second training of the other's parameters."""
     study = optuna.create_study(study_name="svc")
-    study.set_metric_names(["balance"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        study.set_metric_names(["balance"])
     study.add_trial(_trial(TrialState.COMPLETE, 60, preset_value, preset_trial=True, ade_b=0.5650,
                            inference_time=0.00045))  # fmt: skip
     other = _trial(TrialState.COMPLETE, 60, other_value, ade_b=0.5612, inference_time=0.00031)
