@@ -12,6 +12,9 @@ search_space:
   num_layers: {low: 6, high: 12}
   latent_dim: {low: 256, high: 768}
 training: {epochs: 4000, batch_size: 256, windows_per_epoch: 50000}
+# Successive halving at the tiny preset's fractions of the schedule: the first rung at 20 %, past
+# the 10 % warm-up, the next at 60 %; the trials that lead there run all 4,000 epochs.
+pruner: {type: SuccessiveHalvingPruner, min_resource: 800, reduction_factor: 3}
 validation: {pairs: 1024, acc_samples: 50}
 timing: {samples: 50, runs: 10}
 budget: {trials: 40, parallel: 5}

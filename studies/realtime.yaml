@@ -1,7 +1,9 @@
 # The most accurate student whose prediction meets a robot's deadline on this machine: K = 10
 # futures of one history, joints to joints on the runtime `predict` picks, with a p99 under 20 ms
-# (a 50 Hz control loop). Each trial's latency is measured before it trains, in the host gate's
-# exclusive hold, and Optuna's GP models it as a constraint beside Ratio_err (eq. 11).
+# (a 50 Hz control loop). Each architecture's latency is measured once per host, in the host gate's
+# exclusive hold (the study's latency table), before any student of it trains; one over the
+# budget is not trained at all, and Optuna's GP models the latency as a constraint beside
+# Ratio_err (eq. 11).
 # On the synthetic default with the tiny preset, as the demo:
 #   swiftdiff-study create --spec studies/realtime.yaml
 #   swiftdiff-study launch --study realtime
@@ -18,7 +20,8 @@ search_space:
   lr: {low: 3.0e-3, high: 5.0e-2, log: true}
   num_layers: {low: 1, high: 10}
   latent_dim: {low: 64, high: 1024, step: 64}
-training: {epochs: 25}            # stage-2 epochs per trial, batches of 32 as the preset
+# training: none given: the tiny preset's whole stage 2 (80 epochs), cut short by successive halving
+pruner: {type: SuccessiveHalvingPruner, min_resource: 16, reduction_factor: 3}
 validation: {pairs: 128, acc_samples: 10}
 timing: {samples: 10, runs: 10}   # Ratio_inf is recorded too, at the same K
 budget: {trials: 12, parallel: 2}

@@ -119,7 +119,7 @@ def test_creating_twice_is_a_clear_error(finished):
 def test_spec_files_in_studies_load():
     from pathlib import Path
 
-    from swiftdiff.study.spec import load_spec
+    from swiftdiff.study.spec import load_spec, warmup_epochs
 
     specs = {path.stem: load_spec(path) for path in Path("studies").glob("*.yaml")}
     assert set(specs) == {"demo", "mocap", "realtime", "h36m-mse", "h36m-balance", "amass-mse", "amass-balance"}
@@ -141,7 +141,12 @@ def test_spec_files_in_studies_load():
         896,
     )
     assert h36m.trials == 40 and h36m.budget.parallel == 5 and h36m.weights == Weights(a=15.0, b=15.0, c=1.0)
-    assert specs["demo"].sampler.n_startup_trials < specs["demo"].trials / 2
+    for name in ("demo", "mocap", "realtime"):  # full-length students, cut short past the warm-up
+        spec = specs[name]
+        assert spec.training.epochs is None and spec.pruner["type"] == "SuccessiveHalvingPruner", name
+        assert spec.pruner["min_resource"] > warmup_epochs(spec.preset, spec.training), name
+        for parameter, value in spec.preset_params().items():  # the preset inside the space, on no edge
+            assert spec.search_space[parameter].low < value < spec.search_space[parameter].high, (name, parameter)
 
 
 def test_report_compares_the_teacher_with_the_best_student(finished, tmp_path):
