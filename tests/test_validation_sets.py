@@ -47,3 +47,11 @@ def test_a_study_s_set_observes_the_spread_windows_and_is_kept_in_the_entry(teac
     assert len(list((teacher.folder / FOLDER).glob("*.pt"))) == 2
     kept.write_bytes(b"damaged")  # a damaged set is made again, and written over
     torch.testing.assert_close(teacher.study_validation(CPU, pairs=3).teacher_outputs, made.teacher_outputs)
+
+
+def test_a_bundled_entry_inside_the_package_is_never_written_to():
+    from swiftdiff.teachers.entry import BUNDLED_TEACHERS, CachedTeacher
+
+    bundled = CachedTeacher(next(BUNDLED_TEACHERS.glob("*/manifest.json")).parent)
+    made = bundled.study_validation(CPU, pairs=4, acc_samples=1)
+    assert made.x_obs.shape[0] == 4 and not (bundled.folder / FOLDER).exists()

@@ -143,6 +143,7 @@ class CachedTeacher:
         return study_validation(
             self.folder, self.predictor(device), self.validation.windows, pairs=pairs or built["pairs"],
             acc_samples=acc_samples or built["acc_samples"], seed=built["seed"], gate=gate,
+            keep=not self.folder.is_relative_to(BUNDLED_TEACHERS),  # the package's own files stay as shipped
         )  # fmt: skip
 
     def predictor(self, device: torch.device) -> Predictor:

@@ -73,11 +73,11 @@ def validation_key(pairs: int, acc_samples: int, seed: int) -> str:
 
 def study_validation(
     entry: Path, one_step: Predictor, windows: torch.Tensor, *, pairs: int, acc_samples: int, seed: int,
-    gate: Gate = OPEN,
+    gate: Gate = OPEN, keep: bool = True,
 ) -> ValidationSet:  # fmt: skip
-    """The spread validation set of (M, K, seed) from the entry folder `entry`, made and cached
-    there first where it is missing or damaged (where the entry cannot be written, e.g. a read-only
-    shared home, it is made for this process alone)."""
+    """The spread validation set of (M, K, seed) from the entry folder `entry`, made and kept there
+    first where it is missing or damaged; with keep=False (a bundled entry inside the package), or
+    where the entry cannot be written (a read-only shared home), made for this process alone."""
     path = entry / FOLDER / f"{validation_key(pairs, acc_samples, seed)}.pt"
     if path.is_file():
         try:
@@ -87,6 +87,7 @@ def study_validation(
         except (CheckpointError, TypeError):
             pass  # made again below, and written over
     made = make_validation_set(one_step, windows, pairs=pairs, acc_samples=acc_samples, seed=seed, gate=gate)
-    with contextlib.suppress(OSError):
-        save_torch_file(path, asdict(made))
+    if keep:
+        with contextlib.suppress(OSError):
+            save_torch_file(path, asdict(made))
     return made
