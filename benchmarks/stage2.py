@@ -7,8 +7,12 @@ says whether what the search rewards on validation is what the test shows.
     python -m benchmarks.stage2 [--smoke] [--configs NAME ...]
     python -m benchmarks.stage2 --grid [--data DIR --home HOME] [--archs LxW ...] [--lr ...]
                                 [--grad-clip ...] [--dropout ...] [--seeds ...] [--epochs N]
+    python -m benchmarks.stage2 --timing --archs LxW ... [--data DIR --home HOME]
 
-`--grid` runs every combination of the listed settings (each defaults to the tiny preset's own);
+`--timing` trains nothing: it times each architecture as a study's latency table does (an
+untrained student against the one-step teacher, alternated pairs in one exclusive hold, K = 50, on
+every core), twice, so that a quiet host's Ratio_inf can stand beside the students trained on a
+busy one. `--grid` runs every combination of the listed settings (each defaults to the tiny preset's own);
 without `--data` it runs on the synthetic default against the bundled teacher, with it against
 the teacher `teacher build --preset tiny --data DIR --home HOME` cached.
 """
@@ -198,11 +202,29 @@ def rung_table(at_rungs: dict[int, list[float]], balances: list[float], ade_rati
     return markdown_table(headers, rows) if rows else ""
 
 
+def timing_table(preset, args: argparse.Namespace, scratch: Path) -> str:
+    """Each architecture's timing as the latency table records it, taken twice (the second shows the drift)."""
+    teacher, _ = teacher_and_data(preset, args, scratch)
+    scorer = StudentScorer(teacher, CPU)
+    rows = []
+    for layers, width in args.archs:
+        first, again = (scorer.time(scorer.untrained(layers, width)) for _ in range(2))
+        drift = (1 + again["ratio_inf"]) / (1 + first["ratio_inf"]) - 1
+        rows.append([f"{layers} x {width}", f"{1e3 * first['inference_time']:.3f}",
+                     f"{1e3 * first['teacher_inference_time']:.3f}", f"{first['ratio_inf']:.3f}",
+                     f"{again['ratio_inf']:.3f}", f"{drift:+.1%}",
+                     "yes" if first["timing_noisy"] else "no"])  # fmt: skip
+        print(" | ".join(rows[-1]), flush=True)
+    headers = ["student", "Time_s (ms)", "Time_t (ms)", "Ratio_inf", "timed again", "drift", "noisy"]
+    return markdown_table(headers, rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--smoke", action="store_true", help="one micro configuration on the micro preset")
     parser.add_argument("--configs", nargs="+", choices=sorted(CONFIGS), help="default: all")
     parser.add_argument("--grid", action="store_true", help="every combination of the settings below")
+    parser.add_argument("--timing", action="store_true", help="time --archs untrained, as the latency table does")
     parser.add_argument("--data", type=Path, help="an imported dataset folder (default: the synthetic default)")
     parser.add_argument("--home", type=Path, default=Path("storage"), help="where its tiny teacher is cached")
     parser.add_argument("--val-fraction", type=float, default=DEFAULT_VAL_FRACTION,
@@ -221,6 +243,18 @@ def main(argv: list[str] | None = None) -> int:
     print(describe(), flush=True)
     started = time.perf_counter()
     preset = MICRO if args.smoke else TINY
+    if args.timing:
+        if not args.archs:
+            parser.error("--timing needs --archs")
+        with tempfile.TemporaryDirectory() as scratch:
+            table = timing_table(preset, args, Path(scratch))
+        print("\n" + table)
+        if not args.no_record:
+            command = " ".join(argv if argv is not None else sys.argv[1:])
+            notes = (f"{preset.name} preset's one-step teacher, K = 50 futures of one observation, untrained "
+                     f"students, {args.threads} threads. `python -m benchmarks.stage2 {command}`.")  # fmt: skip
+            append_results("Latency table", table, notes, args.results)
+        return 0
     with tempfile.TemporaryDirectory() as scratch:
         rows, balances, ade_ratios, at_rungs = measure(preset, args, Path(scratch))
     headers = ["configuration", "student", "seconds", "validation balance", "Ratio_err", "Ratio_acc", "Ratio_inf",
