@@ -253,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
             command = " ".join(argv if argv is not None else sys.argv[1:])
             notes = (f"{preset.name} preset's one-step teacher, K = 50 futures of one observation, untrained "
                      f"students, {args.threads} threads. `python -m benchmarks.stage2 {command}`.")  # fmt: skip
-            append_results("Latency table", table, notes, args.results)
+            append_results("Latency table" + (" (smoke)" if args.smoke else ""), table, notes, args.results)
         return 0
     with tempfile.TemporaryDirectory() as scratch:
         rows, balances, ade_ratios, at_rungs = measure(preset, args, Path(scratch))
