@@ -14,10 +14,10 @@ weights: {a: 15, b: 15, c: 1}
 search_space:
   lr: {low: 3.0e-3, high: 5.0e-2, log: true}
   num_layers: {low: 1, high: 4}
-  latent_dim: {low: 64, high: 512, step: 64}
+  latent_dim: {low: 64, high: 384, step: 64}
 # training: none given: the tiny preset's whole stage 2 (80 epochs, batches of 32), cut short at
-# epoch 16 or 48 by successive halving when a trial is not among the best third there
-pruner: {type: SuccessiveHalvingPruner, min_resource: 16, reduction_factor: 3}
+# epoch 24 or 48 by successive halving when a trial is not among the best half there
+pruner: {type: SuccessiveHalvingPruner, min_resource: 24, reduction_factor: 2}
 validation: {pairs: 128, acc_samples: 10}
 timing: {samples: 50, runs: 10}
 budget: {trials: 8, parallel: 2}

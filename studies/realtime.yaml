@@ -21,7 +21,7 @@ search_space:
   num_layers: {low: 1, high: 10}
   latent_dim: {low: 64, high: 1024, step: 64}
 # training: none given: the tiny preset's whole stage 2 (80 epochs), cut short by successive halving
-pruner: {type: SuccessiveHalvingPruner, min_resource: 16, reduction_factor: 3}
+pruner: {type: SuccessiveHalvingPruner, min_resource: 24, reduction_factor: 2}
 validation: {pairs: 128, acc_samples: 10}
 timing: {samples: 10, runs: 10}   # Ratio_inf is recorded too, at the same K
 budget: {trials: 12, parallel: 2}
