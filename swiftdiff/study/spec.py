@@ -287,8 +287,9 @@ def check_in_space(spec: StudySpec, params: dict[str, float], where: str) -> Non
 
 
 # Pruners that judge trials at rungs from `min_resource` epochs on: Optuna's default (`auto`, or 1)
-# judges them inside the warm-up, whose loss spike (74x the best at the end of the tiny preset's)
-# ranks nothing.
+# judges them inside the warm-up, while the learning rate still rises and the loss spikes (74x its
+# best at the end of the tiny preset's). Past it, the rung is chosen on how it ranks students
+# against the full length (benchmarks/RESULTS.md, "Headroom": epoch 16 of 80 like chance, 48 well).
 RUNG_PRUNERS = ("SuccessiveHalvingPruner", "HyperbandPruner")
 
 
@@ -306,7 +307,7 @@ def check_pruner(source: str, pruner: dict | None, preset: str, training: Traini
     if not isinstance(first, int) or isinstance(first, bool) or first <= warmup:
         raise SpecError(
             f"{source}: pruner.min_resource: the first rung must lie past stage 2's warm-up ({warmup} epochs), "
-            f"where losses rank nothing; give an epoch count above {warmup}, got {first!r}"
+            f"while the learning rate still rises; give an epoch count above {warmup}, got {first!r}"
         )
 
 
