@@ -31,7 +31,9 @@ def test_tiny_chain_on_the_default_dataset(tmp_path):
         scorer=StudentScorer(teacher, CPU, timing_samples=10, timing_runs=3),
     )
     assert finite_terms(student.terms)
-    assert student.terms.epochs_run == TINY.stage2.epochs and student.terms.teacher_ade_b == teacher.acc_teacher
+    assert student.terms.epochs_run == TINY.stage2.epochs
+    # Acc_t of the study's spread validation set: the entry's K, seed and windows, computed again here
+    assert student.terms.teacher_ade_b == pytest.approx(teacher.acc_teacher, rel=1e-5)
 
     metrics = {
         "one-step teacher": evaluate(teacher.predictor(CPU), data, samples=TINY.eval_samples, progress=False),
