@@ -119,11 +119,12 @@ def test_every_evaluation_runs_inside_the_gate_and_timing_comes_first(teacher, m
 
 @pytest.mark.skipif(not packing_available("bfloat16"), reason="this CPU has no bfloat16 packed path")
 def test_bfloat16_trial_measures_every_term_in_bfloat16(teacher, micro_data, micro_preset):
+    scorer = StudentScorer(teacher, CPU, timing_samples=4, timing_runs=2, precision="bfloat16")
     result = distill_student(
         teacher, micro_data, micro_preset.stage2, num_layers=2, latent_dim=32, device=CPU, progress=False,
-        scorer=StudentScorer(teacher, CPU, timing_samples=4, timing_runs=2, precision="bfloat16"),
+        scorer=scorer,
     )  # fmt: skip
-    validation = teacher.validation
+    validation = scorer.validation  # the pairs spread over every validation window, as trials score on
     float32 = Predictor(result.predictor.model, result.predictor.sampler, result.predictor.config)
     module_outputs = outputs_on_pairs(float32, validation.x_obs, validation.eps, validation.inpaint_noise)
     packed_outputs = outputs_on_pairs(result.predictor, validation.x_obs, validation.eps, validation.inpaint_noise)
@@ -148,7 +149,7 @@ def test_the_pruner_sees_the_objective_itself(teacher, micro_data, micro_preset)
     settings = replace(micro_preset.stage2, epochs=2)
     result = distill_student(
         teacher, micro_data, settings, num_layers=1, latent_dim=16, device=CPU, progress=False, scorer=scorer,
-        callbacks=lambda timing: [ReportObjective(trial, scorer, spec, timing, every=1)],
+        callbacks=lambda timing: [ReportObjective(trial, scorer, spec, timing, every=1, record=lambda *_, **__: None)],
     )  # fmt: skip
     values = trial.storage.get_trial(trial._trial_id).intermediate_values
     assert sorted(values) == [1, 2]
@@ -169,9 +170,10 @@ def test_the_search_sees_values_softened_above_the_last_pose(teacher, micro_data
     last = scorer.last_pose_terms()
     # the last pose's Acc is its ADE on the validation windows, as the evaluation measures it
     still = last_pose_metrics(micro_data, split="val")["ADE-B"]
-    assert last["ratio_acc"] == pytest.approx((still - teacher.acc_teacher) / teacher.acc_teacher, rel=1e-6)
+    acc_teacher = scorer.validation.acc_teacher  # the entry's Acc_t, computed again with its K and seed
+    assert last["ratio_acc"] == pytest.approx((still - acc_teacher) / acc_teacher, rel=1e-6)
     # its outputs are the DCT of the observation padded with its last frame, built here by hand
-    validation, t_his = teacher.validation, micro_data.config.t_his
+    validation, t_his = scorer.validation, micro_data.config.t_his
     padded = torch.cat([validation.x_obs, validation.x_obs[:, -1:].expand(-1, micro_data.config.t_pred, -1)], dim=1)
     by_hand = torch.matmul(dct_matrix(t_his + micro_data.config.t_pred)[:20], padded)
     assert last["ratio_err"] == pytest.approx(error_ratio(validation.teacher_outputs, by_hand), rel=1e-5)
