@@ -27,4 +27,5 @@ def test_the_searching_arms_differ_from_the_shipped_spec_in_their_one_setting():
 def test_the_preset_arm_proposes_nothing_of_its_own():
     spec = arm_spec(BASE, "preset", 0, 8)
     assert spec["sampler"]["start_with_preset"] is False  # its five trials are enqueued by the benchmark
-    assert spec["search_space"] == BASE["search_space"] and spec["training"] == BASE["training"]
+    assert spec["search_space"] == BASE["search_space"] and spec.get("training") == BASE.get("training")
+    assert spec["pruner"] == BASE["pruner"]  # full-length trials, cut short as the shipped spec cuts them
