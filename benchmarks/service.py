@@ -15,6 +15,7 @@ import datetime
 import json
 import multiprocessing
 import os
+import re
 import resource
 import statistics
 import subprocess
@@ -116,8 +117,20 @@ def postgresql_database(admin_url: str):
 def swiftdiff(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
     result = subprocess.run([sys.executable, "-m", "swiftdiff", *args], capture_output=True, text=True, cwd=cwd)
     if result.returncode != 0:
-        raise RuntimeError(f"swiftdiff {' '.join(args[:1])} failed: {result.stderr.strip().splitlines()[-1:]}")
+        start = result.stderr.rfind("swiftdiff-study: error:")
+        error = result.stderr[start:].strip() if start >= 0 else result.stderr.strip()[-300:]
+        raise RuntimeError(f"swiftdiff {' '.join(args[:1])} failed: {error}{worker_log_tails(error)}")
     return result
+
+
+def worker_log_tails(error: str, lines: int = 12) -> str:
+    """The end of each worker log a failed `launch` points at ("... failed; see FOLDER"), so a
+    benchmark that fails where nobody can look at the folder afterwards (CI) still says why."""
+    named = re.search(r"failed; see (\S+)", error)
+    if not named or not Path(named[1]).is_dir():
+        return ""
+    return "".join(f"\n--- {log.name} ---\n" + "\n".join(log.read_text(errors="replace").splitlines()[-lines:])
+                   for log in sorted(Path(named[1]).glob("worker-*.log")))  # fmt: skip
 
 
 def micro_study(root: Path, name: str, trials: int, parallel: int, epochs: int = 1) -> Path:

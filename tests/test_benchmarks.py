@@ -61,7 +61,7 @@ def test_search_goes_on_from_its_database(tmp_path):
     tables = []
     for extra in ([], ["--every-trial"]):
         done = subprocess.run([*command, *extra], capture_output=True, text=True, timeout=600)
-        assert done.returncode == 0, done.stderr[-2000:]
+        assert done.returncode == 0, done.stderr[-6000:]  # with the failed workers' log tails
         table, _, ranking = done.stdout[done.stdout.index("| arm") :].strip().partition("\n\n")
         tables.append(table)
         storage = f"sqlite:///{database}"

@@ -88,8 +88,15 @@ def launch(
     bar.close()
     failed = [index for index, (process, _) in enumerate(workers) if process.returncode != 0]
     if failed:
-        raise SwiftDiffError(f"worker(s) {', '.join(map(str, failed))} failed; see {logs}")
+        reasons = "".join(f"\n  worker {index}: {last_line(logs / f'worker-{index}.log')}" for index in failed)
+        raise SwiftDiffError(f"worker(s) {', '.join(map(str, failed))} failed; see {logs}{reasons}")
     return 0
+
+
+def last_line(log: Path) -> str:
+    """The last non-blank line a worker wrote (its error, where it failed)."""
+    lines = [line for line in log.read_text(errors="replace").splitlines() if line.strip()]
+    return lines[-1][-300:] if lines else "(its log is empty)"
 
 
 def time_left(trials: list, budget: int, workers: int) -> str:

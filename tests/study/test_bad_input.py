@@ -211,6 +211,12 @@ def test_data_that_changed_under_the_study_is_refused(micro_data, micro_spec, ho
     assert_one_line_error(capsys, ["worker", "--study", "svc", *common], f"the data at {data} on this host",
                           "is not the study's (fingerprint")  # fmt: skip
     assert not load(url).trials
+    # launched, the same refusal comes back from the worker's log, beneath the line naming the logs
+    code, _, err = cli(capsys, "launch", "--study", "svc", "-n", "1", "--quiet", *common)
+    first, reason = err.strip().splitlines()
+    assert code == 2 and first.endswith(f"worker(s) 0 failed; see {home / 'logs' / 'svc'}"), err
+    assert reason.startswith("  worker 0: swiftdiff-study: error: the data at") and "fingerprint" in reason, err
+    assert not load(url).trials
 
 
 def test_a_diverging_trial_is_told_the_worst_value_and_the_study_goes_on(micro_spec, home, tmp_path, capsys):
