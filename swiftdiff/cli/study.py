@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import socket
 import tempfile
 from dataclasses import replace
 from pathlib import Path
@@ -362,8 +363,26 @@ def run_dashboard(args: argparse.Namespace) -> int:
 
     from swiftdiff.study.coordinator import dashboard_artifacts
 
+    check_port_free(args.host, args.port)
     session = session_from(args)
     store = dashboard_artifacts(session, args.home, args.artifacts)
     print(f"optuna-dashboard on http://{args.host}:{args.port}/ (storage {session.masked}, artifacts {store.url})")
-    optuna_dashboard.run_server(session.storage, host=args.host, port=args.port, artifact_store=store)
+    try:
+        optuna_dashboard.run_server(session.storage, host=args.host, port=args.port, artifact_store=store)
+    except OSError as error:  # taken in the moment since the check
+        raise SwiftDiffError(port_taken(args.host, args.port, error)) from None
     return 0
+
+
+def check_port_free(host: str, port: int) -> None:
+    """A one-line error where the dashboard could not listen on host:port (the server would end
+    in a traceback after saying it listens)."""
+    try:
+        socket.create_server((host, port)).close()  # with SO_REUSEADDR, as the server binds
+    except OSError as error:
+        raise SwiftDiffError(port_taken(host, port, error)) from None
+
+
+def port_taken(host: str, port: int, error: OSError) -> str:
+    reason = (error.strerror or str(error)).split(" (while attempting")[0]
+    return f"the dashboard cannot listen on {host}:{port}: {reason}; give another with --port (or --host)"

@@ -60,13 +60,36 @@ def _prepare_sqlite(url: sqlalchemy.engine.URL) -> None:
 
 def _parse(url: str) -> sqlalchemy.engine.URL:
     try:
-        return make_url(url)
+        parsed = make_url(url)
     except sqlalchemy.exc.ArgumentError:
         raise StorageError(f"not a database URL: {mask(url)} (e.g. {DEFAULT_STORAGE})") from None
+    try:
+        parsed.get_dialect()
+    except sqlalchemy.exc.NoSuchModuleError:
+        kind = parsed.drivername
+        meant = f"write {MEANT[kind]}://..." if kind in MEANT else "SQLAlchemy's kinds: sqlite, postgresql, mysql+pymysql"
+        raise StorageError(f"storage {mask(url)}: '{kind}' is not a database kind SQLAlchemy knows; {meant}") from None
+    return parsed
+
+
+# Database kinds people write that SQLAlchemy spells otherwise, and the drivers this project installs
+# (its `postgresql` and `mysql` extras) for the kinds whose default driver it does not.
+MEANT = {"postgres": "postgresql", "pg": "postgresql", "psql": "postgresql", "mariadb": "mysql+pymysql",
+         "mysql": "mysql+pymysql", "sqlite3": "sqlite"}  # fmt: skip
+# Python's own guess for .pt is a video game console's page table: the dashboard would serve a
+# checkpoint as that.
+BINARY = "application/octet-stream"
+EXTRAS = {"postgresql": "postgresql", "postgresql+psycopg": "postgresql", "mysql+pymysql": "mysql"}
 
 
 def _storage_error(url: str, error: Exception) -> StorageError:
     reason = str(error).splitlines()[0][:200]
+    if isinstance(error, ImportError):  # the kind is known, its driver is not installed
+        kind = make_url(url).drivername
+        advice = [f"write {MEANT[kind]}://..."] if kind in MEANT else []
+        if kind in EXTRAS:
+            advice.append(f"pip install 'swiftdiff[{EXTRAS[kind]}]'")
+        reason = f"the driver for {kind}:// is not installed ({reason})" + (f"; {' or '.join(advice)}" if advice else "")
     return StorageError(f"cannot open storage {mask(url)}: {reason}")
 
 
@@ -157,7 +180,10 @@ class StorageSession:
 
         with self.failures("record an artifact in"):
             try:
-                return optuna.artifacts.upload_artifact(artifact_store=store, file_path=str(path), study_or_trial=trial)
+                return optuna.artifacts.upload_artifact(
+                    artifact_store=store, file_path=str(path), study_or_trial=trial,
+                    mimetype=BINARY if path.suffix in (".pt", ".onnx") else None,
+                )  # fmt: skip
             except store_errors() as error:
                 raise StorageError(f"cannot store {path.name} in {store.url}: {one_line(error)}") from None
 

@@ -3,6 +3,7 @@ traceback, and nothing written to the storage. A diverging trial is failed with 
 study goes on; too many of them stop the workers with a clear line."""
 
 import shutil
+import socket
 import subprocess
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -350,3 +351,12 @@ def test_a_trial_failed_elsewhere_does_not_stop_the_worker(when, micro_spec, hom
     code, out, error = cli(capsys, "worker", "--study", "svc", *common)
     assert code == 0 and "another worker failed the trial while its heartbeat was late" in out, error
     assert [trial.state for trial in load(url).trials] == [TrialState.FAIL, TrialState.COMPLETE, TrialState.COMPLETE]
+
+
+def test_the_dashboard_on_a_busy_port_is_one_line_and_opens_nothing(tmp_path, capsys):
+    with socket.create_server(("127.0.0.1", 0)) as taken:
+        port = taken.getsockname()[1]
+        storage = tmp_path / "study.db"
+        args = ["dashboard", "--storage", f"sqlite:///{storage}", "--host", "127.0.0.1", "--port", str(port)]
+        assert_one_line_error(capsys, args, f"cannot listen on 127.0.0.1:{port}: Address already in use", "--port")
+    assert not storage.exists()

@@ -67,12 +67,15 @@ def test_budget_is_reached_exactly_with_gp_proposals(finished):
         assert value == pytest.approx(15 * terms["ratio_err"] + 15 * terms["ratio_acc"] + terms["ratio_inf"])
         # the search sees it as it is, or (worse than the last pose, as micro students are) softened
         assert trial.value == value if "softened" not in terms else trial.value < value
-        same = [study.trials[n] for n in terms.get("timing_pooled_with", [])]  # earlier runs of its architecture
-        pooled = [ratio for earlier in same for ratio in earlier.user_attrs["timing_ratios"]]
-        assert terms["ratio_inf"] == pytest.approx(statistics.median(terms["timing_ratios"] + pooled) - 1)
-        assert all(earlier.params["num_layers"] == trial.params["num_layers"] for earlier in same)
+        assert terms["ratio_inf"] == pytest.approx(statistics.median(terms["timing_ratios"]) - 1)
+        # one timing per architecture, from the latency table, whichever trial of it timed it
+        shape = f"{trial.params['num_layers']}x{trial.params['latent_dim']}"
+        assert terms["latency_entry"].endswith(f":{shape}")
+        table = study.user_attrs[terms["latency_entry"]]
+        assert terms["ratio_inf"] == table["timing"]["ratio_inf"]
         artifacts = optuna.artifacts.get_all_artifact_meta(trial, storage=study._storage)
         assert len(artifacts) == 1 and (home / "artifacts" / artifacts[0].artifact_id).is_file()
+        assert artifacts[0].mimetype == "application/octet-stream"  # served as a download, not a SNES page table
     record = study.user_attrs["swiftdiff"]
     assert record["sampler"]["name"] == "GPSampler" and record["case"] == "balance"
     assert study.metric_names == ["balance"]

@@ -21,6 +21,22 @@ def test_passwords_are_masked_and_errors_are_ours():
         open_storage("sqlite://")
 
 
+@pytest.mark.parametrize(
+    ("url", "advice"),
+    [("postgres://u:hunter2@127.0.0.1/test", "'postgres' is not a database kind SQLAlchemy knows; write postgresql://"),
+     ("sqlite3:///study.db", "write sqlite://"),
+     ("oracle2://u@host/db", "SQLAlchemy's kinds: sqlite, postgresql, mysql+pymysql"),
+     ("mysql://root@127.0.0.1/test", "the driver for mysql:// is not installed (No module named 'MySQLdb'); "
+                                     "write mysql+pymysql://")],
+)  # fmt: skip
+def test_a_url_people_mistype_says_what_was_meant(url, advice, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(StorageError) as caught:
+        StorageSession(url).study_names()
+    assert advice in str(caught.value) and "hunter2" not in str(caught.value)
+    assert list(tmp_path.iterdir()) == []  # no SQLite file made on the way
+
+
 @pytest.mark.parametrize("storage_url", BACKENDS, indirect=True)
 def test_reading_names_creates_nothing(storage_url):
     assert StorageSession(storage_url).study_names() == []
