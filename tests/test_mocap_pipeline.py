@@ -3,8 +3,13 @@ before training, and the whole pipeline on the imported data."""
 
 import json
 import sqlite3
+from pathlib import Path
 
+import numpy as np
 import pytest
+
+from swiftdiff.data.h36m import H36M_FILE, H36M_KEY, read_h36m_file
+from swiftdiff.data.synthetic import write_synthetic
 
 from tests.test_cli import assert_one_line_error, run
 
@@ -56,28 +61,47 @@ def test_bad_imports_are_one_line(tmp_path, cmu_source, capsys):
     assert not any((tmp_path / name).exists() for name in "abcd")
 
 
-def test_empty_validation_is_refused_before_any_training(tmp_path, cmu_source, capsys):
+def test_an_import_whose_validation_comes_out_empty_says_what_fixes_it(tmp_path, cmu_source, capsys):
     from swiftdiff.cli import main
 
-    data = tmp_path / "cmu"
-    (cmu_source / "01" / "01_short.bvh").unlink()  # no notice: the error is the only line
-    assert main(["data", "import", str(cmu_source), "--out", str(data), "--layout", "h36m", "--quiet"]) == 0
+    (cmu_source / "01" / "01_short.bvh").unlink()
+    # one training recording whose last 10 % (115 frames) is shorter than a window: no validation
+    # at the default fraction, which 0.15 (172 of its 1147 frames) fixes
+    out = tmp_path / "cmu"
+    assert main(["data", "import", str(cmu_source), "--out", str(out), "--layout", "h36m", "--quiet"]) == 0
+    (notice,) = [line for line in capsys.readouterr().err.splitlines() if "validation" in line]
+    assert notice.startswith("notice: at the default validation fraction 0.1 this data has no validation windows")
+    assert "--val-fraction 0.15 (validation.fraction: 0.15 in a spec)" in notice, notice
+    assert "--val-subjects NAME; the training subjects: 01" in notice, notice
+
+
+def one_short_training_recording(folder: Path) -> Path:
+    """H36M files holding one training recording of 20 s at 50 Hz (its last 10 %, 100 frames, is
+    shorter than a window, and there is no other recording to hold out) and the two test subjects."""
+    write_synthetic(folder, "h36m", seed=1, seconds=20, per_subject=1)
+    recordings = read_h36m_file(folder / H36M_FILE)
+    np.savez(folder / H36M_FILE, **{H36M_KEY: {subject: recordings[subject] for subject in ("S1", "S9", "S11")}})
+    return folder
+
+
+def test_empty_validation_is_refused_before_any_training(tmp_path, capsys):
+    data = one_short_training_recording(tmp_path / "short")
     capsys.readouterr()
     home = tmp_path / "home"
-    # one training recording whose last 10 % (115 frames) is shorter than a window: no validation
     build = ["teacher", "build", "--preset", "tiny", "--data", str(data), "--home", str(home), "--quiet"]
-    assert_one_line_error(capsys, build, "no validation windows", "--val-fraction")
+    assert_one_line_error(capsys, build, "no validation windows", "--val-subjects NAME", "--val-fraction")
     assert not (home / "teachers").exists()
     spec = tmp_path / "spec.json"
     spec.write_text(json.dumps({
-        "name": "cmu", "dataset": "h36m", "preset": "tiny", "data": str(data), "case": "balance",
+        "name": "short", "dataset": "h36m", "preset": "tiny", "data": str(data), "case": "balance",
         "search_space": {"lr": {"low": 1e-3, "high": 1e-1, "log": True}, "num_layers": {"low": 1, "high": 2},
                          "latent_dim": {"low": 16, "high": 32}},
         "budget": {"trials": 2, "parallel": 1},
     }))  # fmt: skip
     storage = f"sqlite:///{tmp_path / 'db.sqlite'}"
     create = ["create", "--spec", str(spec), "--storage", storage, "--home", str(home), "--quiet"]
-    assert_one_line_error(capsys, create, "no validation windows")
+    # a spec's split is the spec's to change: create names its fields, not options it does not take
+    assert_one_line_error(capsys, create, "no validation windows", "validation.subjects", "validation.fraction")
     assert not (home / "teachers").exists() and not (tmp_path / "db.sqlite").exists()
     # the shipped spec for imported data, the folder given on the command line
     shipped = ["create", "--spec", "studies/mocap.yaml", "--data", str(data), "--storage", storage, *create[5:]]

@@ -3,6 +3,7 @@ any dataset."""
 
 import argparse
 import json
+import sys
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -14,7 +15,7 @@ from swiftdiff.cli.common import (
     named_subjects,
     print_notices,
 )
-from swiftdiff.data import DATASETS, MotionData, load_dataset
+from swiftdiff.data import DATASETS, DEFAULT_VAL_FRACTION, MotionData, load_dataset
 
 FORMATS = tuple(DATASETS)  # the synthetic dataset is written in, and BVH imported into, either layout
 
@@ -136,5 +137,19 @@ def run_import(args: argparse.Namespace) -> int:
           f"test subjects {', '.join(split['test'])}")  # fmt: skip
     data = load_dataset(args.layout, args.out)
     print_notices(data)
+    if len(data.windows("val")) == 0:
+        print(f"notice: {empty_validation_advice(args.layout, args.out, split['train'])}", file=sys.stderr)
     _print_summary(describe(data))
     return 0
+
+
+def empty_validation_advice(layout: str, out: Path, train_subjects: list[str]) -> str:
+    """What to do about an import whose validation split comes out empty at the default fraction:
+    the smallest fraction that gives one, or a training subject held out whole."""
+    works = next((fraction for fraction in (0.15, 0.2, 0.25, 0.3, 0.4, 0.5)
+                  if len(load_dataset(layout, out, fraction).windows("val"))), None)  # fmt: skip
+    fraction = (f"give the commands --val-fraction {works} (validation.fraction: {works} in a spec), or "
+                if works else "")  # fmt: skip
+    return (f"at the default validation fraction {DEFAULT_VAL_FRACTION} this data has no validation windows, and "
+            f"`teacher build` and `create` refuse it: {fraction}import again holding out a training subject whole "
+            f"(--val-subjects NAME; the training subjects: {', '.join(train_subjects)})")

@@ -19,6 +19,10 @@ from swiftdiff.data.config import DatasetConfig
 from swiftdiff.errors import DataError
 
 SPLITS = ("train", "val", "test")
+# What fixes an empty validation split, by where the split is chosen.
+COMMAND_LINE_REMEDY = "hold out a whole subject (--val-subjects NAME), raise --val-fraction or add sequences"
+SPEC_REMEDY = "hold out a whole subject (validation.subjects in the spec), raise validation.fraction or add sequences"
+
 
 
 @dataclass(frozen=True)
@@ -182,18 +186,17 @@ class MotionData:
         where = ", ".join(f"{count} {split}" for split, count in skipped.items())
         return [f"skipped {where} sequence(s) shorter than a window ({self.config.t_total} frames)"]
 
-    def check_trainable(self) -> None:
-        """Training needs windows in every split; an error saying which is empty and what to do."""
+    def check_trainable(self, remedy: str = COMMAND_LINE_REMEDY) -> None:
+        """Training needs windows in every split; an error saying which is empty and, for an empty
+        validation, `remedy`: what the command at hand offers to fix it."""
         counts = {split: len(self.windows(split)) for split in SPLITS}
         if counts["train"] == 0 or counts["test"] == 0:
             empty = "train" if counts["train"] == 0 else "test"
             raise DataError(f"the data ({self.sources[0]}) has no {empty} windows; nothing to train or test on")
         if counts["val"] == 0:
             raise DataError(
-                f"the data ({self.sources[0]}) has no validation windows: its training sequences are too short "
-                "to give up their last part and too few to hold one out whole; raise the validation fraction "
-                "(--val-fraction, or validation.fraction in a spec), hold out a whole subject (--val-subjects, "
-                "or validation.subjects) or add sequences"
+                f"the data ({self.sources[0]}) has no validation windows (validation: {self.validation}, "
+                f"too short for a window of {self.config.t_total} frames); {remedy}"
             )
 
 

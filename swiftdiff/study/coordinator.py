@@ -18,6 +18,7 @@ from optuna.trial import FrozenTrial, TrialState
 
 from swiftdiff import __version__
 from swiftdiff.data import DEFAULT_VAL_FRACTION, MotionData, preset_data
+from swiftdiff.data.motion import SPEC_REMEDY
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.locations import ARTIFACTS_ENV
 from swiftdiff.presets import get_preset
@@ -229,7 +230,7 @@ def create_study(
     data = spec_data(spec, home)
     if on_data is not None:
         on_data(data)
-    data.check_trainable()
+    data.check_trainable(SPEC_REMEDY)
     teacher = ensure_teacher(spec, data, home, device=device, build=build, progress=progress)
     check = check_validation(teacher, data)
     if not check.can_rank and not weak_validation and not get_preset(spec.preset).smoke_test:
