@@ -1,6 +1,7 @@
 """The CLI end to end, through subprocess, as a user runs it."""
 
 import argparse
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -118,6 +119,16 @@ def test_the_cli_reference_lists_every_command_and_option():
     for command, options in commands.items():
         for option in options - SHARED_OPTIONS:
             assert f"{option} " in lines[command] + " " or f"{option}]" in lines[command], (command, option)
+
+
+def test_teacher_show_lists_the_bundled_teachers_beside_the_cached(tmp_path):
+    empty = run("teacher", "show", "--home", str(tmp_path))
+    assert empty.returncode == 0 and empty.stdout.startswith("no cached teachers in"), empty.stdout
+    # the tiny preset's one-step teacher of the synthetic default ships in the package
+    (row,) = [line.split() for line in empty.stdout.splitlines() if line.startswith("c227d6ac3217da6d")]
+    assert row[1:3] == ["h36m", "tiny"] and row[4] == "bundled", row
+    listed = json.loads(run("teacher", "show", "--json", "--home", str(tmp_path)).stdout)
+    assert [(entry["key"], entry["where"]) for entry in listed] == [("c227d6ac3217da6d", "bundled")]
 
 
 GPU_CHECK = Path(__file__).parents[1] / "scripts" / "gpu-check"

@@ -148,7 +148,7 @@ def run_import(args: argparse.Namespace) -> int:
 
 
 def run_show(args: argparse.Namespace) -> int:
-    from swiftdiff.teachers.entry import list_teachers, open_teacher, teacher_folder
+    from swiftdiff.teachers.entry import bundled_teachers, list_teachers, open_teacher, teacher_folder
 
     if args.key:
         teacher = open_teacher(args.home, args.key)
@@ -159,16 +159,24 @@ def run_show(args: argparse.Namespace) -> int:
             for name, value in details.items():
                 print(f"{name:<18} {json.dumps(value) if isinstance(value, dict | list) else value}")
         return 0
-    teachers = list_teachers(args.home)
+    cached = list_teachers(args.home)
+    shipped = [teacher for teacher in bundled_teachers() if teacher.key not in {t.key for t in cached}]
     if args.json:
-        print(json.dumps([teacher.manifest.as_dict() for teacher in teachers], indent=2))
+        print(json.dumps([{**teacher.manifest.as_dict(), "where": where}
+                          for where, teachers in (("cached", cached), ("bundled", shipped))
+                          for teacher in teachers], indent=2))  # fmt: skip
         return 0
-    if not teachers:
+    if not cached:
         print(f"no cached teachers in {teacher_folder(args.home)}; build one with `swiftdiff-study teacher build`")
+    if not cached and not shipped:
         return 0
-    print(f"{'key':<18} {'dataset':<8} {'preset':<8} {'Acc_t (m)':<10} created")
-    for teacher in teachers:
-        manifest = teacher.manifest
-        print(f"{teacher.key:<18} {teacher.dataset:<8} {manifest.preset:<8} {teacher.acc_teacher:<10.4f} "
-              f"{manifest.created}")  # fmt: skip
+    print(f"{'key':<18} {'dataset':<8} {'preset':<8} {'Acc_t (m)':<10} {'where':<8} created")
+    for where, teachers in (("cached", cached), ("bundled", shipped)):
+        for teacher in teachers:
+            manifest = teacher.manifest
+            print(f"{teacher.key:<18} {teacher.dataset:<8} {manifest.preset:<8} {teacher.acc_teacher:<10.4f} "
+                  f"{where:<8} {manifest.created}")  # fmt: skip
+    if shipped:
+        print("bundled: shipped with swiftdiff; `teacher build` or `create` on the same inputs copies it into the "
+              "home instead of training")
     return 0

@@ -184,6 +184,12 @@ def list_teachers(home: Path) -> list[CachedTeacher]:
     return [CachedTeacher(folder) for folder in entries if (folder / MANIFEST).exists()]
 
 
+def bundled_teachers() -> list[CachedTeacher]:
+    """The one-step teachers the package ships (`teacher build` and `create` copy one into the
+    home when its inputs are exactly those it was built from)."""
+    return [CachedTeacher(folder) for folder in sorted(BUNDLED_TEACHERS.iterdir()) if (folder / MANIFEST).is_file()]
+
+
 def open_teacher(home: Path, key: str) -> CachedTeacher:
     matches = [teacher for teacher in list_teachers(home) if teacher.key.startswith(key)]
     if len(matches) != 1:
