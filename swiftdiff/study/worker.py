@@ -38,6 +38,7 @@ from swiftdiff.study.spec import PARAMETERS, RANDOM_STARTUP, StudySpec
 from swiftdiff.study.stopping import StopSignal, StopWhenAsked
 from swiftdiff.study.storage import ASKED_BEFORE_RUNNING, StorageError, StorageSession
 from swiftdiff.teachers.entry import CachedTeacher
+from swiftdiff.timing import all_cores
 from swiftdiff.training.loop import Callback, DivergedError, TrainingRun
 
 FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
@@ -76,6 +77,32 @@ class ReportObjective(Callback):
             raise optuna.TrialPruned(f"pruned at epoch {epoch} (estimated objective {value:.4g})")
 
 
+class ShareIdleCores(Callback):
+    """On a CPU, a trial that is the last one running on its host trains on every core the host's
+    other workers left idle (the demo's 2 workers: the round's last trial on both cores, not one
+    while the other waits), and goes back to its own share once another trial starts there. The
+    student's latency comes from the latency table, so its timing does not change with this."""
+
+    def __init__(self, study: optuna.Study, trial: optuna.Trial, host: str, share: int) -> None:
+        self.study, self.trial, self.host, self.share = study, trial, host, share
+        self.cores = all_cores()
+
+    def on_train_start(self, run: TrainingRun) -> None:
+        torch.set_num_threads(self.share)
+
+    def on_epoch_end(self, run: TrainingRun) -> None:
+        others = [t for t in self.study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
+                  if t.number != self.trial.number and host_of(t.user_attrs.get("worker")) == self.host]  # fmt: skip
+        wanted = self.share if others else self.cores
+        if torch.get_num_threads() != wanted:
+            print(f"trial {self.trial.number}: {wanted} thread(s) from epoch {run.state.epoch + 1}"
+                  f"{'' if others else ' (the last trial running on this host)'}", flush=True)  # fmt: skip
+            torch.set_num_threads(wanted)
+
+    def on_train_end(self, run: TrainingRun) -> None:
+        torch.set_num_threads(self.share)
+
+
 class Objective:
     def __init__(self, opened: OpenStudy, teacher: CachedTeacher, home: Path, device: torch.device,
                  stop: StopSignal, artifacts: ArtifactStore) -> None:  # fmt: skip
@@ -103,6 +130,7 @@ class Objective:
         )  # fmt: skip
         self.host = socket.gethostname()
         self.worker = f"{self.host}:{os.getpid()}"
+        self.threads = torch.get_num_threads()  # this worker's share of the host's cores (launch's plan)
         self.latency = LatencyTable(opened.session, opened.study, home, host=self.host, device=str(device))
         self.answered: optuna.Trial | None = None  # the last trial whose value this worker returned
 
@@ -233,6 +261,8 @@ class Objective:
 
         def callbacks(timing: dict[str, float]) -> list[Callback]:
             hooks: list[Callback] = [StopWhenAsked(self.stop)]
+            if self.device.type == "cpu" and self.threads < all_cores():
+                hooks.append(ShareIdleCores(self.study, trial, self.host, self.threads))
             if self.spec.pruner is not None:
                 every = max(1, settings.epochs // 10)
                 hooks.append(ReportObjective(trial, self.scorer, self.spec, timing, every, self._record))

@@ -1,11 +1,14 @@
 import statistics
+from types import SimpleNamespace
 
 import optuna
 import pytest
+import torch
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState, create_trial
 
 from swiftdiff.study.launch import worker_plan
+from swiftdiff.study import worker
 from swiftdiff.study.worker import next_step
 from tests.study.conftest import cli, load
 
@@ -36,6 +39,33 @@ def test_worker_plan_round_robin_and_thread_split():
     assert worker_plan(2, ["cpu"], cores=2) == [("cpu", 1), ("cpu", 1)]
     assert worker_plan(4, ["cpu"], cores=16) == [("cpu", 4)] * 4
     assert worker_plan(3, ["cpu"], cores=2) == [("cpu", 1)] * 3
+
+
+def test_the_last_trial_running_on_a_host_takes_the_idle_cores(monkeypatch, capsys):
+    monkeypatch.setattr(worker, "all_cores", lambda: 4)
+    study = optuna.create_study()
+    mine, beside, elsewhere = study.ask(), study.ask(), study.ask()
+    for trial, where in ((mine, "h:1"), (beside, "h:2"), (elsewhere, "other-host:1")):
+        trial.set_user_attr("worker", where)
+    run = SimpleNamespace(state=SimpleNamespace(epoch=3))
+    share = worker.ShareIdleCores(study, mine, "h", share=2)
+    before = torch.get_num_threads()
+    try:
+        share.on_train_start(run)
+        share.on_epoch_end(run)
+        assert torch.get_num_threads() == 2  # another trial trains on this host
+        study.tell(beside, 1.0)
+        share.on_epoch_end(run)  # a trial on another host does not count
+        assert torch.get_num_threads() == 4
+        assert "trial 0: 4 thread(s) from epoch 4 (the last trial running on this host)" in capsys.readouterr().out
+        beside_again = study.ask()
+        beside_again.set_user_attr("worker", "h:2")
+        share.on_epoch_end(run)
+        assert torch.get_num_threads() == 2
+        share.on_epoch_end(run)  # and says nothing while nothing changes
+        assert capsys.readouterr().out.count("thread(s)") == 1
+    finally:
+        torch.set_num_threads(before)
 
 
 def test_trials_of_one_architecture_take_its_timing_from_the_latency_table(micro_spec, home, tmp_path, capsys):
