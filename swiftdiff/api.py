@@ -96,7 +96,7 @@ class MotionPredictor:
     def predict(
         self,
         history: np.ndarray,
-        samples: int = 1,
+        samples: int | None = None,
         seed: int | None = None,
         eps: np.ndarray | None = None,
         inpaint_noise: np.ndarray | None = None,
@@ -113,7 +113,8 @@ class MotionPredictor:
 
         eps (B, K, 20, D) and inpaint_noise (S, B, K, 20, D), without B for a single history, make a
         prediction exactly reproducible (`noise_shapes` gives them); `seed` makes a prediction
-        repeatable, and draws whichever of the two is not given.
+        repeatable, and draws whichever of the two is not given. `samples` (K) defaults to the K of
+        the `eps` given, else 1.
         """
         history = np.asarray(history, dtype=np.float32)
         single = history.ndim == 3
@@ -131,6 +132,8 @@ class MotionPredictor:
             )
         if not np.isfinite(batch_history).all():
             raise SwiftDiffError("history holds NaN or infinite positions")
+        if samples is None:
+            samples = np.shape(eps)[0 if single else 1] if eps is not None and np.ndim(eps) >= 3 else 1
         if isinstance(samples, bool) or not isinstance(samples, int | np.integer) or samples < 1:
             raise SwiftDiffError(f"samples must be a whole number of at least 1, got {samples!r}")
         batch = len(batch_history)

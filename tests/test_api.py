@@ -107,6 +107,10 @@ def test_noise_makes_it_reproducible_and_seeds_repeatable(one_step, sequence):
     noise = np.zeros(one_step.noise_shapes(2, 3)[1], dtype=np.float32)
     fixed = one_step.predict(history, 3, seed=5, eps=eps, inpaint_noise=noise)
     assert np.array_equal(fixed, one_step.predict(history, 3, seed=9, eps=eps, inpaint_noise=noise))
+    # K comes from eps where samples is not given: 3 futures of each history, the same ones
+    assert np.array_equal(fixed, one_step.predict(history, seed=9, eps=eps, inpaint_noise=noise))
+    assert one_step.predict(history[0], eps=eps[0], seed=1).shape == (3, 100, 32, 3)
+    assert one_step.predict(history[0], seed=1).shape == (1, 100, 32, 3)  # neither: one future
 
 
 def test_an_amass_student_keeps_the_belfusion_layout(tmp_path):
