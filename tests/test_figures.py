@@ -77,7 +77,16 @@ def test_progress_marks_the_best_and_the_front(tmp_path):
     assert single.origins == ("the tiny preset's own", "random start", "GPSampler proposal")
     pareto = study_progress(_study(["minimize"] * 2, [[1.0, 5.0], [2.0, 2.0], [3.0, 3.0], [4.0, 1.0]]), "pareto")
     assert pareto.front.tolist() == [True, True, False, True]  # (3, 3) is beaten by (2, 2)
-    paths = save_figure(progress_figure([single, pareto]), tmp_path / "figures" / "progress")
+    figure = progress_figure([single, pareto])
+    paths = save_figure(figure, tmp_path / "figures" / "progress")
+    left, right = figure.axes
+    assert (left.get_xlabel(), left.get_ylabel()) == ("trial", "objective 0 (lower is better)")  # no metric names
+    assert sum(len(points.get_offsets()) for points in left.collections) == 3  # every completed trial, once
+    ticks = [tick for tick in left.get_xticks() if left.get_xlim()[0] <= tick <= left.get_xlim()[1]]
+    assert ticks and all(float(tick).is_integer() for tick in ticks), ticks  # trial numbers, not 0.2 of one
+    (dominated,) = right.collections
+    (front,) = [line for line in right.get_lines() if line.get_label() == "Pareto front"]
+    assert dominated.get_offsets().tolist() == [[3.0, 3.0]] and front.get_xdata().tolist() == [1.0, 2.0, 4.0]
     assert [path.name for path in paths] == ["progress.png", "progress.svg"]
     assert Image.open(paths[0]).size[0] > Image.open(paths[0]).size[1]  # two panels side by side
     assert sorted(p.name for p in (tmp_path / "figures").iterdir()) == ["progress.png", "progress.svg"]

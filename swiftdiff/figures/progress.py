@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 STARTUP_COLOUR, PROPOSED_COLOUR, ENQUEUED_COLOUR, FRONT_COLOUR = "#9a9a9a", "#1f5fa8", "#2e8b57", "#c0392b"
 RANDOM_START = "random start"
@@ -46,6 +47,7 @@ def _draw_single(ax, progress: StudyProgress) -> None:
         ax.scatter(progress.numbers[chosen], values[chosen], s=18, color=_colour(origin), label=origin)
     ax.step(progress.numbers, best_so_far(values), where="post", color=FRONT_COLOUR, label="best so far")
     ax.set_xlabel("trial")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # trial numbers, never 0.2 of one
     ax.set_ylabel(f"{progress.objectives[0]} (lower is better)")
     if _wide_range(values):
         ax.set_yscale("log")
