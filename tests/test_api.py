@@ -311,14 +311,19 @@ def test_a_graph_that_disagrees_with_torch_is_not_used(exported_graph, sequence,
 
 
 @pytest.mark.slow  # exports graphs
-def test_a_cache_that_cannot_be_written_or_is_damaged_still_predicts(tmp_path):
+def test_a_cache_that_cannot_be_written_or_is_damaged_still_predicts(tmp_path, capsys):
     blocked = tmp_path / "a file"
     blocked.write_text("not a folder")
     auto = swiftdiff.load_predictor(ONE_STEP, onnx_cache=blocked / "onnx")
     assert auto.runtime_for(1, 1) == "onnx" and blocked.read_text() == "not a folder"
     assert sorted(path.name for path in tmp_path.iterdir()) == ["a file"]
     cache = tmp_path / "onnx"
+    capsys.readouterr()
     swiftdiff.load_predictor(ONE_STEP, onnx_cache=cache).runtime_for(1, 1)
+    (notice,) = capsys.readouterr().err.splitlines()  # the first build says what the wait is
+    assert notice == f"notice: building this model's ONNX graph for 32 joints, once (tens of seconds; kept in {cache})"
+    swiftdiff.load_predictor(ONE_STEP, onnx_cache=cache).runtime_for(1, 1)
+    assert capsys.readouterr().err == ""  # found in the cache: nothing to say
     (graph,) = cache.iterdir()
     graph.write_bytes(graph.read_bytes()[:1000])  # truncated: exported again
     assert swiftdiff.load_predictor(ONE_STEP, onnx_cache=cache).runtime_for(1, 1) == "onnx"

@@ -3,6 +3,7 @@ exported on first use (seconds, once: kept in a cache folder between runs) and c
 torch path before it serves."""
 
 import os
+import sys
 import tempfile
 import warnings
 from collections.abc import Callable
@@ -87,6 +88,8 @@ class OnnxRuntime:
 
     def _exported(self, layout: JointLayout, path: Path) -> bytes:
         """The layout's graph, exported to `path`, or only for this process where that cannot be written."""
+        print(f"notice: building this model's ONNX graph for {layout.num_joints} joints, once (tens of seconds; "
+              f"kept in {path.parent})", file=sys.stderr, flush=True)  # fmt: skip
         try:
             return write_onnx_graph(self.predictor, layout, path).read_bytes()
         except OSError:
