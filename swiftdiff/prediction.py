@@ -12,7 +12,6 @@ from collections.abc import Callable
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from swiftdiff.checkpoint import Checkpoint
 from swiftdiff.data import DatasetConfig, MotionData, dataset_config
@@ -24,6 +23,7 @@ from swiftdiff.host_gate import OPEN, Gate
 from swiftdiff.metrics import MetricAverager
 from swiftdiff.models import SwiftDiffDenoiser
 from swiftdiff.models.packed import PackedSwiftDiff, packing_available
+from swiftdiff.progress import progress_bar
 
 
 class Predictor:
@@ -200,7 +200,7 @@ def evaluate(
     generator = torch.Generator().manual_seed(seed)
     averager = MetricAverager()
     chunk = max(1, 2048 // samples)
-    with tqdm(total=len(windows), desc="evaluate", unit="window", disable=not progress, leave=False) as bar:
+    with progress_bar(total=len(windows), desc="evaluate", unit="window", disable=not progress, leave=False) as bar:
         for begin in range(0, len(windows), chunk):
             part = torch.from_numpy(windows[begin : begin + chunk])
             futures = predictor.predict(part[:, :t_his], samples, generator).cpu()

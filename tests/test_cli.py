@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -119,6 +120,18 @@ def test_the_cli_reference_lists_every_command_and_option():
     for command, options in commands.items():
         for option in options - SHARED_OPTIONS:
             assert f"{option} " in lines[command] + " " or f"{option}]" in lines[command], (command, option)
+    # what a line promises of an option's values, the parser keeps: "--opt NAME ..." takes several
+    # at once (where "--opt X [--opt X ...]" says it repeats), "--opt a|b|c" exactly those choices
+    actions = {path: {name: action for action in leaf._actions for name in action.option_strings}
+               for path, leaf in leaf_parsers(build_parser())}  # fmt: skip
+    for command, line in lines.items():
+        for option in re.findall(r"(--[\w-]+) [A-Z][A-Z.]* \.\.\.", line):
+            repeated = line.count(f"{option} ") > 1
+            assert repeated or actions[command][option].nargs in ("+", "*"), (command, option)
+        for option, values in re.findall(r"(--[\w-]+) ([\w.-]+(?:\|[\w.-]+)+)", line):
+            choices = actions[command][option].choices
+            if choices is not None:
+                assert set(values.split("|")) == set(map(str, choices)), (command, option, values)
 
 
 def test_teacher_show_lists_the_bundled_teachers_beside_the_cached(tmp_path):

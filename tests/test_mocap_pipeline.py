@@ -10,7 +10,6 @@ import pytest
 
 from swiftdiff.data.h36m import H36M_FILE, H36M_KEY, read_h36m_file
 from swiftdiff.data.synthetic import write_synthetic
-
 from tests.test_cli import assert_one_line_error, run
 
 

@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from swiftdiff import __version__
 from swiftdiff.cli import data, distill, evaluate, plot, predict, study, teacher
 from swiftdiff.errors import SwiftDiffError
+from swiftdiff.progress import close_bars
 
 COMMANDS = (data, teacher, evaluate, distill, predict, study, plot)
 PROG = "swiftdiff-study"
@@ -34,6 +35,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return args.action(args)
     except SwiftDiffError as error:
+        close_bars()  # the error on its own line, not glued to an unfinished bar
         print(f"{PROG}: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -13,7 +13,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     kinds = plot.add_subparsers(title="figures", metavar="FIGURE", required=True)
 
     progress = kinds.add_parser("progress", help="objective per trial and best so far (pareto: the front), per study")
-    progress.add_argument("--study", action="append", help="studies to draw (default: every swiftdiff study there)")
+    progress.add_argument("--study", action="extend", nargs="+",
+                          help="studies to draw (default: every swiftdiff study there)")
     _common(progress)
     progress.set_defaults(action=run_progress)
 

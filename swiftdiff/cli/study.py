@@ -109,7 +109,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "report", help="the paper's table and figures: the one-step teacher vs each study's best (pareto: its front)"
     )
     add_storage(rep)
-    rep.add_argument("--study", action="append", help="studies to include (default: every swiftdiff study there)")
+    rep.add_argument("--study", action="extend", nargs="+",
+                     help="studies to include (default: every swiftdiff study there)")
     rep.add_argument("--samples", type=int, default=50, help="K predictions per observation (default: 50)")
     rep.add_argument("--out-dir", type=Path, help="where report.csv and report.md go (default: HOME/reports)")
     for add in (add_artifacts, add_home, add_device, add_quiet):

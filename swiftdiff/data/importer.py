@@ -22,7 +22,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from swiftdiff import __version__
 from swiftdiff.data.amass import AMASS_KEY, AMASS_TEST_FILE, AMASS_TRAIN_FILE, load_amass
@@ -43,6 +42,7 @@ from swiftdiff.data.rigs import HEAD_TOP_OF_LEG, LAYOUT_ROLES, NOMINAL_LEG_M, Pl
 from swiftdiff.data.skeleton import H36M_DROPPED_ANCHORS, H36M_FILE_JOINTS, H36M_KEPT_JOINTS
 from swiftdiff.data.units import UNITS, UP_TO_Z
 from swiftdiff.errors import DataError
+from swiftdiff.progress import progress_bar
 
 LAYOUTS = tuple(LAYOUT_ROLES)
 LOADERS = {"h36m": load_h36m, "amass": load_amass}
@@ -250,14 +250,14 @@ def import_mocap(src: Path, out: Path, settings: ImportSettings, *, progress: bo
     val = choose_validation_subjects([s for s in subjects if s not in test], settings.val_subjects)
     clips_read = [
         (subject, sequence, path, read_bvh(path))
-        for subject, sequence, path in tqdm(clips, desc="read bvh", unit="clip", disable=not progress)
+        for subject, sequence, path in progress_bar(clips, desc="read bvh", unit="clip", disable=not progress)
     ]
     placed = [place_rig(clip, settings.layout, settings.rig) for *_, clip in clips_read]
     legs = [leg_length(rig, *rest_pose(clip.joints)) for rig, (*_, clip) in zip(placed, clips_read, strict=True)]
     scales = metres_per_unit(settings.units, legs, [path for _, _, path, _ in clips_read])
     converted, files, rigs = {}, [], {}
     jobs = list(zip(clips_read, placed, scales, strict=True))
-    for (subject, sequence, path, clip), rig, scale in tqdm(
+    for (subject, sequence, path, clip), rig, scale in progress_bar(
         jobs, desc=f"convert to {settings.layout}", unit="clip", disable=not progress
     ):
         landmarks, record = convert_clip(clip, rig, scale, settings)

@@ -20,7 +20,6 @@ from pathlib import Path
 
 import numpy as np
 from scipy.signal import lfilter, lfilter_zi
-from tqdm import tqdm
 
 from swiftdiff.data.amass import AMASS_FILE_JOINTS, AMASS_KEY, AMASS_TEST_FILE, AMASS_TRAIN_FILE
 from swiftdiff.data.config import AMASS_CONFIG, H36M_CONFIG
@@ -28,6 +27,7 @@ from swiftdiff.data.h36m import H36M_FILE, H36M_KEY, TEST_SUBJECTS, TRAIN_SUBJEC
 from swiftdiff.data.skeleton import AMASS, H36M, H36M_FILE_JOINTS, H36M_KEPT_JOINTS
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import written_whole
+from swiftdiff.progress import progress_bar
 
 SUBJECTS = TRAIN_SUBJECTS + TEST_SUBJECTS
 STYLES = ("Walking", "Sitting", "Greeting")
@@ -366,7 +366,7 @@ def _sequences(seed: int, fps: int, seconds: float, per_subject: int, desc: str)
     """(subject, name, joints) for every synthetic sequence, deterministic from the seed."""
     frames = round(seconds * fps)
     jobs = [(s, k) for s in range(len(SUBJECTS)) for k in range(per_subject)]
-    for subject_index, k in tqdm(jobs, desc=desc, unit="seq", leave=False):
+    for subject_index, k in progress_bar(jobs, desc=desc, unit="seq", leave=False):
         subject_rng = np.random.default_rng([seed, subject_index])
         body, style = sample_body(subject_rng), sample_style(subject_rng)
         style_name = STYLES[k % len(STYLES)]

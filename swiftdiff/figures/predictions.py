@@ -15,11 +15,11 @@ import torch
 from matplotlib.animation import FuncAnimation, PillowWriter
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
-from tqdm import tqdm
 
 from swiftdiff.data import DatasetConfig
 from swiftdiff.files import written_whole
 from swiftdiff.prediction import Predictor
+from swiftdiff.progress import progress_bar
 
 OBSERVED_COLOUR, TRUTH_COLOUR = "#7f7f7f", "#2e2e2e"
 MODEL_COLOURS = ("#1f5fa8", "#e08214", "#2ca02c", "#9467bd", "#c0392b")
@@ -180,7 +180,7 @@ def write_gif(
         return [clock, *(line for panel_lines in lines for line in panel_lines)]
 
     animation = FuncAnimation(figure, draw, frames=frames, blit=False)
-    bar = tqdm(total=len(frames), desc="gif", unit="frame", disable=not progress, leave=False)
+    bar = progress_bar(total=len(frames), desc="gif", unit="frame", disable=not progress, leave=False)
     with bar, written_whole(path) as partial:
         animation.save(partial, writer=PillowWriter(fps=config.fps // every),
                        progress_callback=lambda *_: bar.update())  # fmt: skip

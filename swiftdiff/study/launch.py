@@ -13,10 +13,10 @@ from pathlib import Path
 import optuna
 import sqlalchemy
 from optuna.trial import TrialState
-from tqdm import tqdm
 
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.locations import ARTIFACTS_ENV, STORAGE_ENV
+from swiftdiff.progress import ProgressLines, progress_bar
 from swiftdiff.study.artifacts import study_artifacts
 from swiftdiff.study.coordinator import OpenStudy, study_teacher
 from swiftdiff.study.reading import is_multi_objective
@@ -69,7 +69,8 @@ def launch(
                                       artifacts=artifacts)  # fmt: skip
         workers.append((subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT), log))
 
-    bar = tqdm(total=spec.trials, initial=finished_trials(study), desc=name, unit="trial", disable=not progress,
+    bar = progress_bar(total=spec.trials, initial=finished_trials(study), desc=name, unit="trial",
+                       disable=not progress, line_each_step=True,
                bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}{postfix}]")  # fmt: skip
     try:
         with StopSignal() as stop:
@@ -111,7 +112,7 @@ def time_left(trials: list, budget: int, workers: int) -> str:
     return f"{seconds / 60:.0f} min" if seconds >= 120 else f"{seconds:.0f} s"
 
 
-def _update(bar: tqdm, study: optuna.Study, workers: int) -> None:
+def _update(bar: ProgressLines, study: optuna.Study, workers: int) -> None:
     try:
         trials = study.get_trials(deepcopy=False)
     except (sqlalchemy.exc.SQLAlchemyError, optuna.exceptions.StorageInternalError):

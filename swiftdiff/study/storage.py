@@ -31,6 +31,15 @@ if TYPE_CHECKING:
 SQLITE_BUSY_TIMEOUT_S = 60
 OUTAGE_POLL_S = 1.0  # how often a worker asks a database that went away whether it is back
 ASKED_BEFORE_RUNNING = ("proposed_by", "retry_of", "preset_trial")  # the user attributes a trial has before it runs
+# Database kinds people write that SQLAlchemy spells otherwise, and the extras that install the
+# drivers of the kinds this project's URLs use.
+MEANT = {"postgres": "postgresql", "pg": "postgresql", "psql": "postgresql", "mariadb": "mysql+pymysql",
+         "mysql": "mysql+pymysql", "sqlite3": "sqlite"}  # fmt: skip
+KINDS = "sqlite, postgresql, mysql+pymysql"
+EXTRAS = {"postgresql": "postgresql", "postgresql+psycopg": "postgresql", "mysql+pymysql": "mysql"}
+# Python's own guess for .pt is a video game console's page table: the dashboard would serve a
+# checkpoint as that.
+BINARY = "application/octet-stream"
 
 
 class StorageError(SwiftDiffError):
@@ -67,19 +76,9 @@ def _parse(url: str) -> sqlalchemy.engine.URL:
         parsed.get_dialect()
     except sqlalchemy.exc.NoSuchModuleError:
         kind = parsed.drivername
-        meant = f"write {MEANT[kind]}://..." if kind in MEANT else "SQLAlchemy's kinds: sqlite, postgresql, mysql+pymysql"
+        meant = f"write {MEANT[kind]}://..." if kind in MEANT else f"SQLAlchemy's kinds: {KINDS}"
         raise StorageError(f"storage {mask(url)}: '{kind}' is not a database kind SQLAlchemy knows; {meant}") from None
     return parsed
-
-
-# Database kinds people write that SQLAlchemy spells otherwise, and the drivers this project installs
-# (its `postgresql` and `mysql` extras) for the kinds whose default driver it does not.
-MEANT = {"postgres": "postgresql", "pg": "postgresql", "psql": "postgresql", "mariadb": "mysql+pymysql",
-         "mysql": "mysql+pymysql", "sqlite3": "sqlite"}  # fmt: skip
-# Python's own guess for .pt is a video game console's page table: the dashboard would serve a
-# checkpoint as that.
-BINARY = "application/octet-stream"
-EXTRAS = {"postgresql": "postgresql", "postgresql+psycopg": "postgresql", "mysql+pymysql": "mysql"}
 
 
 def _storage_error(url: str, error: Exception) -> StorageError:
@@ -89,7 +88,9 @@ def _storage_error(url: str, error: Exception) -> StorageError:
         advice = [f"write {MEANT[kind]}://..."] if kind in MEANT else []
         if kind in EXTRAS:
             advice.append(f"pip install 'swiftdiff[{EXTRAS[kind]}]'")
-        reason = f"the driver for {kind}:// is not installed ({reason})" + (f"; {' or '.join(advice)}" if advice else "")
+        reason = f"the driver for {kind}:// is not installed ({reason})"
+        if advice:
+            reason += f"; {' or '.join(advice)}"
     return StorageError(f"cannot open storage {mask(url)}: {reason}")
 
 

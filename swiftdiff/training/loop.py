@@ -19,11 +19,11 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from swiftdiff.checkpoint import save_torch_file
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.presets import TrainSettings
+from swiftdiff.progress import ProgressLines, progress_bar
 
 
 class DivergedError(SwiftDiffError):
@@ -215,14 +215,14 @@ class TrainingRun:
 
 
 class ProgressBar(Callback):
-    """A tqdm bar over epochs with the running loss."""
+    """A bar over epochs with the running loss (lines where stderr is no terminal)."""
 
     def __init__(self, description: str, *, disable: bool = False) -> None:
         self.description, self.disable = description, disable
-        self.bar: tqdm | None = None
+        self.bar: ProgressLines | None = None  # or tqdm's bar, with the same interface
 
     def on_train_start(self, run: TrainingRun) -> None:
-        self.bar = tqdm(
+        self.bar = progress_bar(
             total=run.settings.epochs, initial=run.state.epoch, desc=self.description,
             unit="epoch", disable=self.disable, dynamic_ncols=True, leave=False,
         )  # fmt: skip

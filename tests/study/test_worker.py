@@ -7,8 +7,8 @@ import torch
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState, create_trial
 
-from swiftdiff.study.launch import worker_plan
 from swiftdiff.study import worker
+from swiftdiff.study.launch import worker_plan
 from swiftdiff.study.worker import next_step
 from tests.study.conftest import cli, load
 

@@ -1,0 +1,41 @@
+"""The README's examples run as written on a fresh clone: the Python one against the files the demo
+leaves (its exported student stood in for by the bundled one-step teacher, a predictor of the same
+kind), the shell commands of the quick start against the parser."""
+
+import re
+import shlex
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from swiftdiff.cli import PROG, build_parser
+from swiftdiff.data.synthetic import write_synthetic
+from swiftdiff.teachers.entry import BUNDLED_TEACHERS
+
+README = Path(__file__).parents[1] / "README.md"
+
+
+def blocks(language: str) -> list[str]:
+    return re.findall(rf"```{language}\n(.*?)```", README.read_text(), flags=re.S)
+
+
+def test_the_python_example_runs_on_what_the_demo_leaves(tmp_path, monkeypatch):
+    (example,) = blocks("python")
+    monkeypatch.chdir(tmp_path)
+    write_synthetic(tmp_path / "storage" / "data" / "synthetic", "h36m")  # what the demo generates there
+    shutil.copy(next(BUNDLED_TEACHERS.glob("*/one_step.pt")), tmp_path / "best.pt")
+    names: dict = {}
+    exec(compile(example, str(README), "exec"), names)
+    assert names["history"].shape == (25, 32, 3)
+    assert names["futures"].shape == (10, 100, 32, 3) and np.isfinite(names["futures"]).all()
+
+
+def test_every_swiftdiff_study_command_in_the_readme_parses():
+    commands = [line.split("#")[0].strip() for block in blocks("bash") for line in block.splitlines()]
+    calls = [shlex.split(command)[1:] for command in commands if command.startswith(f"{PROG} ")]
+    inline = re.findall(rf"`{PROG} ([^`]+)`", README.read_text())
+    calls += [shlex.split(call) for call in inline if "--help" not in call]
+    assert len(calls) >= 5, calls
+    for arguments in calls:
+        build_parser().parse_args(arguments)  # exits (and fails the test) on an unknown command or option
