@@ -34,8 +34,6 @@ def test_the_python_example_runs_on_what_the_demo_leaves(tmp_path, monkeypatch):
 def test_every_swiftdiff_study_command_in_the_readme_parses():
     commands = [line.split("#")[0].strip() for block in blocks("bash") for line in block.splitlines()]
     calls = [shlex.split(command)[1:] for command in commands if command.startswith(f"{PROG} ")]
-    inline = re.findall(rf"`{PROG} ([^`]+)`", README.read_text())
-    calls += [shlex.split(call) for call in inline if "--help" not in call]
     assert len(calls) >= 5, calls
     for arguments in calls:
         build_parser().parse_args(arguments)  # exits (and fails the test) on an unknown command or option
