@@ -1,6 +1,7 @@
 """The paper's results table, printed and written as CSV and Markdown."""
 
 import csv
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -53,6 +54,19 @@ def format_text(results: list[dict]) -> str:
     return align(*table_rows(results))
 
 
+def legend(results: list[dict]) -> list[str]:
+    """What the table's columns mean, for beneath it."""
+    k = next((row["samples"] for row in results if "samples" in row), None)
+    return textwrap.wrap(
+        f"{f'K = {k}' if k else 'K'} futures of each test window. APD: the mean distance between them; ADE / FDE: the "
+        "mean / last-frame distance to the true future; MMADE / MMFDE: the same to the futures of similar windows "
+        "(the multimodal ground truth); -B / -M / -W: the best / median / worst of the K; distances in metres over "
+        "all joints. Inference time: the plain mean of unpaired runs predicting the K futures of one observation "
+        "(a study's trials time the student paired with the teacher instead, and take the median: Time_s).",
+        width=110,
+    )  # fmt: skip
+
+
 def format_markdown(results: list[dict]) -> str:
     header, rows = table_rows(results)
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -67,7 +81,7 @@ def model_row(
     the metrics on the test windows and the ADE of holding the last pose on them."""
     return {
         "name": name, "steps": predictor.sampler.num_steps, "params": parameter_count(predictor.model),
-        "inference_time": time_predictions(predictor, samples=samples).mean,
+        "inference_time": time_predictions(predictor, samples=samples).mean, "samples": samples,
         "metrics": evaluate(predictor, data, samples=samples, seed=seed, progress=progress),
         "last_pose_ade": last_pose_metrics(data)["ADE-B"],
     }  # fmt: skip
@@ -96,5 +110,7 @@ def write_tables(
             ])  # fmt: skip
     embedded = "".join(f"\n![{path.stem}]({path.relative_to(out_dir)})\n" for path in figures)
     with written_whole(md_path) as partial:
-        partial.write_text("".join(f"> {note}\n\n" for note in notes) + format_markdown(results) + embedded)
+        legend_text = " ".join(legend(results))
+        partial.write_text("".join(f"> {note}\n\n" for note in notes) + format_markdown(results) + f"\n{legend_text}\n"
+                           + embedded)  # fmt: skip
     return csv_path, md_path

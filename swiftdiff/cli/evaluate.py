@@ -44,7 +44,7 @@ def _data_for(checkpoint_path: Path, dataset: str, data_arg: Path | None):
 def run_evaluate(args: argparse.Namespace) -> int:
     from swiftdiff.checkpoint import load_checkpoint
     from swiftdiff.prediction import Predictor, constant_velocity_metrics, last_pose_metrics
-    from swiftdiff.tables import format_text, model_row, write_tables
+    from swiftdiff.tables import format_text, legend, model_row, write_tables
 
     if args.samples < 1:
         raise SwiftDiffError(f"--samples must be at least 1, got {args.samples}")
@@ -71,6 +71,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
         results.append({"name": "Constant velocity (last two observed frames)", "steps": 0, "params": 0,
                         "metrics": constant_velocity_metrics(data)})  # fmt: skip
     print(format_text(results))
+    print("\n".join(legend(results)))
     csv_path, md_path = write_tables(results, args.out_dir or args.home / "reports")
     print(f"wrote {csv_path} and {md_path}")
     return 0

@@ -239,7 +239,7 @@ def run_best(args: argparse.Namespace) -> int:
 
 
 def _print_best(opened: "OpenStudy", output: str) -> int:
-    from swiftdiff.study.reading import best_trial, is_multi_objective, trial_summary, versus_preset_line
+    from swiftdiff.study.reading import MEANINGS, best_trial, is_multi_objective, trial_summary, versus_preset_line
 
     study, record = opened.study, opened.record
     if is_multi_objective(study):
@@ -250,7 +250,8 @@ def _print_best(opened: "OpenStudy", output: str) -> int:
         return 0
     print(f"best trial {summary['number']} of '{study.study_name}' ({summary['case']}): {summary['value']:.6g}")
     for name, value in {**summary["params"], **summary["terms"]}.items():
-        print(f"  {name:<16} {value:.6g}" if isinstance(value, float) else f"  {name:<16} {value}")
+        shown = f"{value:.6g}" if isinstance(value, float) else str(value)
+        print(f"  {name:<17} {shown:<11} {MEANINGS.get(name, '')}".rstrip())
     if summary["timing_note"]:
         print(f"note: {summary['timing_note']}")
     if summary["versus_preset"]:
@@ -323,11 +324,12 @@ def run_report(args: argparse.Namespace) -> int:
 
 
 def _print_report(report: "StudyReport") -> None:
-    from swiftdiff.tables import format_text
+    from swiftdiff.tables import format_text, legend
 
     for note in report.notes:
         print(f"note: {note}")
     print(format_text(report.results))
+    print("\n".join(legend(report.results)))
     csv_path, md_path = report.tables
     names = ", ".join(path.name for path in report.figures)
     print(f"wrote {csv_path} and {md_path}, with {len(report.figures)} figures ({names})")

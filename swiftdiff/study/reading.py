@@ -16,6 +16,24 @@ from swiftdiff.study.latency import latency_rows, read_table
 from swiftdiff.terms import TrialTerms
 
 TERMS = (*TrialTerms.SUMMARY, "device", "latency_ms", "latency_budget_ms", "feasible")  # the last three: realtime
+# What `best` prints beside each parameter and term: its unit and meaning.
+MEANINGS = {
+    "lr": "stage-2 learning rate (AdamW, peak of the warm-up and cosine)",
+    "num_layers": "the student's MLP blocks",
+    "latent_dim": "their width",
+    "mse": "eq. 10: the mean squared distance of the student's one-step output from the teacher's (validation)",
+    "ratio_err": "eq. 11: the mean of that distance over the size of the teacher's output",
+    "ratio_acc": "eq. 12: the student's validation ADE-B over the teacher's, minus 1",
+    "ratio_inf": "eq. 13: the student's time over the teacher's, minus 1 (median of paired runs)",
+    "ade_b": "m, validation ADE-B: the best of K futures' mean distance to the true one",
+    "inference_time": "s, Time_s: the student predicting K futures of one observation (median)",
+    "params": "the student's parameters",
+    "epochs_run": "stage-2 epochs trained",
+    "device": "where it trained and was timed",
+    "latency_ms": "ms, the whole prediction at the realtime quantile",
+    "latency_budget_ms": "ms, the realtime deadline",
+    "feasible": "within the deadline",
+}
 
 
 def status(study: optuna.Study, budget: int) -> dict:

@@ -43,4 +43,6 @@ def test_status_and_best_read_a_study_without_torch(micro_spec, home, tmp_path, 
     assert probe == {"code": 0, "imported": []} and output.startswith("study svc: 1 of 1 finished (complete 1")
     output, probe = imported_by("best", "--study", "svc", "--storage", url)
     assert probe == {"code": 0, "imported": []} and output.startswith("best trial 0 of 'svc'")
-    assert "ratio_err" in output
+    rows = {line.split()[0]: line for line in output.splitlines()[1:] if line.startswith("  ")}
+    assert rows["ratio_err"].endswith("eq. 11: the mean of that distance over the size of the teacher's output")
+    assert " s, Time_s: " in rows["inference_time"] and " m, validation ADE-B: " in rows["ade_b"]  # with units
