@@ -64,7 +64,9 @@ def test_distill_then_evaluate(built):
         "One-step TransFusion" in table.stdout and "SwiftDiff" in table.stdout and "Last observed pose" in table.stdout
     )
     markdown = (root / "report" / "evaluation.md").read_text()
-    assert markdown.count("\n") == 6 and "ADE-B/M/W" in markdown and "Constant velocity" in markdown
+    assert markdown.count("\n") == 8 and "ADE-B/M/W" in markdown and "Constant velocity" in markdown
+    assert "-B / -M / -W: the best / median / worst of the K" in markdown  # the columns spelled out beneath
+    assert "futures of each test window" in table.stdout
     assert (root / "report" / "evaluation.csv").read_text().startswith("model,steps,params,inference_time_s,APD,ADE-B")
 
 

@@ -3,7 +3,7 @@
 import csv
 
 from swiftdiff.metrics import METRIC_NAMES
-from swiftdiff.tables import format_text, write_tables
+from swiftdiff.tables import format_text, legend, write_tables
 
 
 def _row(name: str, ade: float, still: float | None) -> dict:
@@ -24,3 +24,6 @@ def test_a_model_worse_than_holding_still_is_marked(tmp_path):
     assert rows[0][-1] == "ade_b_over_last_pose" and rows[1][-1] == "0.661850" and rows[3][-1] == ""
     markdown = md_path.read_text()
     assert markdown.startswith("> a note first\n\n| Model") and "WORSE than holding still |" in markdown
+    # beneath the table, what its columns mean, with the K the rows were evaluated at where known
+    assert "\n\nK futures of each test window. APD: the mean distance between them" in markdown
+    assert legend([results[0] | {"samples": 50}])[0].startswith("K = 50 futures of each test window.")
