@@ -44,7 +44,10 @@ from swiftdiff.training.loop import Callback, DivergedError, TrainingRun
 FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
 LIVE = (TrialState.RUNNING, TrialState.WAITING, *FINISHED)
 WAIT_POLL_S = 1.0
-FAILED_ELSEWHERE = "another worker failed the trial while its heartbeat was late (it runs its parameters again)"
+# Another worker finished the trial first: it failed it while this one's heartbeat was late (and
+# runs its parameters again), or, on SQLite, both took the same enqueued trial from the queue
+# (SQLite has no SELECT ... FOR UPDATE, so Optuna's claim of a waiting trial is not atomic there).
+FAILED_ELSEWHERE = "another worker finished the trial first (a late heartbeat, or both took it from the queue)"
 DATABASE_OUTAGE_S = 300  # how long a worker waits for its database to come back before it gives up
 
 
@@ -132,7 +135,7 @@ class Objective:
         self.worker = f"{self.host}:{os.getpid()}"
         self.threads = torch.get_num_threads()  # this worker's share of the host's cores (launch's plan)
         self.latency = LatencyTable(opened.session, opened.study, home, host=self.host, device=str(device))
-        self.answered: optuna.Trial | None = None  # the last trial whose value this worker returned
+        self.answered: optuna.Trial | None = None  # the last trial this worker ran
 
     def _surplus(self, trial: optuna.Trial) -> bool:
         earlier = [t for t in self.study.get_trials(deepcopy=False, states=LIVE) if t.number < trial.number]
@@ -230,13 +233,13 @@ class Objective:
             self.session.set_user_attr(trial, key, value)
 
     def __call__(self, trial: optuna.Trial) -> tuple[float, ...]:
-        values = self._run(trial)
-        self.answered = trial
-        return values
+        self.answered = trial  # before it runs: a run that breaks off because the trial finished elsewhere counts
+        return self._run(trial)
 
     def told_elsewhere(self) -> bool:
-        """Whether the trial this worker answered last was finished before its answer arrived: its
-        heartbeat came late (a starved host, the database away) and another worker failed it."""
+        """Whether the trial this worker ran last was finished by another before its answer arrived:
+        its heartbeat came late (a starved host, the database away) and another worker failed it,
+        or another worker took the same enqueued trial (SQLite) and completed it first."""
         if self.answered is None:
             return False
         return self.session.storage.get_trial(self.answered._trial_id).state.is_finished()

@@ -325,7 +325,7 @@ def test_a_teacher_build_on_a_full_or_read_only_disk_is_one_line(micro_data, tmp
     assert cli(capsys, *build)[0] == 0 and len(list_teachers(home)) == 1  # with room, it builds
 
 
-@pytest.mark.parametrize("when", ["recording a term", "telling its value"])
+@pytest.mark.parametrize("when", ["recording a term", "telling its value", "completed elsewhere"])
 def test_a_trial_failed_elsewhere_does_not_stop_the_worker(when, micro_spec, home, tmp_path, capsys, monkeypatch):
     """Its heartbeat came late (the database away, a starved host), so another worker failed the
     trial; this worker's result then cannot be recorded (UpdateFinishedTrialError while it records
@@ -343,14 +343,21 @@ def test_a_trial_failed_elsewhere_does_not_stop_the_worker(when, micro_spec, hom
             return run_trial(objective, trial)
         if when == "recording a term":
             raise optuna.exceptions.UpdateFinishedTrialError(f"Trial#{trial.number} has already finished")
+        if when == "completed elsewhere":  # both workers took it from the queue; the other one told first
+            objective.study._storage.set_trial_state_values(trial._trial_id, TrialState.COMPLETE, [0.5])
+            objective.session.set_user_attr(trial, "ratio_err", 0.1)  # what the worker records next
         values = run_trial(objective, trial)
         objective.study._storage.set_trial_state_values(trial._trial_id, TrialState.FAIL)  # the other worker
         return values
 
     monkeypatch.setattr(Objective, "_run", failed_elsewhere_once)
     code, out, error = cli(capsys, "worker", "--study", "svc", *common)
-    assert code == 0 and "another worker failed the trial while its heartbeat was late" in out, error
-    assert [trial.state for trial in load(url).trials] == [TrialState.FAIL, TrialState.COMPLETE, TrialState.COMPLETE]
+    assert code == 0 and "another worker finished the trial first" in out, error
+    states = [trial.state for trial in load(url).trials]
+    if when == "completed elsewhere":  # its value stands: the budget is reached one trial later
+        assert states == [TrialState.COMPLETE, TrialState.COMPLETE] and load(url).trials[0].value == 0.5
+    else:
+        assert states == [TrialState.FAIL, TrialState.COMPLETE, TrialState.COMPLETE]
 
 
 def test_the_dashboard_on_a_busy_port_is_one_line_and_opens_nothing(tmp_path, capsys):
