@@ -24,7 +24,6 @@ COMMAND_LINE_REMEDY = "hold out a whole subject (--val-subjects NAME), raise --v
 SPEC_REMEDY = "hold out a whole subject (validation.subjects in the spec), raise validation.fraction or add sequences"
 
 
-
 @dataclass(frozen=True)
 class MotionSequence:
     name: str  # "S1/Walking" for H36M, "window 17" for AMASS
