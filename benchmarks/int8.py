@@ -34,7 +34,7 @@ from benchmarks.stage2 import teacher_and_data
 from swiftdiff.checkpoint import Checkpoint, load_checkpoint
 from swiftdiff.data import MotionData, preset_data
 from swiftdiff.data.layouts import LAYOUTS
-from swiftdiff.distill import distill_student
+from swiftdiff.distill import distill_student, student_run
 from swiftdiff.export.graph import export_onnx
 from swiftdiff.locations import DEFAULT_HOME
 from swiftdiff.prediction import Predictor, evaluate
@@ -129,9 +129,7 @@ def student_and_data(args: argparse.Namespace, folder: Path) -> tuple[Checkpoint
     if args.student is not None:
         return load_checkpoint(args.student), preset_data(preset, args.data, home=args.home), preset
     teacher, data = teacher_and_data(preset, args, folder)
-    result = distill_student(teacher, data, preset.stage2, num_layers=preset.student["num_layers"],
-                             latent_dim=preset.student["latent_dim"], dropout=preset.student["dropout"],
-                             device=CPU, seed=0, progress=False)  # fmt: skip
+    result = distill_student(teacher, data, student_run(preset), device=CPU, seed=0, progress=False)
     return result.checkpoint, data, preset
 
 

@@ -20,7 +20,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from functools import partial
 from pathlib import Path
 
@@ -60,7 +60,7 @@ def cases(dataset: str, smoke: bool, device: torch.device) -> tuple[DatasetConfi
     """The models of the paper's Tables I-III for one dataset: (config, teacher steps, cases); the
     balance student also as the plain module, and in bfloat16 where `device` has the packed path."""
     config, preset = (H36M_CONFIG, H36M) if dataset == "h36m" else (AMASS_CONFIG, AMASS)
-    teacher = {**preset.teacher, "dropout": 0.0}
+    teacher = {**asdict(preset.teacher), "dropout": 0.0}
     winners = {"h36m": {"SwiftDiff": (12, 768), "SwiftDiff-balance": (10, 768)},
                "amass": {"SwiftDiff": (16, 896), "SwiftDiff-balance": (10, 896)}}[dataset]  # fmt: skip
     steps, long_run = preset.teacher_steps, 100

@@ -45,7 +45,7 @@ import statistics
 import sys
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import optuna
@@ -59,8 +59,9 @@ from benchmarks.service import micro_setup, micro_study, swiftdiff, trial_span
 from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.objectives import balance, error_ratio, relative_change
 from swiftdiff.prediction import Predictor, evaluate, outputs_on_pairs
+from swiftdiff.records import RECORD, Origin, StudyRecord, question, read_trial
 from swiftdiff.study.artifacts import study_artifacts
-from swiftdiff.study.coordinator import spec_data, study_teacher
+from swiftdiff.study.inputs import spec_data, study_teacher
 from swiftdiff.study.reading import export_trial
 from swiftdiff.study.spec import preset_label, spec_from_dict
 from swiftdiff.study.storage import open_storage
@@ -125,13 +126,13 @@ def run_study(
         if arm == "preset":
             study = optuna.load_study(study_name=name, storage=open_storage(url))
             parsed = spec_from_dict(spec)
+            preset_question = question(Origin.PRESET, preset_label(parsed.preset))
             for _ in range(spec["budget"]["trials"]):  # each trial number draws its own training seed
-                study.enqueue_trial(parsed.preset_params(), user_attrs={"proposed_by": preset_label(parsed.preset),
-                                                                        "preset_trial": True})  # fmt: skip
+                study.enqueue_trial(parsed.preset_params(), user_attrs=preset_question)
     launch = ["launch", "--study", name, "-n", str(spec["budget"]["parallel"]), "--quiet", *common]
     swiftdiff(*launch)
     study = optuna.load_study(study_name=name, storage=open_storage(url))
-    if arm == "confirm" and not any(t.user_attrs.get("proposed_by") == CONFIRMATION for t in study.trials):
+    if arm == "confirm" and not any(read_trial(t).proposed_by == CONFIRMATION for t in study.trials):
         enqueue_confirmation(study)
         swiftdiff(*launch)
         study = optuna.load_study(study_name=name, storage=open_storage(url))
@@ -158,8 +159,8 @@ def core_minutes(study: optuna.Study) -> float:
 def buy_preset_seeds(study: optuna.Study, launch: list[str], budget: float) -> None:
     """More seeds of the preset's student, a round of `parallel` at a time, while another round
     fits in `budget` core-minutes (the study's first round measured what a round costs)."""
-    record = study.user_attrs["swiftdiff"]
-    parallel, parsed = record["spec"]["budget"]["parallel"], spec_from_dict(record["spec"])
+    parsed = spec_from_dict(StudyRecord.read(study.user_attrs).spec)
+    parallel = parsed.parallel
     while True:
         done = study.get_trials(states=FINISHED)
         spent = core_minutes(study)
@@ -167,15 +168,20 @@ def buy_preset_seeds(study: optuna.Study, launch: list[str], budget: float) -> N
         if spent + per_round > budget:
             return
         for _ in range(parallel):
-            study.enqueue_trial(parsed.preset_params(), user_attrs={"proposed_by": preset_label(parsed.preset),
-                                                                    "preset_trial": True})  # fmt: skip
-        record["spec"]["budget"]["trials"] += parallel
-        study.set_user_attr("swiftdiff", record)
+            study.enqueue_trial(parsed.preset_params(), user_attrs=question(Origin.PRESET, preset_label(parsed.preset)))
+        grow_budget(study, parallel)
         swiftdiff(*launch)
 
 
+def grow_budget(study: optuna.Study, trials: int) -> None:
+    """`trials` more in the study's budget, so that its workers run what was enqueued."""
+    record = StudyRecord.read(study.user_attrs)
+    budget = {**record.spec["budget"], "trials": record.spec["budget"]["trials"] + trials}
+    study.set_user_attr(RECORD, replace(record, spec={**record.spec, "budget": budget}).as_attribute())
+
+
 def trained(study: optuna.Study) -> list:
-    return [t for t in study.get_trials(states=(TrialState.COMPLETE,)) if "diverged" not in t.user_attrs]
+    return [t for t in study.get_trials(states=(TrialState.COMPLETE,)) if read_trial(t).diverged is None]
 
 
 def enqueue_confirmation(study: optuna.Study) -> None:
@@ -187,11 +193,8 @@ def enqueue_confirmation(study: optuna.Study) -> None:
             leaders.append(trial)
     for trial in leaders[:CONFIRM_TOP]:
         for _ in range(CONFIRM_SEEDS):
-            study.enqueue_trial(trial.params, user_attrs={"proposed_by": CONFIRMATION})
-    record = study.user_attrs["swiftdiff"]
-    budget = record["spec"]["budget"]
-    budget["trials"] += CONFIRM_SEEDS * len(leaders[:CONFIRM_TOP])
-    study.set_user_attr("swiftdiff", record)
+            study.enqueue_trial(trial.params, user_attrs=question(Origin.ENQUEUED, CONFIRMATION))
+    grow_budget(study, CONFIRM_SEEDS * len(leaders[:CONFIRM_TOP]))
 
 
 def confirmed_winner(study: optuna.Study):
@@ -224,26 +227,26 @@ class TestScores:
     def __init__(self, home: Path) -> None:
         self.home, self.cache, self.teachers, self.data = home, {}, {}, {}
 
-    def _teacher(self, record: dict, data) -> tuple[dict, ValidationSet]:
+    def _teacher(self, record: StudyRecord, data) -> tuple[dict, ValidationSet]:
         """The teacher's test metrics and its outputs on test pairs drawn as its validation pairs are
         (as many, spread over every test window)."""
-        if record["teacher_key"] not in self.teachers:
+        if record.teacher_key not in self.teachers:
             cached = study_teacher(record, self.home)
             teacher = cached.predictor(CPU)
             metrics = evaluate(teacher, data, samples=SAMPLES, progress=False)
-            size = spec_from_dict(record["spec"]).validation.pairs or cached.manifest.validation["pairs"]
+            size = spec_from_dict(record.spec).validation.pairs or cached.manifest.validation["pairs"]
             test = torch.from_numpy(data.windows("test"))
             pairs = make_validation_set(teacher, test, pairs=size, acc_samples=1, seed=0)
-            self.teachers[record["teacher_key"]] = metrics, pairs
-        return self.teachers[record["teacher_key"]]
+            self.teachers[record.teacher_key] = metrics, pairs
+        return self.teachers[record.teacher_key]
 
     def point(self, study: optuna.Study, trial, minutes: float) -> Point:
         """`minutes`: the study's wall clock, charged as `minutes` x the host's cores."""
-        record = study.user_attrs["swiftdiff"]
-        spec = spec_from_dict(record["spec"])
-        if record["teacher_key"] not in self.data:  # a teacher key names its data
-            self.data[record["teacher_key"]] = spec_data(spec, self.home)
-        data = self.data[record["teacher_key"]]
+        record = StudyRecord.read(study.user_attrs)
+        spec = spec_from_dict(record.spec)
+        if record.teacher_key not in self.data:  # a teacher key names its data
+            self.data[record.teacher_key] = spec_data(spec, self.home)
+        data = self.data[record.teacher_key]
         teacher, pairs = self._teacher(record, data)
         key = (study.study_name, trial.number)
         if key not in self.cache:
@@ -254,7 +257,7 @@ class TestScores:
             f_student = outputs_on_pairs(predictor, pairs.x_obs, pairs.eps, pairs.inpaint_noise)
             self.cache[key] = metrics, error_ratio(pairs.teacher_outputs, f_student)
         student, ratio_err = self.cache[key]
-        ratio_inf = trial.user_attrs["ratio_inf"]
+        ratio_inf = read_trial(trial).terms.ratio_inf
         ratio_acc = relative_change(student["ADE-B"], teacher["ADE-B"])
         return Point(
             minutes, minutes * CORES,

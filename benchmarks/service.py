@@ -23,6 +23,7 @@ import sys
 import tempfile
 import time
 import uuid
+from dataclasses import asdict
 from pathlib import Path
 from unittest.mock import patch
 
@@ -34,6 +35,7 @@ from optuna.trial import TrialState
 
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
 from swiftdiff.locations import DEFAULT_HOME
+from swiftdiff.records import StudyRecord, read_trial
 from swiftdiff.study.storage import open_storage
 
 SPACE = {
@@ -215,7 +217,7 @@ def launched_study(
     done = study.get_trials(states=(TrialState.COMPLETE,))
     first = (min(t.datetime_start for t in done) - launched).total_seconds()
     lengths = [(t.datetime_complete - t.datetime_start).total_seconds() for t in done]
-    uploads = [t.user_attrs["seconds"]["checkpoint"] for t in done]
+    uploads = [read_trial(t).seconds["checkpoint"] for t in done]
     setting = f"{'object store' if artifacts else 'shared disk'}, {workers} workers"
     home_holds = "empty: the teacher fetched first" if artifacts else "holds the teacher"
     rate = f"{len(done) / trial_span(done):.2f} trials/s ({len(done)} trials, {wall:.0f} s wall)"
@@ -233,12 +235,12 @@ def launched_study(
         start = time.perf_counter()
         fetched = root / f"fetched-{trial.number}.pt"
         optuna.artifacts.download_artifact(
-            artifact_store=store, artifact_id=trial.user_attrs["artifact_id"], file_path=str(fetched)
+            artifact_store=store, artifact_id=read_trial(trial).artifact_id, file_path=str(fetched)
         )
         fetches.append(time.perf_counter() - start)
     size = f"{fetched.stat().st_size / 1e3:.0f} kB each"
     rows.append(["checkpoint fetch per trial (as export and report read it)", f"{setting}, {size}", median_ms(fetches)])
-    key = study.user_attrs["swiftdiff"]["teacher_key"]
+    key = StudyRecord.read(study.user_attrs).teacher_key
     teacher_fetches = []
     for attempt in range(3):
         start = time.perf_counter()
@@ -266,9 +268,9 @@ def worker_footprint(size: str) -> None:
     from swiftdiff.data import preset_data
     from swiftdiff.dct import N_PRE, DCTBasis
     from swiftdiff.diffusion import DiffusionSampler, MotionDiffusion
-    from swiftdiff.distill import distill_student
+    from swiftdiff.distill import distill_student, student_run
     from swiftdiff.models import SwiftDiffDenoiser, TransFusionDenoiser
-    from swiftdiff.presets import H36M, TINY
+    from swiftdiff.presets import H36M, TINY, TimingSettings
     from swiftdiff.scoring import StudentScorer
     from swiftdiff.teachers.build import build_teacher
     from swiftdiff.training.stages import distillation_loss, run_training
@@ -278,14 +280,13 @@ def worker_footprint(size: str) -> None:
     if size == "demo":
         with tempfile.TemporaryDirectory() as home:
             teacher, _ = build_teacher(TINY, data, Path(home), device=cpu, progress=False)
-            settings = TINY.stage2.with_overrides(epochs=1)
-            scorer = StudentScorer(teacher, cpu, timing_samples=50, timing_runs=2)
-            distill_student(teacher, data, settings, num_layers=4, latent_dim=256, device=cpu, progress=False,
-                          scorer=scorer)  # fmt: skip
+            run = student_run(TINY, num_layers=4, latent_dim=256, epochs=1)
+            scorer = StudentScorer(teacher, cpu, timing=TimingSettings(samples=50, runs=2))
+            distill_student(teacher, data, run, device=cpu, progress=False, scorer=scorer)
         print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
         return
     feats = data.config.input_feats
-    teacher = TransFusionDenoiser(input_feats=feats, num_frames=N_PRE, **{**H36M.teacher, "dropout": 0.0})
+    teacher = TransFusionDenoiser(input_feats=feats, num_frames=N_PRE, **{**asdict(H36M.teacher), "dropout": 0.0})
     student = SwiftDiffDenoiser(input_feats=feats, num_frames=N_PRE, num_layers=12, latent_dim=768)
     diffusion = MotionDiffusion(DCTBasis(data.config.t_his, data.config.t_pred))
     sampler = DiffusionSampler.one_step(diffusion, H36M.teacher_steps)

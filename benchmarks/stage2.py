@@ -31,10 +31,11 @@ from scipy.stats import spearmanr
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
 from swiftdiff.data import DEFAULT_VAL_FRACTION, preset_data
 from swiftdiff.data.synthetic import write_synthetic
-from swiftdiff.distill import distill_student
+from swiftdiff.distill import StudentRun, distill_student
 from swiftdiff.objectives import Weights, balance
 from swiftdiff.prediction import evaluate
-from swiftdiff.presets import MICRO, TINY
+from swiftdiff.presets import MICRO, TINY, StudentShape
+from swiftdiff.records import StudentTiming
 from swiftdiff.scoring import StudentScorer
 from swiftdiff.teachers.build import build_teacher
 from swiftdiff.teachers.entry import BUNDLED_TEACHERS, CachedTeacher, find_teacher
@@ -44,7 +45,7 @@ CPU = torch.device("cpu")
 
 
 @dataclass(frozen=True)
-class StudentRun:
+class Configuration:
     layers: int
     width: int
     lr: float
@@ -57,22 +58,22 @@ class StudentRun:
 
 
 CONFIGS = {
-    "batch 128": StudentRun(2, 256, 4e-2, 20, 128),
-    "batch 128, augmented": StudentRun(2, 256, 4e-2, 20, 128, augment=True),
-    "batch 128, 4 x 128": StudentRun(4, 128, 4e-2, 20, 128),
-    "batch 64, lr 2e-2": StudentRun(2, 256, 2e-2, 20, 64),
-    "batch 32": StudentRun(2, 256, 4e-2, 20, 32),
-    "batch 32, seed 1": StudentRun(2, 256, 4e-2, 20, 32, seed=1),
-    "batch 32, lr 1e-2": StudentRun(2, 256, 1e-2, 20, 32),
-    "batch 32, lr 5e-2": StudentRun(2, 256, 5e-2, 20, 32),
-    "batch 32, lr 8e-2": StudentRun(2, 256, 8e-2, 20, 32),
-    "batch 32, 1 x 128": StudentRun(1, 128, 4e-2, 20, 32),
-    "batch 32, 1 x 256, lr 1e-2": StudentRun(1, 256, 1e-2, 20, 32),
-    "batch 32, 4 x 128, lr 1e-2": StudentRun(4, 128, 1e-2, 20, 32),
-    "batch 32, 3 x 256": StudentRun(3, 256, 4e-2, 20, 32),
-    "batch 16": StudentRun(2, 256, 4e-2, 20, 16),
-    "batch 16, lr 8e-2": StudentRun(2, 256, 8e-2, 20, 16),
-    "tiny chain (80 epochs, batch 32)": StudentRun(2, 256, 4e-2, 80, 32),
+    "batch 128": Configuration(2, 256, 4e-2, 20, 128),
+    "batch 128, augmented": Configuration(2, 256, 4e-2, 20, 128, augment=True),
+    "batch 128, 4 x 128": Configuration(4, 128, 4e-2, 20, 128),
+    "batch 64, lr 2e-2": Configuration(2, 256, 2e-2, 20, 64),
+    "batch 32": Configuration(2, 256, 4e-2, 20, 32),
+    "batch 32, seed 1": Configuration(2, 256, 4e-2, 20, 32, seed=1),
+    "batch 32, lr 1e-2": Configuration(2, 256, 1e-2, 20, 32),
+    "batch 32, lr 5e-2": Configuration(2, 256, 5e-2, 20, 32),
+    "batch 32, lr 8e-2": Configuration(2, 256, 8e-2, 20, 32),
+    "batch 32, 1 x 128": Configuration(1, 128, 4e-2, 20, 32),
+    "batch 32, 1 x 256, lr 1e-2": Configuration(1, 256, 1e-2, 20, 32),
+    "batch 32, 4 x 128, lr 1e-2": Configuration(4, 128, 1e-2, 20, 32),
+    "batch 32, 3 x 256": Configuration(3, 256, 4e-2, 20, 32),
+    "batch 16": Configuration(2, 256, 4e-2, 20, 16),
+    "batch 16, lr 8e-2": Configuration(2, 256, 8e-2, 20, 16),
+    "tiny chain (80 epochs, batch 32)": Configuration(2, 256, 4e-2, 80, 32),
 }
 # The epochs at which a study's pruner could judge a trial (the tiny preset warms up for 8 of 80).
 RUNGS = (8, 16, 24, 32, 48)
@@ -81,7 +82,7 @@ RUNGS = (8, 16, 24, 32, 48)
 class RungEstimates(Callback):
     """The estimated objective a pruner sees (StudentScorer.estimate), recorded at each rung epoch."""
 
-    def __init__(self, scorer: StudentScorer, timing: dict[str, float], rungs: tuple[int, ...]) -> None:
+    def __init__(self, scorer: StudentScorer, timing: StudentTiming, rungs: tuple[int, ...]) -> None:
         self.scorer, self.timing, self.rungs = scorer, timing, rungs
         self.values: dict[int, float] = {}
 
@@ -92,19 +93,19 @@ class RungEstimates(Callback):
             )
 
 
-SMOKE = {"micro": StudentRun(1, 16, 1e-3, 1, 16), "micro, 2 layers": StudentRun(2, 16, 1e-3, 1, 16)}
+SMOKE = {"micro": Configuration(1, 16, 1e-3, 1, 16), "micro, 2 layers": Configuration(2, 16, 1e-3, 1, 16)}
 
 
-def grid(args: argparse.Namespace, preset) -> dict[str, StudentRun]:
+def grid(args: argparse.Namespace, preset) -> dict[str, Configuration]:
     """Every combination of the listed settings, named by what differs from the preset."""
     stage2, student = preset.stage2, preset.student
-    archs = args.archs or [(student["num_layers"], student["latent_dim"])]
+    archs = args.archs or [(student.num_layers, student.latent_dim)]
     lrs = args.lr or [stage2.lr]
     clips = args.grad_clip or [stage2.grad_clip]
-    dropouts = args.dropout or [student["dropout"]]
+    dropouts = args.dropout or [student.dropout]
     runs = {}
     for (layers, width), lr, clip, dropout, seed in itertools.product(archs, lrs, clips, dropouts, args.seeds):
-        run = StudentRun(layers, width, lr, args.epochs or stage2.epochs,
+        run = Configuration(layers, width, lr, args.epochs or stage2.epochs,
                          stage2.batch_size, seed=seed, grad_clip=clip, dropout=dropout)  # fmt: skip
         name = f"lr {lr:g}, clip {clip if clip is not None else 'none'}, dropout {dropout:g}, seed {seed}"
         runs[f"{layers} x {width}, {name}" if args.archs else name] = run
@@ -146,7 +147,7 @@ def measure(preset, args: argparse.Namespace, scratch: Path) -> tuple[list[list[
         configs = {name: CONFIGS[name] for name in args.configs} if args.configs else CONFIGS
     reference = evaluate(teacher.predictor(CPU), data, samples=preset.eval_samples, progress=False)
     scorer = StudentScorer(teacher, CPU)
-    still = (1 + scorer.last_pose_terms()["ratio_acc"]) * teacher.acc_teacher
+    still = (1 + scorer.last_pose_terms().ratio_acc) * teacher.acc_teacher
     print(f"teacher {teacher.key}: test ADE-B {reference['ADE-B']:.4f} m, APD {reference['APD']:.4f} m; "
           f"validation Acc_t {teacher.acc_teacher:.4f} m, holding the last pose {still:.4f} m", flush=True)
     rows, balances, ade_ratios = [], [], []
@@ -155,16 +156,17 @@ def measure(preset, args: argparse.Namespace, scratch: Path) -> tuple[list[list[
         rungs = tuple(epoch for epoch in RUNGS if epoch < run.epochs)
         recorders: list[RungEstimates] = []
 
-        def recorder(timing: dict[str, float], rungs=rungs, recorders=recorders) -> list[Callback]:
+        def recorder(timing: StudentTiming, rungs=rungs, recorders=recorders) -> list[Callback]:
             recorders.append(RungEstimates(scorer, timing, rungs))
             return recorders
         settings = replace(preset.stage2, lr=run.lr, epochs=run.epochs, batch_size=run.batch, augment=run.augment,
                            grad_clip=run.grad_clip)  # fmt: skip
         begun = time.perf_counter()
         try:
+            shape = StudentShape(num_layers=run.layers, latent_dim=run.width, dropout=run.dropout)
             result = distill_student(
-                teacher, data, settings, num_layers=run.layers, latent_dim=run.width, dropout=run.dropout,
-                device=CPU, seed=run.seed, progress=False, scorer=scorer, callbacks=recorder,
+                teacher, data, StudentRun(shape, settings), device=CPU, seed=run.seed, progress=False,
+                scorer=scorer, callbacks=recorder,
             )  # fmt: skip
         except DivergedError as error:
             rows.append([name, f"{run.layers} x {run.width}", f"{time.perf_counter() - begun:.0f}", "diverged", "-",
@@ -209,11 +211,10 @@ def timing_table(preset, args: argparse.Namespace, scratch: Path) -> str:
     rows = []
     for layers, width in args.archs:
         first, again = (scorer.time(scorer.untrained(layers, width)) for _ in range(2))
-        drift = (1 + again["ratio_inf"]) / (1 + first["ratio_inf"]) - 1
-        rows.append([f"{layers} x {width}", f"{1e3 * first['inference_time']:.3f}",
-                     f"{1e3 * first['teacher_inference_time']:.3f}", f"{first['ratio_inf']:.3f}",
-                     f"{again['ratio_inf']:.3f}", f"{drift:+.1%}",
-                     "yes" if first["timing_noisy"] else "no"])  # fmt: skip
+        drift = (1 + again.ratio_inf) / (1 + first.ratio_inf) - 1
+        rows.append([f"{layers} x {width}", f"{1e3 * first.inference_time:.3f}",
+                     f"{1e3 * first.teacher_inference_time:.3f}", f"{first.ratio_inf:.3f}",
+                     f"{again.ratio_inf:.3f}", f"{drift:+.1%}", "yes" if first.timing_noisy else "no"])  # fmt: skip
         print(" | ".join(rows[-1]), flush=True)
     headers = ["student", "Time_s (ms)", "Time_t (ms)", "Ratio_inf", "timed again", "drift", "noisy"]
     return markdown_table(headers, rows)

@@ -16,6 +16,7 @@ import argparse
 import statistics
 import subprocess
 import sys
+from dataclasses import asdict
 from functools import partial
 from pathlib import Path
 
@@ -64,9 +65,9 @@ def main(argv: list[str] | None = None) -> int:
     preset = MICRO if args.smoke else TINY
     repeats = 2 if args.smoke else args.repeats
     cpu = torch.device("cpu")
-    teacher = build(Case("one-step", "transfusion", {**preset.teacher, "dropout": 0.0}, 1), H36M_CONFIG,
+    teacher = build(Case("one-step", "transfusion", {**asdict(preset.teacher), "dropout": 0.0}, 1), H36M_CONFIG,
                     preset.teacher_steps, cpu)  # fmt: skip
-    student = build(Case("student", "swiftdiff", preset.student, 1), H36M_CONFIG, preset.teacher_steps, cpu)
+    student = build(Case("student", "swiftdiff", asdict(preset.student), 1), H36M_CONFIG, preset.teacher_steps, cpu)
     samples, runs = preset.eval_samples, 10
     ways = {
         f"means of two blocks, {threads} thread(s) (as 1 of {n} worker(s))": partial(paper_ratio, threads=threads)

@@ -34,7 +34,7 @@ from benchmarks.machine import RESULTS, append_results, describe, markdown_table
 from swiftdiff.checkpoint import save_torch_file
 from swiftdiff.data import preset_data
 from swiftdiff.data.synthetic import write_synthetic
-from swiftdiff.distill import distill_student
+from swiftdiff.distill import distill_student, student_run
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.objectives import balance
 from swiftdiff.prediction import evaluate, last_pose_metrics
@@ -89,11 +89,10 @@ def measure_split(
     print(line, flush=True)
     rows, values, tests = [], [], []
     for layers, width, lr in students:
-        settings = replace(preset.stage2, lr=lr, epochs=epochs)
+        run = student_run(preset, num_layers=layers, latent_dim=width, lr=lr, epochs=epochs)
         begun = time.perf_counter()
         try:
-            result = distill_student(teacher, data, settings, num_layers=layers, latent_dim=width, device=CPU,
-                                     progress=False, scorer=StudentScorer(teacher, CPU))  # fmt: skip
+            result = distill_student(teacher, data, run, device=CPU, progress=False, scorer=StudentScorer(teacher, CPU))
         except SwiftDiffError as error:  # a diverged student: no value to rank
             rows.append([data.validation, f"{layers} x {width}", f"{lr:g}", "-", "-", "-", str(error)[:60]])
             continue

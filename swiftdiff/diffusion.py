@@ -182,9 +182,3 @@ class DiffusionSampler:
             x = self.diffusion.step(denoiser, x, t, prev_t, cond, inpaint_noise[k], to_x0=self.lands_on_x0 and i == 0)
         return x
 
-    def __call__(
-        self, denoiser: Denoiser, x_obs: torch.Tensor, eps: torch.Tensor, generator: torch.Generator
-    ) -> torch.Tensor:
-        """F(x^O, eps) with the inpainting noise drawn from `generator`: (B, t_his, D) -> (B, L, D)."""
-        cond = self.diffusion.basis.condition(x_obs)
-        return self.sample(denoiser, cond, eps, self.draw_inpaint_noise(eps.shape, generator, eps.device))

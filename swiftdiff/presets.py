@@ -32,21 +32,51 @@ class TrainSettings:
 
 
 @dataclass(frozen=True)
+class TimingSettings:
+    """How a student's time is measured against the teacher's (eq. 13): every trial, `distill` and
+    the benchmarks time with these unless a study's `timing` section says otherwise."""
+
+    samples: int = 50  # K of the timed predictions
+    runs: int = 10  # timed pairs (teacher, student) after warm-up, per round
+    precision: str = "float32"
+    threads: int | None = None  # CPU threads while timing; None: all cores (the other workers wait)
+
+
+@dataclass(frozen=True)
+class TeacherShape:
+    """The TransFusion denoiser's sizes (models.TransFusionConfig less what the data gives)."""
+
+    latent_dim: int
+    num_layers: int
+    num_heads: int
+    ff_size: int
+    dropout: float
+
+
+@dataclass(frozen=True)
+class StudentShape:
+    """The SwiftDiff MLP's sizes (models.SwiftDiffConfig less what the data gives)."""
+
+    num_layers: int
+    latent_dim: int
+    dropout: float = 0.0
+
+
+@dataclass(frozen=True)
 class Preset:
     name: str
     dataset: str  # 'h36m' or 'amass'
-    teacher: dict  # TransFusionDenoiser arguments, input_feats aside
+    teacher: TeacherShape
     teacher_steps: int  # S of the DDIM teacher
     teacher_training: TrainSettings
     stage1: TrainSettings
-    student: dict  # SwiftDiffDenoiser arguments of a default student, input_feats aside
+    student: StudentShape  # the preset's own student
     stage2: TrainSettings
     validation_pairs: int  # M of eq. 10-11
     acc_samples: int  # K of the best-of-K ADE in eq. 12
     cond_drop: float = 0.2  # reference mod_train = 0.8
     ema_decay: float = 0.995
     eval_samples: int = 50  # K of the test tables
-    timing_runs: int = 10  # runs averaged into Time of eq. 13 (after warm-up)
     synthetic_data: str | None = None  # the synthetic dataset it generates if absent, a folder in the home
     notes: tuple[str, ...] = field(default=())
     smoke_test: bool = False  # learns nothing: its numbers say the pipeline runs, not how well
@@ -64,11 +94,11 @@ class Preset:
 H36M = Preset(
     name="h36m",
     dataset="h36m",
-    teacher=dict(latent_dim=512, num_layers=9, num_heads=8, ff_size=1024, dropout=0.2),
+    teacher=TeacherShape(latent_dim=512, num_layers=9, num_heads=8, ff_size=1024, dropout=0.2),
     teacher_steps=20,
     teacher_training=TrainSettings(epochs=1000, lr=3e-4, augment=True),
     stage1=TrainSettings(epochs=2000, lr=3e-4),
-    student=dict(num_layers=10, latent_dim=768, dropout=0.0),
+    student=StudentShape(num_layers=10, latent_dim=768, dropout=0.0),
     stage2=TrainSettings(epochs=4000, lr=6.65e-4),
     validation_pairs=1024,
     acc_samples=50,
@@ -77,11 +107,11 @@ H36M = Preset(
 AMASS = Preset(
     name="amass",
     dataset="amass",
-    teacher=dict(latent_dim=512, num_layers=13, num_heads=8, ff_size=1024, dropout=0.2),
+    teacher=TeacherShape(latent_dim=512, num_layers=13, num_heads=8, ff_size=1024, dropout=0.2),
     teacher_steps=50,
     teacher_training=TrainSettings(epochs=1000, lr=3e-4, augment=True),
     stage1=TrainSettings(epochs=4000, lr=1.5e-4),
-    student=dict(num_layers=10, latent_dim=896, dropout=0.0),
+    student=StudentShape(num_layers=10, latent_dim=896, dropout=0.0),
     stage2=TrainSettings(epochs=4000, lr=8.34e-4),
     validation_pairs=1024,
     acc_samples=50,
@@ -90,14 +120,14 @@ AMASS = Preset(
 TINY = Preset(
     name="tiny",
     dataset="h36m",
-    teacher=dict(latent_dim=128, num_layers=3, num_heads=4, ff_size=256, dropout=0.0),
+    teacher=TeacherShape(latent_dim=128, num_layers=3, num_heads=4, ff_size=256, dropout=0.0),
     teacher_steps=20,
     teacher_training=TrainSettings(epochs=80, lr=2e-3, batch_size=256, windows_per_epoch=25_600),
     stage1=TrainSettings(epochs=250, lr=1e-3, batch_size=64, windows_per_epoch=1024),
     # Dropout 0.0, not the reference's 0.2: at 0.2 (seed 0) the synthetic validation balance was 1.351 against
     # 0.393-0.744 at 0.0 (3 seeds; validation ADE-B 0.586 against 0.562-0.567); on bandai1 0.961 against
     # 0.875-0.985, within the seeds' spread (validation ADE-B 0.682 against 0.693-0.698). RESULTS.md, 2026-12-18.
-    student=dict(num_layers=2, latent_dim=256, dropout=0.0),
+    student=StudentShape(num_layers=2, latent_dim=256, dropout=0.0),
     # Small batches: 4x the steps. lr 2e-2 with the gradient norm clipped at 1.0 converged in 3 of 3 seeds on
     # the synthetic default and on bandai1, where lr 4e-2 unclipped diverged in 2 of 3 on bandai1; on the
     # synthetic validation split it scored 0.393 against 0.487 (benchmarks/RESULTS.md, "Stage-2 settings").
@@ -112,12 +142,12 @@ _SECONDS = TrainSettings(epochs=1, lr=1e-3, batch_size=16, windows_per_epoch=32)
 MICRO = replace(
     TINY,
     name="micro",
-    teacher=dict(latent_dim=16, num_layers=1, num_heads=2, ff_size=32, dropout=0.0),
+    teacher=TeacherShape(latent_dim=16, num_layers=1, num_heads=2, ff_size=32, dropout=0.0),
     teacher_steps=5,
     teacher_training=replace(_SECONDS, augment=True),
     stage1=_SECONDS,
     stage2=_SECONDS,
-    student=dict(num_layers=1, latent_dim=16, dropout=0.0),
+    student=StudentShape(num_layers=1, latent_dim=16, dropout=0.0),
     validation_pairs=16,
     acc_samples=2,
     eval_samples=4,

@@ -104,5 +104,5 @@ def pytest_collection_modifyitems(items: list) -> None:
 def finite_terms(terms) -> bool:
     """Whether every number of a student's TrialTerms is finite, the paired timing ratios included."""
     values = terms.as_dict().values()
-    numbers = [number for value in values for number in (value if isinstance(value, tuple) else (value,))]
+    numbers = [number for value in values for number in (value if isinstance(value, (tuple, list)) else (value,))]
     return all(math.isfinite(number) for number in numbers)

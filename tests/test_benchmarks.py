@@ -45,10 +45,37 @@ def test_benchmark_smoke(name, extra, tmp_path):
     assert_recorded(results.read_text())
 
 
+NUMBER = re.compile(r"[+-]?\d+(?:\.\d+)?(?:e[+-]?\d+)?")
+TIME = re.compile(r"\((?:ms|s)\)|^seconds|^minutes")
+
+
+def table_cells(text: str) -> list[tuple[str, str]]:
+    """(column header, cell) of every Markdown table in `text`."""
+    cells, header = [], None
+    for line in text.splitlines():
+        if not line.startswith("|"):
+            header = None
+            continue
+        row = [cell.strip() for cell in line.strip("|").split("|")]
+        if header is None:
+            header = row
+        elif not all(set(cell) <= set("-: ") for cell in row):
+            cells += list(zip(header, row, strict=False))
+    return cells
+
+
 def assert_recorded(text: str) -> None:
-    """A smoke run's RESULTS file: its heading, the machine and a table with rows."""
+    """A smoke run's RESULTS file: its heading, the machine, and tables of measurements: numbers, all
+    finite (no nan or inf anywhere), every time or duration above zero."""
     assert text.startswith("# Benchmark results") and "(smoke)" in text and "Machine: " in text
-    assert text.count("\n| ") >= 3
+    cells = table_cells(text)
+    assert len({header for header, _ in cells}) >= 2 and len(cells) >= 4, cells
+    assert not [cell for _, cell in cells if re.search(r"\b(?:nan|inf)\b", cell, re.IGNORECASE)], cells
+    numbers = [(header, float(found.group())) for header, cell in cells
+               if (found := NUMBER.fullmatch(cell.rstrip("%x")))]  # fmt: skip
+    assert numbers, "a table of words alone"
+    slow = [(header, value) for header, value in numbers if TIME.search(header) and value <= 0]
+    assert not slow, f"times at or below zero: {slow}"
 
 
 def test_search_goes_on_from_its_database(tmp_path):

@@ -21,10 +21,10 @@ from hypothesis import strategies as st
 from swiftdiff.checkpoint import load_checkpoint, payload_digest, weights_digest
 from swiftdiff.cli import main
 from swiftdiff.data import load_dataset
-from swiftdiff.data.imported import IMPORT_MANIFEST, read_import_manifest
-from swiftdiff.data.rigs import load_rig
+from swiftdiff.data.imported import IMPORT_MANIFEST, read_import_manifest, with_digest
+from swiftdiff.data.rigs import ROLES, load_rig
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.study.spec import load_spec
+from swiftdiff.study.spec import load_spec, spec_from_dict
 from swiftdiff.teachers.entry import BUNDLED_TEACHERS, MANIFEST, ONE_STEP, VALIDATION, CachedTeacher, Manifest
 from swiftdiff.training.stages import _resumable
 
@@ -139,18 +139,41 @@ def same_windows(got, expected) -> bool:
 
 
 def test_a_damaged_study_spec_is_refused():
-    """A spec has no digest (people write them): damage reads as some valid spec or is refused."""
-    fuzz(ROOT / "studies" / "demo.yaml", load_spec, lambda got, expected: True)
+    """A spec has no digest (people write them): damage reads as the spec, or as another spec that
+    is whole (it writes out and reads back as itself, every check passed again), or is refused."""
+
+    def whole(got, expected) -> bool:
+        return got == expected or spec_from_dict(got.to_dict()) == got
+
+    fuzz(ROOT / "studies" / "demo.yaml", load_spec, whole)
 
 
 def test_a_damaged_import_manifest_is_refused(tmp_path):
-    manifest = {"format": 1, "layout": "h36m", "split": {"train": ["a", "b"], "test": ["c"]}}
+    """`data import` writes the manifest with its digest: damage that parses is still found."""
+    manifest = with_digest({"format": 1, "layout": "h36m", "split": {"train": ["a", "b"], "test": ["c"]}})
     (tmp_path / IMPORT_MANIFEST).write_text(json.dumps(manifest, indent=2))
-    fuzz(tmp_path / IMPORT_MANIFEST, lambda path: read_import_manifest(path.parent, "h36m"), lambda got, expected: True)
+    fuzz(tmp_path / IMPORT_MANIFEST, lambda path: read_import_manifest(path.parent, "h36m"),
+         lambda got, expected: got == expected)  # fmt: skip
+
+
+def test_an_import_manifest_changed_by_hand_is_refused_in_one_line(tmp_path):
+    manifest = with_digest({"format": 1, "layout": "h36m", "split": {"train": ["a", "b"], "test": ["c"]}})
+    manifest["split"]["test"] = ["b"]  # valid JSON, a valid manifest's shape, not what the import wrote
+    (tmp_path / IMPORT_MANIFEST).write_text(json.dumps(manifest))
+    with pytest.raises(SwiftDiffError, match="changed since the import wrote it; import the clips again"):
+        read_import_manifest(tmp_path, "h36m")
 
 
 def test_a_damaged_rig_is_refused():
-    fuzz(BUNDLED_TEACHERS.parent / "rigs" / "cmu.yaml", load_rig, lambda got, expected: True)
+    """A rig has no digest (people write them): damage reads as the rig, or as another rig whose
+    every role is one the importer knows, placed on a named joint, or is refused."""
+
+    def whole(got, expected) -> bool:
+        placed = all(role in ROLES and isinstance(source.joint, str) and source.joint
+                     for role, source in got.joints.items())  # fmt: skip
+        return got == expected or (placed and isinstance(got.name, str))
+
+    fuzz(BUNDLED_TEACHERS.parent / "rigs" / "cmu.yaml", load_rig, whole)
 
 
 def _zip_holding(path: Path, name: str, content: bytes) -> Path:

@@ -109,6 +109,12 @@ def test_two_step_teacher_by_hand():
     torch.testing.assert_close(out[0], expected, rtol=1e-12, atol=1e-12)
 
 
+def sample(sampler: DiffusionSampler, denoiser, x_obs: torch.Tensor, eps: torch.Tensor, generator: torch.Generator):
+    """F(x^O, eps) with the inpainting noise drawn from `generator`: (B, t_his, D) -> (B, L, D)."""
+    cond = sampler.diffusion.basis.condition(x_obs)
+    return sampler.sample(denoiser, cond, eps, sampler.draw_inpaint_noise(eps.shape, generator, eps.device))
+
+
 def test_inpainting_puts_the_observation_in_the_output():
     """An oracle that denoises towards a window shifted by 1 m everywhere: the sample's future
     follows the oracle, but the inpainting brings its observed frames back to the true ones."""
@@ -124,7 +130,7 @@ def test_inpainting_puts_the_observation_in_the_output():
 
     for sampler in (DiffusionSampler.ddim(diffusion, 20), DiffusionSampler.one_step(diffusion, 20)):
         eps = torch.randn(1, 20, 3, dtype=torch.float64)
-        motion = basis.inverse(sampler(oracle, window[:, :25], eps, torch.Generator().manual_seed(0)))
+        motion = basis.inverse(sample(sampler, oracle, window[:, :25], eps, torch.Generator().manual_seed(0)))
         observed_error = (motion - window)[:, :25].abs().mean()
         future_shift = (motion - window)[:, 40:].mean()
         assert observed_error < 0.15, f"{sampler.num_steps} steps: observed frames off by {observed_error:.3f} m"
@@ -140,8 +146,8 @@ def test_teacher_mapping_is_deterministic_bit_for_bit():
     sampler = DiffusionSampler.ddim(MotionDiffusion(DCTBasis(25, 100)), 20)
     x_obs, eps = torch.randn(4, 25, 6), torch.randn(4, 20, 6)
     with torch.inference_mode():
-        first = sampler(model, x_obs, eps, torch.Generator().manual_seed(7))
-        second = sampler(model, x_obs, eps, torch.Generator().manual_seed(7))
-        other = sampler(model, x_obs, eps, torch.Generator().manual_seed(8))
+        first = sample(sampler, model, x_obs, eps, torch.Generator().manual_seed(7))
+        second = sample(sampler, model, x_obs, eps, torch.Generator().manual_seed(7))
+        other = sample(sampler, model, x_obs, eps, torch.Generator().manual_seed(8))
     assert torch.equal(first, second)
     assert not torch.equal(first, other)  # the inpainting noise really comes from the generator

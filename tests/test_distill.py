@@ -8,11 +8,13 @@ import torch
 
 from swiftdiff.dct import dct_matrix
 from swiftdiff.diffusion import DiffusionSampler
-from swiftdiff.distill import distill_student
+from swiftdiff.distill import StudentRun, distill_student, student_run
 from swiftdiff.models.packed import packing_available
 from swiftdiff.objectives import Weights, error_ratio
 from swiftdiff.prediction import Predictor, evaluate, last_pose_metrics, outputs_on_pairs
-from swiftdiff.scoring import StudentScorer
+from swiftdiff.presets import StudentShape, TimingSettings
+from swiftdiff.records import Gap
+from swiftdiff.scoring import LastPose, StudentScorer
 from swiftdiff.teachers.build import build_teacher
 from swiftdiff.training.loop import DivergedError
 from tests.conftest import finite_terms
@@ -43,8 +45,8 @@ def test_parameter_count_by_hand_matches_the_paper():
 
 def test_stage2_returns_the_student_and_every_term(teacher, micro_data, micro_preset):
     result = distill_student(
-        teacher, micro_data, micro_preset.stage2, num_layers=2, latent_dim=16, device=CPU, progress=False,
-        scorer=StudentScorer(teacher, CPU, timing_samples=4, timing_runs=3),
+        teacher, micro_data, student_run(micro_preset, num_layers=2, latent_dim=16), device=CPU, progress=False,
+        scorer=StudentScorer(teacher, CPU, timing=TimingSettings(samples=4, runs=3)),
     )  # fmt: skip
     terms = result.terms
     assert set(terms.as_dict()) == TERMS and finite_terms(terms)
@@ -104,9 +106,9 @@ def test_every_evaluation_runs_inside_the_gate_and_timing_comes_first(teacher, m
         return original(self, denoiser, cond, eps, noise)
 
     monkeypatch.setattr(DiffusionSampler, "sample", sample)
-    scorer = StudentScorer(teacher, CPU, timing_samples=4, timing_runs=3, gate=gate)
-    distill_student(teacher, micro_data, micro_preset.stage2, num_layers=1, latent_dim=16, device=CPU, progress=False,
-                  scorer=scorer)  # fmt: skip
+    scorer = StudentScorer(teacher, CPU, timing=TimingSettings(samples=4, runs=3), gate=gate)
+    distill_student(teacher, micro_data, student_run(micro_preset, num_layers=1, latent_dim=16), device=CPU,
+                    progress=False, scorer=scorer)  # fmt: skip
     # Teacher and student are timed in alternation in one exclusive hold (3 warm-up pairs and 3
     # timed pairs a round, up to three rounds while the pairs disagree), before the student trains;
     # everything after computes under shared holds.
@@ -119,9 +121,9 @@ def test_every_evaluation_runs_inside_the_gate_and_timing_comes_first(teacher, m
 
 @pytest.mark.skipif(not packing_available("bfloat16"), reason="this CPU has no bfloat16 packed path")
 def test_bfloat16_trial_measures_every_term_in_bfloat16(teacher, micro_data, micro_preset):
-    scorer = StudentScorer(teacher, CPU, timing_samples=4, timing_runs=2, precision="bfloat16")
+    scorer = StudentScorer(teacher, CPU, timing=TimingSettings(samples=4, runs=2, precision="bfloat16"))
     result = distill_student(
-        teacher, micro_data, micro_preset.stage2, num_layers=2, latent_dim=32, device=CPU, progress=False,
+        teacher, micro_data, student_run(micro_preset, num_layers=2, latent_dim=32), device=CPU, progress=False,
         scorer=scorer,
     )  # fmt: skip
     validation = scorer.validation  # the pairs spread over every validation window, as trials score on
@@ -137,18 +139,19 @@ def test_the_pruner_sees_the_objective_itself(teacher, micro_data, micro_preset)
     """A balance trial's intermediate value is eq. 14 estimated (all micro validation windows fit
     in the estimate): at the last epoch it is the trial's final value."""
     from swiftdiff.objectives import balance
+    from swiftdiff.study.callbacks import ReportObjective
     from swiftdiff.study.spec import parse_spec
-    from swiftdiff.study.worker import ReportObjective
 
     space = {"lr": {"low": 1e-3, "high": 1e-2}, "num_layers": {"low": 1, "high": 2},
              "latent_dim": {"low": 16, "high": 32}}  # fmt: skip
     spec = parse_spec({"name": "p", "dataset": "h36m", "preset": "micro", "case": "balance", "search_space": space,
                        "budget": {"trials": 1, "parallel": 1}})  # fmt: skip
     trial = optuna.create_study().ask()
-    scorer = StudentScorer(teacher, CPU, timing_samples=4, timing_runs=2)
+    scorer = StudentScorer(teacher, CPU, timing=TimingSettings(samples=4, runs=2))
     settings = replace(micro_preset.stage2, epochs=2)
     result = distill_student(
-        teacher, micro_data, settings, num_layers=1, latent_dim=16, device=CPU, progress=False, scorer=scorer,
+        teacher, micro_data, StudentRun(StudentShape(num_layers=1, latent_dim=16), settings), device=CPU,
+        progress=False, scorer=scorer,
         callbacks=lambda timing: [ReportObjective(trial, scorer, spec, timing, every=1, record=lambda *_, **__: None)],
     )  # fmt: skip
     values = trial.storage.get_trial(trial._trial_id).intermediate_values
@@ -162,33 +165,34 @@ def test_the_pruner_sees_the_objective_itself(teacher, micro_data, micro_preset)
 def test_divergence_stops_the_run(teacher, micro_data, micro_preset):
     exploding = replace(micro_preset.stage2, lr=1e12, epochs=3, warmup_fraction=0.0)
     with pytest.raises(DivergedError, match="training diverged"):
-        distill_student(teacher, micro_data, exploding, num_layers=1, latent_dim=16, device=CPU, progress=False)
+        distill_student(teacher, micro_data, StudentRun(StudentShape(num_layers=1, latent_dim=16), exploding),
+                        device=CPU, progress=False)  # fmt: skip
 
 
 def test_the_search_sees_values_softened_above_the_last_pose(teacher, micro_data):
-    scorer = StudentScorer(teacher, CPU, timing_samples=4, timing_runs=3)
+    scorer = StudentScorer(teacher, CPU, timing=TimingSettings(samples=4, runs=3))
     last = scorer.last_pose_terms()
     # the last pose's Acc is its ADE on the validation windows, as the evaluation measures it
     still = last_pose_metrics(micro_data, split="val")["ADE-B"]
     acc_teacher = scorer.validation.acc_teacher  # the entry's Acc_t, computed again with its K and seed
-    assert last["ratio_acc"] == pytest.approx((still - acc_teacher) / acc_teacher, rel=1e-6)
+    assert last.ratio_acc == pytest.approx((still - acc_teacher) / acc_teacher, rel=1e-6)
     # its outputs are the DCT of the observation padded with its last frame, built here by hand
     validation, t_his = scorer.validation, micro_data.config.t_his
     padded = torch.cat([validation.x_obs, validation.x_obs[:, -1:].expand(-1, micro_data.config.t_pred, -1)], dim=1)
     by_hand = torch.matmul(dct_matrix(t_his + micro_data.config.t_pred)[:20], padded)
-    assert last["ratio_err"] == pytest.approx(error_ratio(validation.teacher_outputs, by_hand), rel=1e-5)
+    assert last.gap.ratio_err == pytest.approx(error_ratio(validation.teacher_outputs, by_hand), rel=1e-5)
     weights = Weights()
-    ceiling = 15 * last["ratio_err"] + 15 * last["ratio_acc"] - 1
+    ceiling = 15 * last.gap.ratio_err + 15 * last.ratio_acc - 1
     assert scorer.searched_values((ceiling - 0.5,), "balance", weights) == (ceiling - 0.5,)
     (softened,) = scorer.searched_values((1e5,), "balance", weights)
     assert softened == pytest.approx(ceiling + (ceiling + 16) / 10)
-    (mse,) = scorer.searched_values((2 * last["mse"],), "mse", weights)
-    assert mse == pytest.approx(last["mse"] * (1 + math.tanh(10) / 10))
+    (mse,) = scorer.searched_values((2 * last.gap.mse,), "mse", weights)
+    assert mse == pytest.approx(last.gap.mse * (1 + math.tanh(10) / 10))
     assert scorer.searched_values((9.0, 3.5), "pareto", weights)[1] == 3.5
 
 
 def test_nothing_is_softened_where_the_last_pose_scores_the_floor(teacher, monkeypatch):
-    scorer = StudentScorer(teacher, CPU, timing_samples=4, timing_runs=3)
-    monkeypatch.setattr(scorer, "last_pose_terms", lambda: {"mse": 0.0, "ratio_err": 0.0, "ratio_acc": -1.0})
+    scorer = StudentScorer(teacher, CPU, timing=TimingSettings(samples=4, runs=3))
+    monkeypatch.setattr(scorer, "last_pose_terms", lambda: LastPose(gap=Gap(mse=0.0, ratio_err=0.0), ratio_acc=-1.0))
     assert scorer.searched_values((5.0,), "mse", Weights()) == (5.0,)
     assert scorer.searched_values((5.0,), "balance", Weights()) == (5.0,)  # ceiling -16 = the floor

@@ -17,6 +17,7 @@ from swiftdiff.figures.predictions import (
     write_gif,
 )
 from swiftdiff.figures.progress import best_so_far, progress_figure
+from swiftdiff.records import RANDOM_STARTUP, Origin, question
 from swiftdiff.study.report import study_progress
 
 
@@ -57,7 +58,7 @@ def test_the_view_faces_the_person(turned_deg):
     assert project(ahead, 2, front) == pytest.approx([0.0, 0.0], abs=1e-9)
 
 
-PROPOSED_BY = ["the tiny preset's own", "random (startup)"]  # then the GP
+ORIGINS = [(Origin.PRESET, "the tiny preset's own"), (Origin.RANDOM_START, RANDOM_STARTUP)]  # then the GP
 
 
 def _study(directions: list[str], values: list[list[float]]) -> optuna.Study:
@@ -65,7 +66,7 @@ def _study(directions: list[str], values: list[list[float]]) -> optuna.Study:
     for number, trial_values in enumerate(values):
         trial = optuna.trial.create_trial(
             params={}, distributions={}, values=trial_values,
-            user_attrs={"proposed_by": PROPOSED_BY[number] if number < len(PROPOSED_BY) else "GPSampler"},
+            user_attrs=question(*ORIGINS[number]) if number < len(ORIGINS) else question(Origin.SAMPLER, "GPSampler"),
         )  # fmt: skip
         study.add_trial(trial)
     return study
@@ -74,7 +75,9 @@ def _study(directions: list[str], values: list[list[float]]) -> optuna.Study:
 def test_progress_marks_the_best_and_the_front(tmp_path):
     single = study_progress(_study(["minimize"], [[3.0], [1.0], [2.0]]), "balance")
     assert single.front.tolist() == [False, True, False]
-    assert single.origins == ("the tiny preset's own", "random start", "GPSampler proposal")
+    labels = [origin.label for origin in single.origins]
+    assert labels == ["the tiny preset's own", "random start", "GPSampler proposal"]
+    assert [origin.origin for origin in single.origins] == [Origin.PRESET, Origin.RANDOM_START, Origin.SAMPLER]
     pareto = study_progress(_study(["minimize"] * 2, [[1.0, 5.0], [2.0, 2.0], [3.0, 3.0], [4.0, 1.0]]), "pareto")
     assert pareto.front.tolist() == [True, True, False, True]  # (3, 3) is beaten by (2, 2)
     figure = progress_figure([single, pareto])
@@ -98,8 +101,14 @@ def test_prediction_grid_and_gif(tmp_path, config):
     window = rng.normal(scale=0.3, size=(config.t_total, config.input_feats))
     models = [ModelFutures(name, rng.normal(scale=0.3, size=(2, config.t_pred, config.input_feats))) for name in "ab"]
     figure = prediction_grid(window, config, models, title="grid")
-    assert len(figure.axes) == 1 + 2 * 2  # the ground truth, then each sample of each model
-    assert save_figure(figure, tmp_path / "grid")[0].stat().st_size > 1000
+    rows = ["ground truth", "a, sample 1", "a, sample 2", "b, sample 1", "b, sample 2"]
+    assert [ax.get_ylabel() for ax in figure.axes] == rows  # the truth, then each sample of each model
+    bones = len(list(config.skeleton.bones()))
+    assert all(len(ax.get_lines()) == (3 + 6) * bones for ax in figure.axes)  # 3 observed poses, 6 futures
+    seconds = [label.get_text() for label in figure.axes[-1].get_xticklabels()]
+    assert seconds[-1] == f"+{config.t_pred / config.fps:.1f}s"  # the horizon, last
+    assert figure.get_suptitle() == "grid"
+    assert [path.suffix for path in save_figure(figure, tmp_path / "grid")] == [".png", ".svg"]
     gif = write_gif(window, config, models, tmp_path / "motion.gif", samples_each=1, every=25, progress=False)
     image = Image.open(gif)
     assert image.n_frames == len(range(0, config.t_total, 25)) and image.size[0] > image.size[1]

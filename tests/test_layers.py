@@ -8,9 +8,9 @@ PACKAGE = Path(__file__).parents[1] / "swiftdiff"
 DOCS = Path(__file__).parents[1] / "docs" / "development.md"
 
 
-def layer_order() -> list[str]:
-    block = DOCS.read_text().split("## Layers", 1)[1].split("```text", 1)[1].split("```", 1)[0]
-    return block.split()
+def layer_order(block: int = 0) -> list[str]:
+    """The parts of the `block`-th order under "## Layers": 0 the package's, 1 the modules of study/."""
+    return DOCS.read_text().split("## Layers", 1)[1].split("```text")[block + 1].split("```", 1)[0].split()
 
 
 def part_of(path: Path) -> str:
@@ -50,4 +50,22 @@ def test_no_part_imports_a_part_after_it():
         for imported in imported_parts(path) - {part, "__version__"}:
             if imported in rank and rank[imported] > rank[part]:
                 upward.append(f"{path.relative_to(PACKAGE.parent)} imports {imported}")
+    assert not upward, upward
+
+
+def test_the_modules_of_the_study_package_keep_their_order():
+    order = layer_order(1)
+    study = PACKAGE / "study"
+    modules = {path.stem for path in study.glob("*.py")} - {"__init__"}
+    assert len(order) == len(set(order)) and set(order) == modules, set(order) ^ modules
+    rank = {module: index for index, module in enumerate(order)}
+    upward = []
+    for path in sorted(study.glob("*.py")):
+        if path.stem == "__init__":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("swiftdiff.study."):
+                imported = node.module.split(".")[2]
+                if rank[imported] > rank[path.stem]:
+                    upward.append(f"{path.name} imports {imported}")
     assert not upward, upward

@@ -6,8 +6,8 @@ from types import SimpleNamespace
 import pytest
 import torch
 
-from swiftdiff.scoring import timing_terms
-from swiftdiff.terms import TrialTerms
+from swiftdiff.records import Accuracy, Gap, TrialTerms
+from swiftdiff.scoring import student_timing
 from swiftdiff.timing import NOISY_SPREAD, TIMING_ROUNDS, all_cores, spread, time_against_teacher, time_calls
 
 TEACHER_S, STUDENT_S = 0.010, 0.001  # quiet: Time_s / Time_t = 0.1, Ratio_inf = -0.9
@@ -53,12 +53,10 @@ def timed(clock: BusyHostClock, teacher_s=TEACHER_S, student_s=STUDENT_S, **opti
 
 def test_a_quiet_host_gives_the_plain_ratio_in_one_round():
     timing, teacher, student = timed(BusyHostClock())
-    terms = timing_terms(timing)
-    assert terms["ratio_inf"] == pytest.approx(-0.9) and terms["ratio_inf_mean"] == pytest.approx(-0.9)
-    assert terms["inference_time"] == pytest.approx(STUDENT_S) and terms["teacher_inference_time"] == pytest.approx(
-        TEACHER_S
-    )
-    assert timing.rounds == 1 and len(timing.ratios) == 10 and not terms["timing_noisy"]
+    terms = student_timing(timing)
+    assert terms.ratio_inf == pytest.approx(-0.9) and terms.ratio_inf_mean == pytest.approx(-0.9)
+    assert terms.inference_time == pytest.approx(STUDENT_S) and terms.teacher_inference_time == pytest.approx(TEACHER_S)
+    assert timing.rounds == 1 and len(timing.ratios) == 10 and not terms.timing_noisy
     assert teacher.runs == student.runs == 3 + 10  # warm-up, then the pairs
 
 
@@ -67,11 +65,11 @@ def test_one_run_in_ten_fifty_times_slower_leaves_ratio_inf_in_place(phase):
     """Teacher and student alternate (calls 1, 3, 5 ... are the teacher's), so phase 1 slows the
     teacher's runs, phase 2 the student's. The paper's ratio of means moves by far more than 10 %."""
     timing, _, _ = timed(BusyHostClock(every=10, phase=phase))
-    terms = timing_terms(timing)
+    terms = student_timing(timing)
     quiet = STUDENT_S / TEACHER_S
-    assert (terms["ratio_inf"] + 1) == pytest.approx(quiet, rel=0.10)
-    assert abs((terms["ratio_inf_mean"] + 1) / quiet - 1) > 0.5  # the mean would have chosen by the outlier
-    assert terms["inference_time"] == pytest.approx(STUDENT_S, rel=0.10)
+    assert (terms.ratio_inf + 1) == pytest.approx(quiet, rel=0.10)
+    assert abs((terms.ratio_inf_mean + 1) / quiet - 1) > 0.5  # the mean would have chosen by the outlier
+    assert terms.inference_time == pytest.approx(STUDENT_S, rel=0.10)
 
 
 def test_pairs_that_keep_disagreeing_are_timed_again_and_marked_noisy():
@@ -81,7 +79,7 @@ def test_pairs_that_keep_disagreeing_are_timed_again_and_marked_noisy():
     assert timing.spread > NOISY_SPREAD and timing.noisy
     assert timing.rounds == TIMING_ROUNDS and len(timing.ratios) == 10 * TIMING_ROUNDS
     assert student.runs == 3 + 10 * TIMING_ROUNDS
-    assert timing_terms(timing)["timing_noisy"] is True
+    assert student_timing(timing).timing_noisy is True
 
 
 def test_spread_is_the_interquartile_range_over_the_median():
@@ -106,10 +104,10 @@ def test_timing_runs_on_the_threads_asked_for_and_gives_them_back():
 def test_ratio_inf_is_the_median_of_the_paired_ratios():
     """One slow student run in three moves a mean, not the median of the pairs."""
     timing, _, _ = timed(BusyHostClock(), student_s=[0.001, 0.001, 0.005])  # ratios 0.1, 0.1, 0.5 ...
-    terms = TrialTerms(
-        mse=0.0, ratio_err=0.0, ade_b=0.0, teacher_ade_b=1.0, ratio_acc=0.0, **timing_terms(timing), params=1,
-        epochs_run=1, final_loss=0.0,
-    )  # fmt: skip
+    terms = TrialTerms.measured(
+        Gap(mse=0.0, ratio_err=0.0), Accuracy(ade_b=0.0, teacher_ade_b=1.0, ratio_acc=0.0), student_timing(timing),
+        params=1, epochs_run=1, final_loss=0.0,
+    )
     assert terms.ratio_inf == pytest.approx(-0.9)  # 0.1 in most pairs
     assert terms.ratio_inf_mean > -0.9
 

@@ -6,7 +6,8 @@ import sys
 from pathlib import Path
 
 from swiftdiff.cli.common import add_data, add_device, add_home, add_precision, add_quiet, device_from
-from swiftdiff.presets import PRESETS, get_preset
+from swiftdiff.errors import SwiftDiffError
+from swiftdiff.presets import PRESETS, TimingSettings, get_preset
 from swiftdiff.study.spec import check_positive
 
 
@@ -19,6 +20,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     distill.add_argument("--lr", type=float, help="peak learning rate (default: the preset's)")
     distill.add_argument("--epochs", type=int, help="epochs (default: the preset's)")
     distill.add_argument("--grad-clip", type=float, help="largest gradient norm a step takes (default: the preset's)")
+    distill.add_argument("--dropout", type=float, help="the student's dropout (default: the preset's)")
     distill.add_argument("--seed", type=int, default=0, help="seed of the initial weights and the noise (default: 0)")
     distill.add_argument("--out", type=Path, required=True, help="student checkpoint file to write")
     add_precision(distill, "how the trained student is timed and its Acc measured")
@@ -30,33 +32,33 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run_distill(args: argparse.Namespace) -> int:
     from swiftdiff.checkpoint import save_checkpoint
     from swiftdiff.data import preset_data
-    from swiftdiff.distill import distill_student
+    from swiftdiff.distill import distill_student, student_run
     from swiftdiff.scoring import StudentScorer
     from swiftdiff.teachers.entry import open_teacher
 
     for option in ("layers", "dim", "lr", "epochs", "grad_clip"):
         check_positive(f"--{option.replace('_', '-')}", getattr(args, option))
+    if args.dropout is not None and not 0 <= args.dropout < 1:
+        raise SwiftDiffError(f"--dropout is a probability in [0, 1), got {args.dropout}")
     preset = get_preset(args.preset)
     teacher = open_teacher(args.home, args.teacher)
     data = preset_data(preset, args.data, home=args.home)
-    settings = preset.stage2.with_overrides(lr=args.lr, epochs=args.epochs, grad_clip=args.grad_clip)
+    run = student_run(preset, num_layers=args.layers, latent_dim=args.dim, dropout=args.dropout, lr=args.lr,
+                      epochs=args.epochs, grad_clip=args.grad_clip)  # fmt: skip
     device = device_from(args)
-    scorer = StudentScorer(teacher, device, timing_samples=preset.eval_samples, precision=args.precision)
-    result = distill_student(
-        teacher, data, settings, num_layers=preset.student["num_layers"] if args.layers is None else args.layers,
-        latent_dim=preset.student["latent_dim"] if args.dim is None else args.dim, dropout=preset.student["dropout"],
-        device=device, seed=args.seed, progress=not args.quiet, scorer=scorer,
-    )  # fmt: skip
+    scorer = StudentScorer(teacher, device, timing=TimingSettings(precision=args.precision))  # a study's default timing
+    result = distill_student(teacher, data, run, device=device, seed=args.seed, progress=not args.quiet, scorer=scorer)
     save_checkpoint(args.out, result.checkpoint)
     terms = result.terms
-    shown = {name: round(value, 6) if isinstance(value, float) else value for name, value in terms.as_dict().items()}
-    shown["timing_pairs"] = len(shown.pop("timing_ratios"))  # each ratio is in the checkpoint's terms
+    shown = {name: round(value, 6) if isinstance(value, float) else value for name, value in terms.as_dict().items()
+             if not isinstance(value, list)}  # fmt: skip
+    shown["timing_pairs"] = len(terms.timing_ratios)  # each ratio is in the checkpoint's terms
     print(json.dumps(shown, indent=2))
     if terms.timing_noisy:
         print(f"warning: the timing stayed noisy (paired ratios spread {terms.timing_spread:.2f}); Ratio_inf "
               f"{terms.ratio_inf:.4g} is their median: time again on a quiet host", file=sys.stderr)  # fmt: skip
     still = scorer.last_pose_terms()
-    if result.terms.ratio_acc >= still["ratio_acc"]:
+    if result.terms.ratio_acc >= still.ratio_acc:
         print(f"warning: the student's best-of-K ADE on validation ({result.terms.ade_b:.4f} m) is not below "
               "holding the last pose's: it predicts worse than standing still", file=sys.stderr)  # fmt: skip
     print(f"wrote {args.out}")

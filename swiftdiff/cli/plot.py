@@ -56,15 +56,14 @@ def run_progress(args: argparse.Namespace) -> int:
 
 
 def run_predictions(args: argparse.Namespace) -> int:
-    from swiftdiff.study.coordinator import open_study
     from swiftdiff.study.reading import chosen_trial
     from swiftdiff.study.report import draw_predictions
+    from swiftdiff.study.studies import open_study
 
     opened = open_study(args.study, session_from(args))
-    study, record = opened.study, opened.record
-    trial = chosen_trial(study, args.trial)
+    trial = chosen_trial(opened.study, args.trial)
     paths = draw_predictions(
-        study, record, trial, args.home, args.out_dir or args.home / "figures", device=device_from(args),
+        opened, trial, args.home, args.out_dir or args.home / "figures", device=device_from(args),
         window=args.window, samples=args.samples, seed=args.seed, gif=args.gif, progress=not args.quiet,
         view_deg=args.view, artifacts=args.artifacts,
     )  # fmt: skip

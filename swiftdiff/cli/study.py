@@ -4,7 +4,7 @@ import argparse
 import json
 import socket
 import tempfile
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -21,11 +21,13 @@ from swiftdiff.cli.common import (
 from swiftdiff.device import resolve_device
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.locations import STORAGE_ENV
+from swiftdiff.records import TrialTerms
 from swiftdiff.study.spec import CASES, PARAMETERS, load_spec
 
 if TYPE_CHECKING:
-    from swiftdiff.study.coordinator import OpenStudy
+    from swiftdiff.study.latency import LatencyRow
     from swiftdiff.study.report import StudyReport
+    from swiftdiff.study.studies import OpenStudy
 
 DEFAULT_SPEC = Path("studies/demo.yaml")
 
@@ -134,7 +136,7 @@ def _default_devices() -> list[str]:
 
 
 def run_create(args: argparse.Namespace) -> int:
-    from swiftdiff.study.coordinator import create_study
+    from swiftdiff.study.studies import create_study
 
     spec = load_spec(args.spec)
     if args.data is not None:  # absolute, so that workers started from any folder find it
@@ -170,9 +172,9 @@ def run_worker_command(args: argparse.Namespace) -> int:
 
 
 def run_launch(args: argparse.Namespace) -> int:
-    from swiftdiff.study.coordinator import open_study
     from swiftdiff.study.launch import launch
     from swiftdiff.study.reading import run_summary
+    from swiftdiff.study.studies import open_study
 
     opened = open_study(args.study, session_from(args))
     devices = args.devices.split(",") if args.devices else _default_devices()
@@ -186,80 +188,80 @@ def run_launch(args: argparse.Namespace) -> int:
 
 
 def run_status(args: argparse.Namespace) -> int:
-    from swiftdiff.study.coordinator import open_study
     from swiftdiff.study.reading import format_values, status, versus_preset_line
+    from swiftdiff.study.studies import open_study
 
     opened = open_study(args.study, session_from(args))
     report = status(opened.study, opened.spec.trials)
     if args.json:
-        print(json.dumps(report, indent=2, default=str))
+        print(json.dumps(asdict(report), indent=2, default=str))
         return 0
-    counts = ", ".join(f"{state.lower()} {count}" for state, count in report["counts"].items() if count)
-    diverged = f"; diverged {report['diverged']}, told the search the worst value" if report["diverged"] else ""
-    noisy = report["timing_noisy"]
-    noisy = f"; timing noisy in trial(s) {', '.join(map(str, noisy))}" if noisy else ""
-    print(f"study {report['study']}: {report['finished']} of {report['budget']} finished "
+    counts = ", ".join(f"{state.lower()} {count}" for state, count in report.counts.items() if count)
+    diverged = f"; diverged {report.diverged}, told the search the worst value" if report.diverged else ""
+    noisy = f"; timing noisy in trial(s) {', '.join(map(str, report.timing_noisy))}" if report.timing_noisy else ""
+    print(f"study {report.study}: {report.finished} of {report.budget} finished "
           f"({counts or 'no trials'}{diverged}{noisy})")  # fmt: skip
-    if report.get("no_feasible"):
-        print(f"so far {report['no_feasible']}")
-    if report.get("best"):
-        best = report["best"]
-        print(f"best so far: trial {best['number']}, value {best['value']:.6g}, {best['params']}")
-        if report.get("versus_preset"):
-            print(f"  {versus_preset_line(report['versus_preset'])}")
-    if report.get("front"):
-        print(f"Pareto front so far: {len(report['front'])} trial(s)")
-        for trial in report["front"]:
-            print(f"  trial {trial['number']}: {format_values(trial['values'])}, {trial['params']}")
-    for trial in report["running"]:
-        print(f"running: trial {trial['number']} on {trial['worker']} ({trial['device']}) for {trial['age_s']} s")
-    _print_latency_table(report["latency_table"])
+    if report.no_feasible:
+        print(f"so far {report.no_feasible}")
+    if report.best:
+        best = report.best
+        print(f"best so far: trial {best.number}, value {best.value:.6g}, {best.params}")
+        if report.versus_preset:
+            print(f"  {versus_preset_line(report.versus_preset)}")
+    if report.front:
+        print(f"Pareto front so far: {len(report.front)} trial(s)")
+        for trial in report.front:
+            print(f"  trial {trial.number}: {format_values(trial.values)}, {trial.params}")
+    for trial in report.running:
+        print(f"running: trial {trial.number} on {trial.worker} ({trial.device}) for {trial.age_s} s")
+    _print_latency_table(report.latency_table)
     return 0
 
 
-def _print_latency_table(rows: list[dict]) -> None:
+def _print_latency_table(rows: list["LatencyRow"]) -> None:
     """The study's latency table, one line per architecture, host and device (tables.align would
     import torch, which `status` never needs)."""
     if not rows:
         return
     print("latency table (each architecture timed once per host and device; every trial of it uses that timing):")
     for row in rows:
-        noisy = " (noisy)" if row["noisy"] else ""
-        latency = "" if row["latency_ms"] is None else f", latency {row['latency_ms']:.3g} ms"
-        drift = "" if row["largest_drift"] is None else f", largest drift {row['largest_drift']:.1%}"
-        print(f"  {row['architecture']:<9} on {row['host']} ({row['device']}): Time_s {row['student_ms']:.3g} ms, "
-              f"Time_t {row['teacher_ms']:.3g} ms, Ratio_inf {row['ratio_inf']:.3f}{noisy}{latency}; "
-              f"used by {row['uses']} trial(s), re-timed {row['retimings']} time(s){drift}")  # fmt: skip
+        noisy = " (noisy)" if row.noisy else ""
+        latency = "" if row.latency_ms is None else f", latency {row.latency_ms:.3g} ms"
+        drift = "" if row.largest_drift is None else f", largest drift {row.largest_drift:.1%}"
+        print(f"  {row.architecture:<9} on {row.host} ({row.device}): Time_s {row.student_ms:.3g} ms, "
+              f"Time_t {row.teacher_ms:.3g} ms, Ratio_inf {row.ratio_inf:.3f}{noisy}{latency}; "
+              f"used by {row.uses} trial(s), re-timed {row.retimings} time(s){drift}")  # fmt: skip
 
 
 def run_best(args: argparse.Namespace) -> int:
-    from swiftdiff.study.coordinator import open_study
+    from swiftdiff.study.studies import open_study
 
     return _print_best(open_study(args.study, session_from(args)), args.format)
 
 
 def _print_best(opened: "OpenStudy", output: str) -> int:
-    from swiftdiff.study.reading import MEANINGS, best_trial, is_multi_objective, trial_summary, versus_preset_line
+    from swiftdiff.records import MEANINGS
+    from swiftdiff.study.reading import best_trial, is_multi_objective, trial_summary, versus_preset_line
 
     study, record = opened.study, opened.record
     if is_multi_objective(study):
-        return _print_front(study, record["case"], output)
-    summary = trial_summary(study, best_trial(study)) | {"case": record["case"]}
+        return _print_front(study, record.case, output)
+    summary = trial_summary(study, best_trial(study))
     if output == "json":
-        print(json.dumps(summary, indent=2))
+        print(json.dumps(asdict(summary) | {"case": record.case}, indent=2))
         return 0
-    print(f"best trial {summary['number']} of '{study.study_name}' ({summary['case']}): {summary['value']:.6g}")
-    for name, value in {**summary["params"], **summary["terms"]}.items():
+    print(f"best trial {summary.number} of '{study.study_name}' ({record.case}): {summary.value:.6g}")
+    for name, value in {**summary.params, **summary.terms}.items():
         shown = f"{value:.6g}" if isinstance(value, float) else str(value)
         print(f"  {name:<17} {shown:<11} {MEANINGS.get(name, '')}".rstrip())
-    if summary["timing_note"]:
-        print(f"note: {summary['timing_note']}")
-    if summary["versus_preset"]:
-        print(versus_preset_line(summary["versus_preset"]))
+    if summary.timing_note:
+        print(f"note: {summary.timing_note}")
+    if summary.versus_preset:
+        print(versus_preset_line(summary.versus_preset))
     return 0
 
 
-FRONT_COLUMNS = (*PARAMETERS, "ade_b", "params")
+FRONT_COLUMNS = (*PARAMETERS, *TrialTerms.FRONT)
 
 
 def _print_front(study, case: str, output: str) -> int:
@@ -268,15 +270,15 @@ def _print_front(study, case: str, output: str) -> int:
 
     front = [trial_summary(study, trial) for trial in pareto_front(study)]
     if output == "json":
-        print(json.dumps({"case": case, "front": front}, indent=2))
+        print(json.dumps({"case": case, "front": [asdict(trial) for trial in front]}, indent=2))
         return 0
     print(f"Pareto front of '{study.study_name}' ({case}): {len(front)} trial(s), none better on both objectives")
-    header = ["trial", *front[0]["values"], *FRONT_COLUMNS]
+    header = ["trial", *front[0].values, *FRONT_COLUMNS]
     rows = []
     for trial in front:
-        details = {**trial["params"], **trial["terms"]}
-        cells = [*trial["values"].values(), *(details.get(column, "-") for column in FRONT_COLUMNS)]
-        rows.append([str(trial["number"]), *(f"{v:.4g}" if isinstance(v, float) else str(v) for v in cells)])
+        details = {**trial.params, **trial.terms}
+        cells = [*trial.values.values(), *(details.get(column, "-") for column in FRONT_COLUMNS)]
+        rows.append([str(trial.number), *(f"{v:.4g}" if isinstance(v, float) else str(v) for v in cells)])
     print(align(header, rows))
     print(f"pick one: swiftdiff-study export --study {study.study_name} --trial N --out FILE")
     return 0
@@ -286,8 +288,8 @@ def run_export(args: argparse.Namespace) -> int:
     from swiftdiff.checkpoint import load_checkpoint
     from swiftdiff.export.graph import ONNX_OPSET, export_onnx
     from swiftdiff.study.artifacts import study_artifacts
-    from swiftdiff.study.coordinator import open_study
     from swiftdiff.study.reading import chosen_trial, export_trial, format_values, objective_values
+    from swiftdiff.study.studies import open_study
 
     onnx = args.out.suffix == ".onnx"
     if args.checkpoint is not None:
@@ -337,9 +339,9 @@ def _print_report(report: "StudyReport") -> None:
 
 def run_demo(args: argparse.Namespace) -> int:
     """The embedded default, re-runnable: a finished demo study is reopened and only reported."""
-    from swiftdiff.study.coordinator import create_study, open_study
     from swiftdiff.study.launch import launch
     from swiftdiff.study.report import write_report
+    from swiftdiff.study.studies import create_study, open_study
 
     spec = load_spec(args.spec)
     session = session_from(args)
@@ -364,11 +366,11 @@ def run_demo(args: argparse.Namespace) -> int:
 def run_dashboard(args: argparse.Namespace) -> int:
     import optuna_dashboard
 
-    from swiftdiff.study.coordinator import dashboard_artifacts
+    from swiftdiff.study.artifacts import dashboard_artifacts
 
     check_port_free(args.host, args.port)
     session = session_from(args)
-    store = dashboard_artifacts(session, args.home, args.artifacts)
+    store = dashboard_artifacts(session.study_records(), session.masked, args.home, args.artifacts)
     print(f"optuna-dashboard on http://{args.host}:{args.port}/ (storage {session.masked}, artifacts {store.url})")
     try:
         optuna_dashboard.run_server(session.storage, host=args.host, port=args.port, artifact_store=store)

@@ -3,6 +3,7 @@
 import argparse
 import json
 import sys
+from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -134,7 +135,7 @@ def run_import(args: argparse.Namespace) -> int:
     steps = args.steps or preset.teacher_steps
     ddim_timesteps(steps)  # a number of steps the schedule cannot run, or that has no one-step t*,
     one_step_timestep(steps)  # is refused before any file is read
-    model_config = TransFusionConfig(input_feats=config.input_feats, num_frames=N_PRE, **preset.teacher)
+    model_config = TransFusionConfig(input_feats=config.input_feats, num_frames=N_PRE, **asdict(preset.teacher))
     state_dict = _state_dict_of(args.checkpoint)
     load_weights(build_denoiser(model_config), state_dict, f"{args.checkpoint}")
     checkpoint = Checkpoint(

@@ -4,26 +4,40 @@ split. The loaders read it for the split; a folder without one is a standard ben
 from pathlib import Path
 
 from swiftdiff.errors import DataError
-from swiftdiff.files import read_json
+from swiftdiff.files import content_digest, read_json
 
 IMPORT_MANIFEST = "swiftdiff-import.json"
 MANIFEST_FORMAT = 1
 
 
+def with_digest(manifest: dict) -> dict:
+    """The manifest as `data import` writes it: with the digest of the rest, so that a changed byte
+    is found when it is read."""
+    return {**manifest, "digest": content_digest(manifest)}
+
+
 def read_import_manifest(directory: Path, layout: str) -> dict | None:
-    """The manifest in `directory`, checked to be of `layout`, or None where there is none."""
+    """The manifest in `directory`, checked to be whole and of `layout`, or None where there is none.
+    One written before manifests had a digest is read without that check."""
     path = directory / IMPORT_MANIFEST
     if not path.exists():
         return None
     manifest = read_json(path, "import manifest", DataError)
     split = manifest.get("split") if isinstance(manifest, dict) else None
-    if not isinstance(split, dict) or not all(isinstance(split.get(name), list) for name in ("train", "test")):
+    if not isinstance(split, dict) or not all(_subjects(split.get(name)) for name in ("train", "test")):
         raise DataError(f"{path}: an import manifest needs split.train and split.test lists of subjects")
+    recorded = manifest.get("digest")
+    if recorded is not None and recorded != content_digest({k: v for k, v in manifest.items() if k != "digest"}):
+        raise DataError(f"{path}: the import manifest was changed since the import wrote it; import the clips again")
     if manifest.get("layout") != layout:
         raise DataError(f"{path}: the folder was imported as {manifest.get('layout')}, not {layout}")
-    if not isinstance(split.get("val", []), list):
+    if not _subjects(split.get("val", [])):
         raise DataError(f"{path}: split.val of an import manifest is a list of subjects")
     return manifest
+
+
+def _subjects(value: object) -> bool:
+    return isinstance(value, list) and all(isinstance(name, str) and name for name in value)
 
 
 def training_pool(manifest: dict) -> tuple[str, ...]:

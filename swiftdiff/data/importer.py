@@ -36,7 +36,7 @@ from swiftdiff.data.body import (
 from swiftdiff.data.bvh import BvhClip, forward_kinematics, read_bvh, rest_pose
 from swiftdiff.data.config import dataset_config
 from swiftdiff.data.h36m import H36M_FILE, H36M_KEY, load_h36m
-from swiftdiff.data.imported import IMPORT_MANIFEST, MANIFEST_FORMAT
+from swiftdiff.data.imported import IMPORT_MANIFEST, MANIFEST_FORMAT, with_digest
 from swiftdiff.data.motion import check_held_out, file_digest
 from swiftdiff.data.rigs import HEAD_TOP_OF_LEG, LAYOUT_ROLES, NOMINAL_LEG_M, PlacedRig, Rig, leg_length, place_rig
 from swiftdiff.data.skeleton import H36M_DROPPED_ANCHORS, H36M_FILE_JOINTS, H36M_KEPT_JOINTS
@@ -301,7 +301,8 @@ def import_mocap(src: Path, out: Path, settings: ImportSettings, *, progress: bo
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
     try:
-        _write_layout(work, settings.layout, converted, test, manifest)
+        _write_layout(work, settings.layout, converted, test, manifest)  # adds what it wrote to the manifest
+        manifest = with_digest(manifest)
         (work / IMPORT_MANIFEST).write_text(json.dumps(manifest, indent=2))
         LOADERS[settings.layout](work / H36M_FILE if settings.layout == "h36m" else work)  # loads, or says why not
         if out.exists():

@@ -24,6 +24,7 @@ from scipy.signal import lfilter, lfilter_zi
 from swiftdiff.data.amass import AMASS_FILE_JOINTS, AMASS_KEY, AMASS_TEST_FILE, AMASS_TRAIN_FILE
 from swiftdiff.data.config import AMASS_CONFIG, H36M_CONFIG
 from swiftdiff.data.h36m import H36M_FILE, H36M_KEY, TEST_SUBJECTS, TRAIN_SUBJECTS
+from swiftdiff.data.kinematics import limb, rot_x, rot_y, rot_z, rotate, smooth_max
 from swiftdiff.data.skeleton import AMASS, H36M, H36M_FILE_JOINTS, H36M_KEPT_JOINTS
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import written_whole
@@ -213,42 +214,6 @@ def _wobble(rng: np.random.Generator, frames: int, fps: int, amplitude: float) -
     return amplitude / 3 * np.sin(2 * np.pi * freqs[:, None] * t[None] + phases[:, None]).sum(axis=0)
 
 
-# ---------------------------------------------------------------------------------------------
-# Kinematics.
-
-
-def _rot_z(angle: np.ndarray) -> np.ndarray:
-    c, s, zero, one = np.cos(angle), np.sin(angle), np.zeros_like(angle), np.ones_like(angle)
-    return np.stack([np.stack([c, -s, zero], -1), np.stack([s, c, zero], -1), np.stack([zero, zero, one], -1)], -2)
-
-
-def _rot_y(angle: np.ndarray) -> np.ndarray:
-    """Positive angles tip +z towards +x: a forward lean."""
-    c, s, zero, one = np.cos(angle), np.sin(angle), np.zeros_like(angle), np.ones_like(angle)
-    return np.stack([np.stack([c, zero, s], -1), np.stack([zero, one, zero], -1), np.stack([-s, zero, c], -1)], -2)
-
-
-def _rot_x(angle: np.ndarray) -> np.ndarray:
-    c, s, zero, one = np.cos(angle), np.sin(angle), np.zeros_like(angle), np.ones_like(angle)
-    return np.stack([np.stack([one, zero, zero], -1), np.stack([zero, c, -s], -1), np.stack([zero, s, c], -1)], -2)
-
-
-def _apply(rotation: np.ndarray, vectors: np.ndarray) -> np.ndarray:
-    """(F, 3, 3) x (F, 3) or (3,) -> (F, 3)."""
-    return np.einsum("fij,fj->fi", rotation, np.broadcast_to(vectors, (rotation.shape[0], 3)))
-
-
-def _limb(flexion: np.ndarray, abduction: np.ndarray, side: float) -> np.ndarray:
-    """Unit direction of a limb hanging down, swung forward by `flexion` and outward by `abduction`."""
-    return np.stack(
-        [np.sin(flexion) * np.cos(abduction), side * np.sin(abduction), -np.cos(flexion) * np.cos(abduction)], -1
-    )
-
-
-def _smooth_max(a: np.ndarray, b: np.ndarray, sharpness: float = 0.01) -> np.ndarray:
-    return np.logaddexp(a / sharpness, b / sharpness) * sharpness
-
-
 def simulate(rng: np.random.Generator, body: Body, style: Style, style_name: str, frames: int, fps: int) -> dict:
     """Positions (F, 3) of every joint of the internal skeleton over one sequence."""
     targets = _locomotion_targets(rng, frames, fps, style_name, style) | _gesture_targets(rng, frames, fps, style_name)
@@ -270,7 +235,7 @@ def simulate(rng: np.random.Generator, body: Body, style: Style, style_name: str
 
     heading = rng.choice(4) * np.pi / 2 + rng.normal(0, 0.15) + np.cumsum(ch["turn"]) / fps
     heading = heading + _wobble(rng, frames, fps, 0.03)
-    r_heading = _rot_z(heading)
+    r_heading = rot_z(heading)
     leg_height = {
         side: (body.thigh * np.cos(hip) + body.shin * np.cos(hip - knee)) * np.cos(abduction)
         for side, (hip, knee) in legs.items()
@@ -278,28 +243,28 @@ def simulate(rng: np.random.Generator, body: Body, style: Style, style_name: str
     forward = np.stack([np.cos(heading), np.sin(heading)], -1)
     settle = body.thigh * np.sin(hip_base) + body.shin * np.sin(hip_base - knee_base)  # feet stay put when sitting
     ground = np.cumsum(speed[:, None] * forward, axis=0) / fps - settle[:, None] * forward
-    pelvis = np.concatenate([ground, (_smooth_max(leg_height["l"], leg_height["r"]) + body.ankle_height)[:, None]], -1)
+    pelvis = np.concatenate([ground, (smooth_max(leg_height["l"], leg_height["r"]) + body.ankle_height)[:, None]], -1)
 
     j = {"pelvis": pelvis}
     sway = 0.04 * gait * np.sin(phase)
-    r_trunk = r_heading @ _rot_y(ch["lean"] + _wobble(rng, frames, fps, 0.02)) @ _rot_x(sway)
-    r_head = r_trunk @ _rot_z(ch["head_yaw"] + _wobble(rng, frames, fps, 0.05)) @ _rot_y(ch["head_pitch"])
+    r_trunk = r_heading @ rot_y(ch["lean"] + _wobble(rng, frames, fps, 0.02)) @ rot_x(sway)
+    r_head = r_trunk @ rot_z(ch["head_yaw"] + _wobble(rng, frames, fps, 0.05)) @ rot_y(ch["head_pitch"])
     for side, sign in (("l", 1.0), ("r", -1.0)):
         hip, knee = legs[side]
-        j[f"{side}_hip"] = pelvis + _apply(r_heading, np.array([0.0, sign * body.hip_half_width, 0.0]))
-        j[f"{side}_knee"] = j[f"{side}_hip"] + body.thigh * _apply(r_heading, _limb(hip, abduction, sign))
-        j[f"{side}_ankle"] = j[f"{side}_knee"] + body.shin * _apply(r_heading, _limb(hip - knee, abduction, sign))
+        j[f"{side}_hip"] = pelvis + rotate(r_heading, np.array([0.0, sign * body.hip_half_width, 0.0]))
+        j[f"{side}_knee"] = j[f"{side}_hip"] + body.thigh * rotate(r_heading, limb(hip, abduction, sign))
+        j[f"{side}_ankle"] = j[f"{side}_knee"] + body.shin * rotate(r_heading, limb(hip - knee, abduction, sign))
         foot_pitch = 0.3 * (hip - knee)
         foot = np.stack([np.cos(foot_pitch), np.zeros(frames), -np.sin(foot_pitch)], -1)
-        j[f"{side}_toe"] = j[f"{side}_ankle"] + body.foot * _apply(r_heading, foot)
+        j[f"{side}_toe"] = j[f"{side}_ankle"] + body.foot * rotate(r_heading, foot)
 
     up = np.array([0.0, 0.0, 1.0])
-    j["spine1"] = pelvis + body.spine1 * _apply(r_trunk, up)
-    j["spine2"] = j["spine1"] + body.spine2 * _apply(r_trunk, up)
-    j["spine3"] = j["spine2"] + body.spine3 * _apply(r_trunk, up)
-    j["thorax"] = j["spine3"] + body.neck * _apply(r_trunk, up)
-    j["nose"] = j["thorax"] + _apply(r_head, np.array([body.nose_forward, 0.0, body.nose_up]))
-    j["head"] = j["nose"] + _apply(r_head, np.array([body.head_forward, 0.0, body.head_up]))
+    j["spine1"] = pelvis + body.spine1 * rotate(r_trunk, up)
+    j["spine2"] = j["spine1"] + body.spine2 * rotate(r_trunk, up)
+    j["spine3"] = j["spine2"] + body.spine3 * rotate(r_trunk, up)
+    j["thorax"] = j["spine3"] + body.neck * rotate(r_trunk, up)
+    j["nose"] = j["thorax"] + rotate(r_head, np.array([body.nose_forward, 0.0, body.nose_up]))
+    j["head"] = j["nose"] + rotate(r_head, np.array([body.head_forward, 0.0, body.head_up]))
 
     for side, sign, swing_offset in (("l", 1.0, np.pi), ("r", -1.0, 0.0)):
         swing = gait * style.arm_swing * np.sin(phase + swing_offset)
@@ -316,10 +281,10 @@ def simulate(rng: np.random.Generator, body: Body, style: Style, style_name: str
             (1 - weight) * w + weight * g + _wobble(rng, frames, fps, 0.04)
             for w, g in zip(walking_arm, gesture_arm, strict=True)
         )
-        j[f"{side}_collar"] = j["spine3"] + _apply(r_trunk, np.array([0.0, sign * body.collar_out, body.collar_up]))
-        j[f"{side}_shoulder"] = j[f"{side}_collar"] + _apply(r_trunk, np.array([0.0, sign * body.shoulder_out, 0.0]))
-        j[f"{side}_elbow"] = j[f"{side}_shoulder"] + body.upper_arm * _apply(r_trunk, _limb(psi, beta, sign))
-        j[f"{side}_wrist"] = j[f"{side}_elbow"] + body.forearm * _apply(r_trunk, _limb(psif, betaf, sign))
+        j[f"{side}_collar"] = j["spine3"] + rotate(r_trunk, np.array([0.0, sign * body.collar_out, body.collar_up]))
+        j[f"{side}_shoulder"] = j[f"{side}_collar"] + rotate(r_trunk, np.array([0.0, sign * body.shoulder_out, 0.0]))
+        j[f"{side}_elbow"] = j[f"{side}_shoulder"] + body.upper_arm * rotate(r_trunk, limb(psi, beta, sign))
+        j[f"{side}_wrist"] = j[f"{side}_elbow"] + body.forearm * rotate(r_trunk, limb(psif, betaf, sign))
     return j
 
 

@@ -9,8 +9,20 @@ import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
+from swiftdiff.records import Origin
+
 STARTUP_COLOUR, PROPOSED_COLOUR, ENQUEUED_COLOUR, FRONT_COLOUR = "#9a9a9a", "#1f5fa8", "#2e8b57", "#c0392b"
-RANDOM_START = "random start"
+COLOURS = {Origin.RANDOM_START: STARTUP_COLOUR, Origin.SAMPLER: PROPOSED_COLOUR, Origin.PRESET: ENQUEUED_COLOUR,
+           Origin.ENQUEUED: ENQUEUED_COLOUR}  # fmt: skip
+
+
+@dataclass(frozen=True)
+class TrialOrigin:
+    """Who chose a trial: its colour, and its legend entry ("random start", "GPSampler proposal",
+    an enqueued trial's own label)."""
+
+    origin: Origin
+    label: str
 
 
 @dataclass(frozen=True)
@@ -20,14 +32,8 @@ class StudyProgress:
     objectives: tuple[str, ...]
     numbers: np.ndarray  # (T,) completed trials, by number
     values: np.ndarray  # (T, n_objectives)
-    origins: tuple[str, ...]  # (T,) who chose each trial: "random start", "GPSampler proposal", an enqueued one's label
+    origins: tuple[TrialOrigin, ...]  # (T,) who chose each trial
     front: np.ndarray  # (T,) True on the Pareto front (two objectives) or for the best trial (one)
-
-
-def _colour(origin: str) -> str:
-    if origin == RANDOM_START:
-        return STARTUP_COLOUR
-    return PROPOSED_COLOUR if origin.endswith(" proposal") else ENQUEUED_COLOUR
 
 
 def best_so_far(values: np.ndarray) -> np.ndarray:
@@ -41,10 +47,9 @@ def _wide_range(values: np.ndarray) -> bool:
 
 def _draw_single(ax, progress: StudyProgress) -> None:
     values = progress.values[:, 0]
-    origins = np.array(progress.origins)
     for origin in dict.fromkeys(progress.origins):
-        chosen = origins == origin
-        ax.scatter(progress.numbers[chosen], values[chosen], s=18, color=_colour(origin), label=origin)
+        chosen = np.array([each == origin for each in progress.origins])
+        ax.scatter(progress.numbers[chosen], values[chosen], s=18, color=COLOURS[origin.origin], label=origin.label)
     ax.step(progress.numbers, best_so_far(values), where="post", color=FRONT_COLOUR, label="best so far")
     ax.set_xlabel("trial")
     ax.xaxis.set_major_locator(MaxNLocator(integer=True))  # trial numbers, never 0.2 of one

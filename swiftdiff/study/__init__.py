@@ -1,1 +1,1 @@
-"""The search service: study specs, the storage boundary, the coordinator, workers and launch."""
+"""The search service: study specs, the storage boundary, sampling, studies and their inputs, workers and launch."""

@@ -26,6 +26,7 @@ from optuna.artifacts.exceptions import ArtifactNotFound
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import written_whole
 from swiftdiff.locations import ARTIFACTS_ENV
+from swiftdiff.records import StudyRecord
 
 
 class ArtifactStoreError(SwiftDiffError):
@@ -151,9 +152,22 @@ def open_artifact_store(url: str) -> ArtifactStore:
     return WholeFileArtifactStore(Path(unquote(parts.path)))
 
 
-def study_artifacts(record: dict, home: Path, given: str | None = None) -> ArtifactStore:
+def study_artifacts(record: StudyRecord, home: Path, given: str | None = None) -> ArtifactStore:
     """The artifact store of the study whose record is `record`, as this host reaches it."""
-    return open_artifact_store(artifacts_url(given, record.get("artifacts"), home))
+    return open_artifact_store(artifacts_url(given, record.artifacts, home))
+
+
+def dashboard_artifacts(records: list[StudyRecord], where: str, home: Path, given: str | None = None) -> ArtifactStore:
+    """The one store the dashboard serves: --artifacts, else $SWIFTDIFF_ARTIFACTS, else the one
+    the storage's studies (their `records`) record, else HOME/artifacts; studies recording
+    different ones must be told apart with --artifacts."""
+    recorded = {record.artifacts for record in records if record.artifacts}
+    if len(recorded) > 1 and not (given or os.environ.get(ARTIFACTS_ENV)):
+        raise ArtifactStoreError(
+            f"the studies of {where} record {len(recorded)} artifact stores ({', '.join(sorted(recorded))}): "
+            "choose one with --artifacts"
+        )
+    return open_artifact_store(artifacts_url(given, next(iter(recorded), None), home))
 
 
 TEACHER_INDEX = "files.json"  # written last: an entry is published once its index is

@@ -13,12 +13,13 @@ value the trials were scored by.
 
 import datetime
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import optuna
 from filelock import FileLock
 
+from swiftdiff.records import Latency, LatencyEntry, Retiming, StudentTiming
 from swiftdiff.study.storage import StorageSession
 
 PREFIX = "latency:"
@@ -40,15 +41,16 @@ class TableUse:
     """What one trial took from the table: the entry's timing (and latency), and how it got it."""
 
     key: str
-    timing: dict  # scoring.timing_terms of the entry's first timing
-    latency: dict | None  # the realtime case's latency of the entry's first timing
+    timing: StudentTiming  # the entry's first timing
+    latency: Latency | None  # the realtime case's latency of the entry's first timing
     timed_here: bool  # this trial timed the architecture (its first on this host and device)
     drift: float | None  # this trial's re-timing against the table, where it re-timed
 
 
-def read_table(study: optuna.Study) -> dict[str, dict]:
+def read_table(study: optuna.Study) -> dict[str, LatencyEntry]:
     """Every entry of the study's table, fresh from the storage, by key."""
-    return {key: value for key, value in sorted(study.user_attrs.items()) if key.startswith(PREFIX)}
+    return {key: LatencyEntry.from_dict(value) for key, value in sorted(study.user_attrs.items())
+            if key.startswith(PREFIX)}  # fmt: skip
 
 
 class LatencyTable:
@@ -61,8 +63,8 @@ class LatencyTable:
         self._lock = FileLock(lock)
 
     def use(
-        self, trial: int, num_layers: int, latent_dim: int, *, time: Callable[[], dict],
-        latency: Callable[[], dict] | None = None,
+        self, trial: int, num_layers: int, latent_dim: int, *, time: Callable[[], StudentTiming],
+        latency: Callable[[], Latency] | None = None,
     ) -> TableUse:  # fmt: skip
         """The entry of (num_layers, latent_dim) on this host and device, made with `time()` (and
         `latency()`) where it is missing, and re-timed with them on every RETIME_EVERY-th use."""
@@ -72,36 +74,51 @@ class LatencyTable:
                 entry = read_table(self.study).get(key)
             now = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
             if entry is None:
-                entry = {"host": self.host, "device": self.device, "num_layers": num_layers,
-                         "latent_dim": latent_dim, "timed_by": trial, "timed_at": now, "uses": 1,
-                         "timing": time(), "latency": latency() if latency else None, "retimed": []}  # fmt: skip
-                self.session.set_user_attr(self.study, key, entry)
-                return TableUse(key, entry["timing"], entry["latency"], timed_here=True, drift=None)
-            entry["uses"] += 1
+                entry = LatencyEntry(host=self.host, device=self.device, num_layers=num_layers,
+                                     latent_dim=latent_dim, timed_by=trial, timed_at=now, uses=1, timing=time(),
+                                     latency=latency() if latency else None)  # fmt: skip
+                self.session.set_user_attr(self.study, key, entry.as_dict())
+                return TableUse(key, entry.timing, entry.latency, timed_here=True, drift=None)
+            entry = replace(entry, uses=entry.uses + 1)
             moved = None
-            if entry["uses"] % RETIME_EVERY == 0:
+            if entry.uses % RETIME_EVERY == 0:
                 fresh = time()
-                moved = drift(entry["timing"]["ratio_inf"], fresh["ratio_inf"])
-                again = {"trial": trial, "at": now, "ratio_inf": fresh["ratio_inf"], "drift": moved}
-                if latency and entry["latency"]:
-                    again["latency_ms"] = latency()["latency_ms"]
-                entry["retimed"].append(again)
-            self.session.set_user_attr(self.study, key, entry)
-        return TableUse(key, entry["timing"], entry["latency"], timed_here=False, drift=moved)
+                moved = drift(entry.timing.ratio_inf, fresh.ratio_inf)
+                again = Retiming(trial=trial, at=now, ratio_inf=fresh.ratio_inf, drift=moved,
+                                 latency_ms=latency().latency_ms if latency and entry.latency else None)  # fmt: skip
+                entry = replace(entry, retimed=(*entry.retimed, again))
+            self.session.set_user_attr(self.study, key, entry.as_dict())
+        return TableUse(key, entry.timing, entry.latency, timed_here=False, drift=moved)
 
 
-def latency_rows(entries: dict[str, dict]) -> list[dict]:
+@dataclass(frozen=True)
+class LatencyRow:
+    """One row of the table as `status` shows it (times in ms)."""
+
+    architecture: str
+    host: str
+    device: str
+    student_ms: float
+    teacher_ms: float
+    ratio_inf: float
+    noisy: bool
+    latency_ms: float | None
+    uses: int
+    retimings: int
+    largest_drift: float | None
+
+
+def latency_rows(entries: dict[str, LatencyEntry]) -> list[LatencyRow]:
     """The table as `status` shows it: one row per architecture, host and device, with its timing
     in ms, Ratio_inf, uses and the largest drift of its re-timings."""
     rows = []
     for entry in entries.values():
-        timing, latency = entry["timing"], entry.get("latency") or {}
-        drifts = [abs(again["drift"]) for again in entry.get("retimed", [])]
-        rows.append({
-            "architecture": f"{entry['num_layers']} x {entry['latent_dim']}", "host": entry["host"],
-            "device": entry["device"], "student_ms": 1e3 * timing["inference_time"],
-            "teacher_ms": 1e3 * timing["teacher_inference_time"], "ratio_inf": timing["ratio_inf"],
-            "noisy": timing["timing_noisy"], "latency_ms": latency.get("latency_ms"), "uses": entry["uses"],
-            "retimings": len(drifts), "largest_drift": max(drifts) if drifts else None,
-        })  # fmt: skip
+        timing, drifts = entry.timing, [abs(again.drift) for again in entry.retimed]
+        rows.append(LatencyRow(
+            architecture=f"{entry.num_layers} x {entry.latent_dim}", host=entry.host, device=entry.device,
+            student_ms=1e3 * timing.inference_time, teacher_ms=1e3 * timing.teacher_inference_time,
+            ratio_inf=timing.ratio_inf, noisy=timing.timing_noisy,
+            latency_ms=entry.latency.latency_ms if entry.latency else None, uses=entry.uses,
+            retimings=len(drifts), largest_drift=max(drifts) if drifts else None,
+        ))  # fmt: skip
     return rows

@@ -18,9 +18,10 @@ from swiftdiff.errors import SwiftDiffError
 from swiftdiff.locations import ARTIFACTS_ENV, STORAGE_ENV
 from swiftdiff.progress import ProgressLines, progress_bar
 from swiftdiff.study.artifacts import study_artifacts
-from swiftdiff.study.coordinator import OpenStudy, study_teacher
+from swiftdiff.study.inputs import study_teacher
 from swiftdiff.study.reading import is_multi_objective
 from swiftdiff.study.stopping import StopSignal
+from swiftdiff.study.studies import OpenStudy
 from swiftdiff.study.worker import FINISHED, finished_trials
 
 STOP_GRACE_S = 60

@@ -2,8 +2,8 @@
 terms, running trials, and exporting a trial's student checkpoint from the artifact store."""
 
 import datetime
-import math
 import statistics
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import optuna
@@ -11,77 +11,102 @@ from optuna.trial import FrozenTrial, TrialState
 
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import written_whole
+from swiftdiff.records import TrialRecord, read_trial
 from swiftdiff.study.artifacts import ArtifactStore, one_line, store_errors
-from swiftdiff.study.latency import latency_rows, read_table
-from swiftdiff.terms import TrialTerms
-
-TERMS = (*TrialTerms.SUMMARY, "device", "latency_ms", "latency_budget_ms", "feasible")  # the last three: realtime
-# What `best` prints beside each parameter and term: its unit and meaning.
-MEANINGS = {
-    "lr": "stage-2 learning rate (AdamW, peak of the warm-up and cosine)",
-    "num_layers": "the student's MLP blocks",
-    "latent_dim": "their width",
-    "mse": "eq. 10: the mean squared distance of the student's one-step output from the teacher's (validation)",
-    "ratio_err": "eq. 11: the mean of that distance over the size of the teacher's output",
-    "ratio_acc": "eq. 12: the student's validation ADE-B over the teacher's, minus 1",
-    "ratio_inf": "eq. 13: the student's time over the teacher's, minus 1 (median of paired runs)",
-    "ade_b": "m, validation ADE-B: the best of K futures' mean distance to the true one",
-    "inference_time": "s, Time_s: the student predicting K futures of one observation (median)",
-    "params": "the student's parameters",
-    "epochs_run": "stage-2 epochs trained",
-    "device": "where it trained and was timed",
-    "latency_ms": "ms, the whole prediction at the realtime quantile",
-    "latency_budget_ms": "ms, the realtime deadline",
-    "feasible": "within the deadline",
-}
+from swiftdiff.study.latency import LatencyRow, latency_rows, read_table
 
 
-def status(study: optuna.Study, budget: int) -> dict:
+@dataclass(frozen=True)
+class RunningTrial:
+    number: int
+    worker: str
+    device: str
+    age_s: int | None
+    params: dict
+
+
+@dataclass(frozen=True)
+class FrontTrial:
+    number: int
+    values: dict[str, float]
+    params: dict
+
+
+@dataclass(frozen=True)
+class BestSoFar:
+    number: int
+    value: float
+    params: dict
+
+
+@dataclass(frozen=True)
+class StudyStatus:
+    """Where a study stands (`status`, and `launch`'s summary): its trials by state, those running,
+    its latency table, and its best trial so far (one objective) or its Pareto front (two)."""
+
+    study: str
+    budget: int
+    finished: int
+    counts: dict[str, int]  # trials by state name
+    diverged: int
+    timing_noisy: list[int]  # the trials whose timing stayed noisy
+    running: list[RunningTrial]
+    latency_table: list[LatencyRow]
+    front: list[FrontTrial] | None = None  # two objectives
+    best: BestSoFar | None = None  # one objective
+    versus_preset: "VersusPreset | None" = None
+    no_feasible: str | None = None  # a realtime study none of whose students met the deadline
+
+
+def status(study: optuna.Study, budget: int) -> StudyStatus:
     trials = study.get_trials(deepcopy=False)
     counts = {state.name: sum(t.state == state for t in trials) for state in TrialState}
     now = datetime.datetime.now()
+    records = [read_trial(t) for t in trials]
     running = [
-        {"number": t.number, "worker": t.user_attrs.get("worker", "?"), "device": t.user_attrs.get("device", "?"),
-         "age_s": round((now - t.datetime_start).total_seconds()) if t.datetime_start else None, "params": t.params}
-        for t in trials if t.state == TrialState.RUNNING
+        RunningTrial(number=t.number, worker=record.worker or "?", device=record.device or "?",
+                     age_s=round((now - t.datetime_start).total_seconds()) if t.datetime_start else None,
+                     params=t.params)
+        for t, record in zip(trials, records, strict=True) if t.state == TrialState.RUNNING
     ]  # fmt: skip
-    out = {
-        "study": study.study_name,
-        "budget": budget,
-        "finished": counts["COMPLETE"] + counts["PRUNED"],
-        "counts": counts,
-        "diverged": sum("diverged" in t.user_attrs for t in trials),
-        "timing_noisy": [t.number for t in trials if t.user_attrs.get("timing_noisy")],
-        "running": running,
-        "latency_table": latency_rows(read_table(study)),
-    }
+    diverged = sum(record.diverged is not None for record in records)
+    where = StudyStatus(
+        study=study.study_name, budget=budget, finished=counts["COMPLETE"] + counts["PRUNED"], counts=counts,
+        diverged=diverged, timing_noisy=[t.number for t, record in zip(trials, records, strict=True) if noisy(record)],
+        running=running, latency_table=latency_rows(read_table(study)),
+    )  # fmt: skip
     if is_multi_objective(study):
         front = pareto_front(study) if counts["COMPLETE"] else []
-        out["front"] = [{"number": t.number, "values": objective_values(study, t), "params": t.params} for t in front]
-    else:
-        trained = counts["COMPLETE"] > sum("diverged" in t.user_attrs for t in trials)
-        try:
-            best = best_trial(study) if trained else None
-        except NoFeasibleStudent as none:
-            best, out["no_feasible"] = None, str(none)
-        out["best"] = None if best is None else {"number": best.number, "value": best.value, "params": best.params}
-        out["versus_preset"] = versus_preset(study) if best is not None else None
-    return out
+        return replace(where, front=[FrontTrial(t.number, objective_values(study, t), t.params) for t in front])
+    best, none = None, None
+    try:
+        best = best_trial(study) if counts["COMPLETE"] > diverged else None
+    except NoFeasibleStudent as error:
+        none = str(error)
+    if best is None:
+        return replace(where, no_feasible=none)
+    return replace(where, best=BestSoFar(best.number, best.value, best.params), versus_preset=versus_preset(study))
 
 
 def failure_reason(trial: FrozenTrial) -> str | None:
     """Why a trial trained no usable student: its training diverged (the trial completed, with the
     worst value), or it failed (out of memory, a checkpoint not stored); None for the others."""
-    if "diverged" in trial.user_attrs:
-        return trial.user_attrs["diverged"]
-    return trial.user_attrs.get("failure") if trial.state == TrialState.FAIL else None
+    record = read_trial(trial)
+    if record.diverged is not None:
+        return record.diverged
+    return record.failure if trial.state == TrialState.FAIL else None
+
+
+def noisy(record: TrialRecord) -> bool:
+    return record.terms is not None and record.terms.timing_noisy
 
 
 def timing_note(trial: FrozenTrial) -> str | None:
     """What a reader of a trial must know when its timing stayed noisy after every round."""
-    if not trial.user_attrs.get("timing_noisy"):
+    record = read_trial(trial)
+    if not noisy(record):
         return None
-    pairs, spread = len(trial.user_attrs.get("timing_ratios", ())), trial.user_attrs.get("timing_spread", math.nan)
+    pairs, spread = len(record.terms.timing_ratios), record.terms.timing_spread
     return (f"trial {trial.number}'s timing stayed noisy (its {pairs} paired ratios spread {spread:.2f}): "
             "its Ratio_inf is a median of runs that disagreed; time it again on a quiet host")  # fmt: skip
 
@@ -90,29 +115,34 @@ def run_summary(study: optuna.Study, budget: int) -> list[str]:
     """What `launch` says when its workers are done: the trials by state, the best trial and its
     terms (or the Pareto front's size), and the commands that look further."""
     report = status(study, budget)
-    counts = report["counts"]
-    diverged = f" ({report['diverged']} of them diverged)" if report["diverged"] else ""
+    counts = report.counts
+    diverged = f" ({report.diverged} of them diverged)" if report.diverged else ""
     lines = [f"study {study.study_name}: {counts['COMPLETE']} complete{diverged}, {counts['FAIL']} failed, "
              f"{counts['PRUNED']} pruned of a budget of {budget}"]  # fmt: skip
     failures = [reason for t in study.get_trials(deepcopy=False) if (reason := failure_reason(t))]
     if failures:
         lines.append(f"  the last failure: {failures[-1]}")
-    if report["timing_noisy"]:
-        lines.append(f"  timing stayed noisy in trial(s) {', '.join(map(str, report['timing_noisy']))}")
-    if report.get("no_feasible"):
-        lines.append(f"  {report['no_feasible']}")
-    if report.get("best"):
-        best = report["best"]
-        terms = trial_summary(study, best_trial(study))["terms"]
-        named = ("ratio_err", "ratio_acc", "ratio_inf", "latency_ms")
-        shown = ", ".join(f"{name} {terms[name]:.4g}" for name in named if name in terms)
-        lines.append(f"best: trial {best['number']}, value {best['value']:.6g}, {best['params']}" +
+    if report.timing_noisy:
+        lines.append(f"  timing stayed noisy in trial(s) {', '.join(map(str, report.timing_noisy))}")
+    if report.no_feasible:
+        lines.append(f"  {report.no_feasible}")
+    if report.best:
+        best = report.best
+        record = read_trial(best_trial(study))
+        named = {}
+        if record.terms is not None:
+            named |= {"Ratio_err": record.terms.ratio_err, "Ratio_acc": record.terms.ratio_acc,
+                      "Ratio_inf": record.terms.ratio_inf}  # fmt: skip
+        if record.latency is not None:
+            named["latency (ms)"] = record.latency.latency_ms
+        shown = ", ".join(f"{name} {value:.4g}" for name, value in named.items())
+        lines.append(f"best: trial {best.number}, value {best.value:.6g}, {best.params}" +
                      (f" ({shown})" if shown else ""))  # fmt: skip
-        if report.get("versus_preset"):
-            lines.append(f"  {versus_preset_line(report['versus_preset'])}")
-    elif report.get("front"):
-        lines.append(f"Pareto front: {len(report['front'])} trial(s)")
-    if report.get("best") or report.get("front"):
+        if report.versus_preset:
+            lines.append(f"  {versus_preset_line(report.versus_preset)}")
+    elif report.front:
+        lines.append(f"Pareto front: {len(report.front)} trial(s)")
+    if report.best or report.front:
         name = study.study_name
         lines += [
             "next:",
@@ -124,55 +154,80 @@ def run_summary(study: optuna.Study, budget: int) -> list[str]:
     return lines
 
 
-def _side(trial: FrozenTrial, complete: list[FrozenTrial]) -> dict:
-    """One side of `versus_preset`: the trial's terms, and the spread of the values of every trained
-    trial of its parameters where the study has more than one (the seed's share of the gap)."""
-    same = [t.value for t in complete if t.params == trial.params and "diverged" not in t.user_attrs]
-    attrs = trial.user_attrs
-    return {
-        "number": trial.number, "params": trial.params, "value": trial.value, "ade_b_m": attrs.get("ade_b"),
-        "time_s_ms": 1e3 * attrs["inference_time"] if "inference_time" in attrs else None,
-        "latency_ms": attrs.get("latency_ms"), "trained": len(same),
-        "value_sd": statistics.stdev(same) if len(same) > 1 else None,
-    }  # fmt: skip
+@dataclass(frozen=True)
+class Side:
+    """One side of `versus_preset`: a trial's value and terms, and the spread of the values of every
+    trained trial of its parameters where the study has more than one (the seed's share of a gap)."""
+
+    number: int
+    params: dict
+    value: float
+    ade_b_m: float | None  # validation ADE-B
+    time_s_ms: float | None  # Time_s from the latency table
+    latency_ms: float | None  # the realtime case
+    trained: int  # trials of these parameters that trained a student
+    value_sd: float | None
+
+    @classmethod
+    def of(cls, trial: FrozenTrial, complete: list[FrozenTrial]) -> "Side":
+        same = [t.value for t in complete if t.params == trial.params and read_trial(t).diverged is None]
+        record = read_trial(trial)
+        terms, latency = record.terms, record.latency
+        return cls(
+            number=trial.number, params=trial.params, value=trial.value, ade_b_m=terms.ade_b if terms else None,
+            time_s_ms=1e3 * terms.inference_time if terms else None,
+            latency_ms=latency.latency_ms if latency else None, trained=len(same),
+            value_sd=statistics.stdev(same) if len(same) > 1 else None,
+        )  # fmt: skip
 
 
-def versus_preset(study: optuna.Study) -> dict | None:
+@dataclass(frozen=True)
+class VersusPreset:
+    """The best trial beside the preset's own student, on the same terms (lower is better)."""
+
+    metric: str
+    best: Side
+    preset: Side
+    gain: float  # how much lower the best's value is
+    preset_is_best: bool
+
+
+def versus_preset(study: optuna.Study) -> VersusPreset | None:
     """The best trial beside the preset's own student (the trial `start_with_preset` enqueued) on the
     same terms: the value, the validation ADE-B, Time_s from the latency table and, in the realtime
-    case, the latency; `gain` is how much lower the best's value is. None where the study trained no
-    preset's student to the end (or it diverged), or has no single best."""
+    case, the latency. None where the study trained no preset's student to the end (or it
+    diverged), or has no single best."""
     if is_multi_objective(study):
         return None
     complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-    preset = [t for t in complete if t.user_attrs.get("preset_trial") and "diverged" not in t.user_attrs
-              and "untrained" not in t.user_attrs]  # fmt: skip
+    preset = [t for t in complete if (record := read_trial(t)).is_preset and record.trained]
     if not preset:
         return None
     best = best_trial(study)
     reference = min(preset, key=lambda t: t.number)
-    return {"metric": (study.metric_names or ["value"])[0], "best": _side(best, complete),
-            "preset": _side(reference, complete), "gain": reference.value - best.value,
-            "preset_is_best": best.number == reference.number}  # fmt: skip
+    return VersusPreset(
+        metric=(study.metric_names or ["value"])[0], best=Side.of(best, complete), preset=Side.of(reference, complete),
+        gain=reference.value - best.value, preset_is_best=best.number == reference.number,
+    )  # fmt: skip
 
 
-def versus_preset_line(comparison: dict) -> str:
+def versus_preset_line(comparison: VersusPreset) -> str:
     """What the search earned, in one line (lower values are better in every case)."""
-    best, preset, metric = comparison["best"], comparison["preset"], comparison["metric"]
-    if comparison["preset_is_best"]:
-        return (f"the preset's own student (trial {preset['number']}) is the best: the search found nothing better "
-                f"({metric} {preset['value']:.4g})")  # fmt: skip
-    parts = [f"{metric} {best['value']:.4g} against {preset['value']:.4g}"]
-    if best["ade_b_m"] is not None and preset["ade_b_m"] is not None:
-        parts.append(f"validation ADE-B {best['ade_b_m']:.4f} m against {preset['ade_b_m']:.4f} m")
-    if best["time_s_ms"] is not None and preset["time_s_ms"] is not None:
-        parts.append(f"Time_s {best['time_s_ms']:.3g} ms against {preset['time_s_ms']:.3g} ms")
-    if best["latency_ms"] is not None and preset["latency_ms"] is not None:
-        parts.append(f"latency {best['latency_ms']:.3g} ms against {preset['latency_ms']:.3g} ms")
-    spreads = [f"sd {side['value_sd']:.3g} over {side['trained']} trainings of trial {side['number']}'s parameters"
-               for side in (best, preset) if side["value_sd"] is not None]  # fmt: skip
+    best, preset, metric = comparison.best, comparison.preset, comparison.metric
+    if comparison.preset_is_best:
+        return (f"the preset's own student (trial {preset.number}) is the best: the search found nothing better "
+                f"({metric} {preset.value:.4g})")  # fmt: skip
+    parts = [f"{metric} {best.value:.4g} against {preset.value:.4g}"]
+    if best.ade_b_m is not None and preset.ade_b_m is not None:
+        parts.append(f"validation ADE-B {best.ade_b_m:.4f} m against {preset.ade_b_m:.4f} m")
+    if best.time_s_ms is not None and preset.time_s_ms is not None:
+        parts.append(f"Time_s {best.time_s_ms:.3g} ms against {preset.time_s_ms:.3g} ms")
+    if best.latency_ms is not None and preset.latency_ms is not None:
+        parts.append(f"latency {best.latency_ms:.3g} ms against {preset.latency_ms:.3g} ms")
+    spreads = [f"sd {side.value_sd:.3g} over {side.trained} trainings of trial {side.number}'s parameters"
+               for side in (best, preset) if side.value_sd is not None]  # fmt: skip
     seeds = f"; seed spread: {', '.join(spreads)}" if spreads else "; the seed's spread is not measured in this study"
-    return (f"the search gained {comparison['gain']:.4g} over the preset's own student (trial {preset['number']}): "
+    return (f"the search gained {comparison.gain:.4g} over the preset's own student (trial {preset.number}): "
             f"{', '.join(parts)}{seeds}")
 
 
@@ -218,19 +273,19 @@ def best_trial(study: optuna.Study) -> FrozenTrial:
             f"study '{study.study_name}' has two objectives and no single best; choose a trial of its Pareto front "
             f"with --trial N (front: {front})"
         )
-    trained = [t for t in _completed(study) if "diverged" not in t.user_attrs]
+    trained = [t for t in _completed(study) if read_trial(t).diverged is None]
     if not trained:
         raise SwiftDiffError(f"every completed trial of study '{study.study_name}' diverged; lower search_space.lr")
-    timed = [t for t in trained if "feasible" in t.user_attrs]
+    timed = [(t, record) for t in trained if (record := read_trial(t)).feasible is not None]
     if timed:
-        trained = [t for t in timed if t.user_attrs["feasible"]]
+        trained = [t for t, record in timed if record.feasible]
         if not trained:
-            fastest = min(timed, key=lambda t: t.user_attrs["latency_ms"])
-            budget, quantile = fastest.user_attrs["latency_budget_ms"], fastest.user_attrs["latency_quantile"]
+            fastest, record = min(timed, key=lambda pair: pair[1].latency.latency_ms)
             raise NoFeasibleStudent(
-                f"no student met {budget:g} ms: the fastest, trial {fastest.number} ({fastest.params['num_layers']} x "
-                f"{fastest.params['latent_dim']}), took {fastest.user_attrs['latency_ms']:.3g} ms at quantile "
-                f"{quantile:g}; raise realtime.budget_ms or search smaller students"
+                f"no student met {record.latency_budget_ms:g} ms: the fastest, trial {fastest.number} "
+                f"({fastest.params['num_layers']} x {fastest.params['latent_dim']}), took "
+                f"{record.latency.latency_ms:.3g} ms at quantile {record.latency.latency_quantile:g}; raise "
+                "realtime.budget_ms or search smaller students"
             )
     return min(trained, key=lambda t: t.value)
 
@@ -241,19 +296,29 @@ def pareto_front(study: optuna.Study) -> list[FrozenTrial]:
     return sorted(study.best_trials, key=lambda t: (t.values, t.number))
 
 
-def trial_summary(study: optuna.Study, trial: FrozenTrial) -> dict:
-    single = {} if is_multi_objective(study) else {"value": trial.value}
-    return {
-        "number": trial.number,
-        **single,
-        "values": objective_values(study, trial),
-        "params": trial.params,
-        "proposed_by": trial.user_attrs.get("proposed_by"),
-        "terms": {name: trial.user_attrs[name] for name in TERMS if name in trial.user_attrs},
-        "timing_note": timing_note(trial),
-        "artifact_id": trial.user_attrs.get("artifact_id"),
-        "versus_preset": versus_preset(study) if not is_multi_objective(study) else None,
-    }
+@dataclass(frozen=True)
+class TrialSummary:
+    """What `best` shows of a trial (and, for each trial of a Pareto front, `best` of a pareto study)."""
+
+    number: int
+    value: float | None  # one objective
+    values: dict[str, float]
+    params: dict
+    proposed_by: str | None
+    terms: dict[str, object]  # TrialRecord.shown: its terms by name
+    timing_note: str | None
+    artifact_id: str | None
+    versus_preset: "VersusPreset | None"
+
+
+def trial_summary(study: optuna.Study, trial: FrozenTrial) -> TrialSummary:
+    single = not is_multi_objective(study)
+    record = read_trial(trial)
+    return TrialSummary(
+        number=trial.number, value=trial.value if single else None, values=objective_values(study, trial),
+        params=trial.params, proposed_by=record.proposed_by, terms=record.shown(), timing_note=timing_note(trial),
+        artifact_id=record.artifact_id, versus_preset=versus_preset(study) if single else None,
+    )  # fmt: skip
 
 
 def chosen_trial(study: optuna.Study, number: int | None) -> FrozenTrial:
@@ -263,8 +328,9 @@ def chosen_trial(study: optuna.Study, number: int | None) -> FrozenTrial:
     if not 0 <= number < len(trials) or trials[number].state != TrialState.COMPLETE:
         raise SwiftDiffError(f"study '{study.study_name}' has no completed trial {number}")
     trial = trials[number]
-    if "diverged" in trial.user_attrs:
-        raise SwiftDiffError(f"trial {number} of '{study.study_name}' has no student: {trial.user_attrs['diverged']}")
+    diverged = read_trial(trial).diverged
+    if diverged is not None:
+        raise SwiftDiffError(f"trial {number} of '{study.study_name}' has no student: {diverged}")
     return trial
 
 
@@ -273,7 +339,7 @@ def export_trial(study: optuna.Study, trial: FrozenTrial, store: ArtifactStore, 
     in place)."""
     from swiftdiff.checkpoint import load_checkpoint  # torch: only where a model is read
 
-    artifact_id = trial.user_attrs.get("artifact_id")
+    artifact_id = read_trial(trial).artifact_id
     if not artifact_id:
         raise SwiftDiffError(f"trial {trial.number} of '{study.study_name}' has no stored checkpoint")
     with written_whole(out) as partial:

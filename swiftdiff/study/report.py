@@ -16,11 +16,12 @@ from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.figures import save_figure
 from swiftdiff.figures.predictions import most_multimodal_window, prediction_grid, sample_futures, write_gif
-from swiftdiff.figures.progress import RANDOM_START, StudyProgress, progress_figure
+from swiftdiff.figures.progress import StudyProgress, TrialOrigin, progress_figure
 from swiftdiff.prediction import Predictor
 from swiftdiff.presets import get_preset
+from swiftdiff.records import Origin, TrialRecord, read_trial
 from swiftdiff.study.artifacts import study_artifacts
-from swiftdiff.study.coordinator import StudyError, open_study, spec_data, study_teacher
+from swiftdiff.study.inputs import spec_data, study_teacher
 from swiftdiff.study.reading import (
     export_trial,
     has_completed,
@@ -30,8 +31,8 @@ from swiftdiff.study.reading import (
     versus_preset,
     versus_preset_line,
 )
-from swiftdiff.study.spec import RANDOM_STARTUP, SAMPLERS, spec_from_dict
 from swiftdiff.study.storage import StorageSession
+from swiftdiff.study.studies import OpenStudy, StudyError, open_study
 from swiftdiff.tables import model_row, write_tables
 
 
@@ -39,25 +40,24 @@ def safe_name(name: str) -> str:
     return re.sub(r"[^\w.-]", "_", name)
 
 
-def swiftdiff_studies(session: StorageSession, names: list[str] | None) -> list[tuple[optuna.Study, dict]]:
+def swiftdiff_studies(session: StorageSession, names: list[str] | None) -> list[OpenStudy]:
     """The named studies, or every study of the storage that swiftdiff made."""
     found = []
     for name in names or session.study_names():
         try:
-            opened = open_study(name, session)
+            found.append(open_study(name, session))
         except StudyError:
             if names:
                 raise
             continue  # a study some other tool made in the same database
-        found.append((opened.study, opened.record))
     return found
 
 
-def draw_progress(studies: list[tuple[optuna.Study, dict]], out_dir: Path) -> list[Path]:
-    done = [(study, record) for study, record in studies if has_completed(study)]
+def draw_progress(studies: list[OpenStudy], out_dir: Path) -> list[Path]:
+    done = [opened for opened in studies if has_completed(opened.study)]
     if not done:
         raise SwiftDiffError("no swiftdiff study with a completed trial to plot")
-    return save_figure(progress_figure([study_progress(study, record["case"]) for study, record in done]),
+    return save_figure(progress_figure([study_progress(opened.study, opened.record.case) for opened in done]),
                        out_dir / "progress")  # fmt: skip
 
 
@@ -71,28 +71,28 @@ def study_progress(study: optuna.Study, case: str) -> StudyProgress:
     if is_multi_objective(study):
         best = {t.number for t in study.best_trials}
     else:
-        trained = [t for t in complete if "diverged" not in t.user_attrs]
+        trained = [t for t in complete if read_trial(t).diverged is None]
         best = {min(trained, key=lambda t: t.value).number} if trained else set()
     return StudyProgress(
         study=study.study_name, case=case,
         objectives=tuple(study.metric_names or [f"objective {i}" for i in range(values.shape[1])]),
         numbers=np.array([t.number for t in complete]), values=values,
-        origins=tuple(trial_origin(str(t.user_attrs.get("proposed_by", ""))) for t in complete),
+        origins=tuple(trial_origin(read_trial(t)) for t in complete),
         front=np.array([t.number in best for t in complete]),
     )  # fmt: skip
 
 
-def trial_origin(proposed_by: str) -> str:
-    """The progress figure's legend entry for a trial's proposed_by."""
-    if proposed_by == RANDOM_STARTUP:
-        return RANDOM_START
-    if proposed_by in SAMPLERS or not proposed_by:
-        return f"{proposed_by or 'sampler'} proposal"
-    return proposed_by  # an enqueued trial's own label, as "the tiny preset's own"
+def trial_origin(record: TrialRecord) -> TrialOrigin:
+    """Who chose a trial, as the progress figure's legend names and colours it."""
+    if record.origin is Origin.RANDOM_START:
+        return TrialOrigin(record.origin, "random start")
+    if record.origin is Origin.SAMPLER:
+        return TrialOrigin(record.origin, f"{record.proposed_by or 'sampler'} proposal")
+    return TrialOrigin(record.origin, record.proposed_by or record.origin.value)  # as "the tiny preset's own"
 
 
 def draw_predictions(
-    study: optuna.Study, record: dict, trial: optuna.trial.FrozenTrial, home: Path, out_dir: Path, *,
+    opened: OpenStudy, trial: optuna.trial.FrozenTrial, home: Path, out_dir: Path, *,
     device: torch.device, window: int | None = None, samples: int = 3, seed: int = 0, gif: bool = False,
     progress: bool = True, view_deg: float | None = None, artifacts: str | None = None,
 ) -> list[Path]:  # fmt: skip
@@ -100,8 +100,9 @@ def draw_predictions(
     trial's SwiftDiff on one test window. `artifacts`: a store URL overriding the study's."""
     if samples < 1:
         raise SwiftDiffError(f"--samples must be at least 1, got {samples}")
+    study, record = opened.study, opened.record
     teacher = study_teacher(record, home, artifacts)
-    data = spec_data(spec_from_dict(record["spec"]), home)
+    data = spec_data(opened.spec, home)
     teacher.check_data(data)
     windows = data.windows("test")
     index = most_multimodal_window(data.multimodal_gt("test").sizes()) if window is None else window
@@ -120,7 +121,7 @@ def draw_predictions(
     predictors[f"SwiftDiff {shape} (trial {trial.number})"] = Predictor.from_checkpoint(student, device)
     models = sample_futures(predictors, windows[index], data.config, samples=samples, seed=seed)
     stem = out_dir / f"predictions-{safe_name(study.study_name)}"
-    title = f"{study.study_name} ({record['case']}): {data.config.name} test window {index}"
+    title = f"{study.study_name} ({record.case}): {data.config.name} test window {index}"
     grid = prediction_grid(windows[index], data.config, models, title=title, view_deg=view_deg)
     paths = save_figure(grid, stem)
     if gif:
@@ -148,11 +149,11 @@ def write_report(
         raise SwiftDiffError(f"--samples must be at least 1, got {samples}")
     studies = swiftdiff_studies(session, names)
     if not names:  # named studies must have a completed trial; of the rest, those that have one
-        studies = [(study, record) for study, record in studies if has_completed(study)]
+        studies = [opened for opened in studies if has_completed(opened.study)]
     results, teacher_rows, drawn, noisy, searched = [], {}, [], [], []
-    for study, record in studies:
+    for opened in studies:
+        study, record, spec = opened.study, opened.record, opened.spec
         teacher = study_teacher(record, home, artifacts)
-        spec = spec_from_dict(record["spec"])
         data = spec_data(spec, home)
         if teacher.key not in teacher_rows:
             name = f"One-step TransFusion ({teacher.key[:8]})"
@@ -165,24 +166,24 @@ def write_report(
         rows = {}
         for trial in trials:
             label = f"trial {trial.number}, " if is_multi_objective(study) else ""
-            rows[f"SwiftDiff, {record['case']} ({label}{study.study_name})"] = trial
+            rows[f"SwiftDiff, {record.case} ({label}{study.study_name})"] = trial
         comparison = versus_preset(study)
         if comparison is not None:  # the search's winner beside the student it would have had without searching
             searched.append(f"{study.study_name}: {versus_preset_line(comparison)}")
-            if not comparison["preset_is_best"]:
-                preset = study.trials[comparison["preset"]["number"]]
+            if not comparison.preset_is_best:
+                preset = study.trials[comparison.preset.number]
                 rows[f"SwiftDiff, the preset's own (trial {preset.number}, {study.study_name})"] = preset
         for name, trial in rows.items():
             with tempfile.TemporaryDirectory() as folder:
                 path = export_trial(study, trial, store, Path(folder) / "chosen.pt")
                 predictor = Predictor.from_checkpoint(load_checkpoint(path), device, spec.timing.precision)
             results.append(model_row(name, predictor, data, samples=samples, progress=progress))
-        drawn += draw_predictions(study, record, trials[0], home, out_dir, device=device, progress=progress,
+        drawn += draw_predictions(opened, trials[0], home, out_dir, device=device, progress=progress,
                                   artifacts=artifacts)  # fmt: skip
     if not results:
         raise SwiftDiffError(f"no swiftdiff study with a completed trial in {session.masked}")
     figures = [path for path in draw_progress(studies, out_dir) + drawn if path.suffix == ".png"]
-    presets = dict.fromkeys(record["spec"]["preset"] for _, record in studies)
+    presets = dict.fromkeys(opened.spec.preset for opened in studies)
     notes = [warning for name in presets if (warning := get_preset(name).warning())] + noisy + searched
     tables = write_tables(results, out_dir, stem="report", figures=figures, notes=notes)
     return StudyReport(results=results, tables=tables, figures=figures, notes=notes)

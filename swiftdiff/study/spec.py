@@ -12,7 +12,7 @@ from swiftdiff.device import PRECISIONS
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import read_yaml
 from swiftdiff.objectives import Weights
-from swiftdiff.presets import PRESETS
+from swiftdiff.presets import PRESETS, TimingSettings
 
 # What each case asks Optuna to minimise: one value, or for pareto two (the trade-off is the user's);
 # realtime minimises Ratio_err under the constraint that the prediction meets its deadline.
@@ -70,14 +70,6 @@ class Validation:
     acc_samples: int | None = None
     fraction: float = DEFAULT_VAL_FRACTION  # the tail split's share, where no subject is held out
     subjects: tuple[str, ...] | None = None  # held out whole; None: the import's choice; (): the tail split
-
-
-@dataclass(frozen=True)
-class TimingSettings:
-    samples: int = 50  # K of the timed predictions
-    runs: int = 10  # timed pairs (teacher, student) after warm-up, per round
-    precision: str = "float32"
-    threads: int | None = None  # CPU threads while timing; None: all cores (the other workers wait)
 
 
 @dataclass(frozen=True)
@@ -147,8 +139,8 @@ class StudySpec:
     def preset_params(self) -> dict[str, float]:
         """The preset's student and stage-2 learning rate as search parameters."""
         preset = PRESETS[self.preset]
-        return {"lr": preset.stage2.lr, "num_layers": preset.student["num_layers"],
-                "latent_dim": preset.student["latent_dim"]}  # fmt: skip
+        return {"lr": preset.stage2.lr, "num_layers": preset.student.num_layers,
+                "latent_dim": preset.student.latent_dim}  # fmt: skip
 
     def with_case(self, case: str) -> "StudySpec":
         check_case(self.source, case, self.pruner)

@@ -24,13 +24,13 @@ from sqlalchemy.engine import make_url
 
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.locations import DEFAULT_STORAGE, STORAGE_ENV
+from swiftdiff.records import StudyRecord, carried_question
 
 if TYPE_CHECKING:
     from swiftdiff.study.artifacts import ArtifactStore
 
 SQLITE_BUSY_TIMEOUT_S = 60
 OUTAGE_POLL_S = 1.0  # how often a worker asks a database that went away whether it is back
-ASKED_BEFORE_RUNNING = ("proposed_by", "retry_of", "preset_trial")  # the user attributes a trial has before it runs
 # Database kinds people write that SQLAlchemy spells otherwise, and the extras that install the
 # drivers of the kinds this project's URLs use.
 MEANT = {"postgres": "postgresql", "pg": "postgresql", "psql": "postgresql", "mariadb": "mysql+pymysql",
@@ -171,9 +171,22 @@ class StorageSession:
             reason = str(error).splitlines()[0][:200]
             raise StorageError(f"cannot {doing} storage {self.masked}: {reason}") from None
 
+    def study_records(self) -> list[StudyRecord]:
+        """The records of every study of the storage that swiftdiff created."""
+        with self.failures("read the studies of"):
+            studies = self.storage.get_all_studies()
+        return [record for study in studies if (record := StudyRecord.read(study.user_attrs)) is not None]
+
     def set_user_attr(self, target: optuna.Study | optuna.Trial, key: str, value: object) -> None:
         with self.failures(f"write {key} to"):
             target.set_user_attr(key, value)
+
+    def save_note(self, target: optuna.Study | optuna.Trial, body: str) -> None:
+        """The study's or the trial's note, as optuna-dashboard shows it (Markdown)."""
+        from optuna_dashboard import save_note
+
+        with self.failures("write a note to"):
+            save_note(target, body)
 
     def upload_artifact(self, trial: optuna.Trial, path: Path, store: "ArtifactStore") -> str:
         """Store `path` as an artifact of `trial` in `store`; returns its id."""
@@ -183,7 +196,7 @@ class StorageSession:
             try:
                 return optuna.artifacts.upload_artifact(
                     artifact_store=store, file_path=str(path), study_or_trial=trial,
-                    mimetype=BINARY if path.suffix in (".pt", ".onnx") else None,
+                    mimetype=BINARY if path.suffix in (".pt", ".onnx") else None,  # a .png: image/png
                 )  # fmt: skip
             except store_errors() as error:
                 raise StorageError(f"cannot store {path.name} in {store.url}: {one_line(error)}") from None
@@ -202,7 +215,7 @@ class RetryWithoutResults(optuna.storages.RetryHeartbeatStaleTrialCallback):
 
     def __call__(self, study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
         question = copy.copy(trial)
-        question.user_attrs = {key: trial.user_attrs[key] for key in ASKED_BEFORE_RUNNING if key in trial.user_attrs}
+        question.user_attrs = carried_question(trial)
         question.system_attrs = {
             key: value for key, value in trial.system_attrs.items()
             if not key.startswith(("artifacts:", "completed_rung_"))

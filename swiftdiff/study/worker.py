@@ -13,33 +13,37 @@ import math
 import os
 import socket
 import tempfile
-import threading
 import time
 import warnings
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import optuna
+import sqlalchemy
 import torch
 from optuna.trial import TrialState
 
 from swiftdiff.checkpoint import save_checkpoint
-from swiftdiff.distill import distill_student
+from swiftdiff.distill import distill_student, student_run
 from swiftdiff.host_gate import host_gate
-from swiftdiff.prediction import check_precision
+from swiftdiff.prediction import Predictor, check_precision
 from swiftdiff.presets import get_preset
+from swiftdiff.records import RANDOM_STARTUP, Origin, StudentTiming, TrialWriter, question, read_trial
 from swiftdiff.scoring import StudentScorer
 from swiftdiff.study.artifacts import ArtifactStore, study_artifacts
-from swiftdiff.study.coordinator import OpenStudy, StudyError, open_study, spec_data, study_teacher, trial_seed
+from swiftdiff.study.callbacks import ReportObjective, ShareIdleCores
+from swiftdiff.study.inputs import spec_data, study_teacher
 from swiftdiff.study.latency import DRIFT_WARNING, LatencyTable, TableUse
-from swiftdiff.study.reading import failure_reason
-from swiftdiff.study.spec import PARAMETERS, RANDOM_STARTUP, StudySpec
+from swiftdiff.study.notes import study_note, trial_note
+from swiftdiff.study.outages import heartbeat_failures_in_one_line, root_cause, wait_for_the_database
+from swiftdiff.study.reading import failure_reason, run_summary
+from swiftdiff.study.sampling import trial_seed
+from swiftdiff.study.spec import PARAMETERS, StudySpec
 from swiftdiff.study.stopping import StopSignal, StopWhenAsked
-from swiftdiff.study.storage import ASKED_BEFORE_RUNNING, StorageError, StorageSession
+from swiftdiff.study.storage import StorageError, StorageSession
+from swiftdiff.study.studies import OpenStudy, StudyError, open_study
 from swiftdiff.teachers.entry import CachedTeacher
 from swiftdiff.timing import all_cores
-from swiftdiff.training.loop import Callback, DivergedError, TrainingRun
+from swiftdiff.training.loop import Callback, DivergedError
 
 FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
 LIVE = (TrialState.RUNNING, TrialState.WAITING, *FINISHED)
@@ -48,62 +52,10 @@ WAIT_POLL_S = 1.0
 # runs its parameters again), or, on SQLite, both took the same enqueued trial from the queue
 # (SQLite has no SELECT ... FOR UPDATE, so Optuna's claim of a waiting trial is not atomic there).
 FAILED_ELSEWHERE = "another worker finished the trial first (a late heartbeat, or both took it from the queue)"
-DATABASE_OUTAGE_S = 300  # how long a worker waits for its database to come back before it gives up
 
 
 def finished_trials(study: optuna.Study) -> int:
     return len(study.get_trials(deepcopy=False, states=FINISHED))
-
-
-class ReportObjective(Callback):
-    """Reports the estimated objective every `every` epochs, says so in the worker's log, and lets
-    the pruner stop the trial (recording the epoch it stopped at)."""
-
-    def __init__(
-        self, trial: optuna.Trial, scorer: StudentScorer, spec: StudySpec, timing: dict[str, float], every: int,
-        record: Callable[..., None],
-    ) -> None:  # fmt: skip
-        self.trial, self.scorer, self.spec, self.timing, self.every = trial, scorer, spec, timing, every
-        self.record = record
-
-    def on_epoch_end(self, run: TrainingRun) -> None:
-        epoch = run.state.epoch
-        if epoch % self.every:
-            return
-        value = self.scorer.estimate(run.model, case=self.spec.case, weights=self.spec.weights, timing=self.timing)
-        self.trial.report(value, step=epoch)
-        pruned = self.trial.should_prune()
-        print(f"trial {self.trial.number}: epoch {epoch} of {run.settings.epochs}, loss {run.state.epoch_loss:.4g}, "
-              f"estimated {self.spec.objectives[0]} {value:.4g}{'; pruned' if pruned else ''}", flush=True)  # fmt: skip
-        if pruned:
-            self.record(self.trial, pruned_at_epoch=epoch)
-            raise optuna.TrialPruned(f"pruned at epoch {epoch} (estimated objective {value:.4g})")
-
-
-class ShareIdleCores(Callback):
-    """On a CPU, a trial that is the last one running on its host trains on every core the host's
-    other workers left idle (the demo's 2 workers: the round's last trial on both cores, not one
-    while the other waits), and goes back to its own share once another trial starts there. The
-    student's latency comes from the latency table, so its timing does not change with this."""
-
-    def __init__(self, study: optuna.Study, trial: optuna.Trial, host: str, share: int) -> None:
-        self.study, self.trial, self.host, self.share = study, trial, host, share
-        self.cores = all_cores()
-
-    def on_train_start(self, run: TrainingRun) -> None:
-        torch.set_num_threads(self.share)
-
-    def on_epoch_end(self, run: TrainingRun) -> None:
-        others = [t for t in self.study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
-                  if t.number != self.trial.number and host_of(t.user_attrs.get("worker")) == self.host]  # fmt: skip
-        wanted = self.share if others else self.cores
-        if torch.get_num_threads() != wanted:
-            print(f"trial {self.trial.number}: {wanted} thread(s) from epoch {run.state.epoch + 1}"
-                  f"{'' if others else ' (the last trial running on this host)'}", flush=True)  # fmt: skip
-            torch.set_num_threads(wanted)
-
-    def on_train_end(self, run: TrainingRun) -> None:
-        torch.set_num_threads(self.share)
 
 
 class Objective:
@@ -115,7 +67,7 @@ class Objective:
         spec = self.spec
         check_precision(spec.timing.precision, device)
         self.data = spec_data(spec, home)
-        recorded = opened.record.get("data_fingerprint")
+        recorded = opened.record.data_fingerprint
         if recorded and self.data.fingerprint != recorded:  # data is not shipped: each host has its own copy
             where = spec.data or f"the synthetic default in {home}"
             raise StudyError(
@@ -128,14 +80,14 @@ class Objective:
             device, pairs=spec.validation.pairs, acc_samples=spec.validation.acc_samples, gate=self.gate
         )
         self.scorer = StudentScorer(
-            teacher, device, timing_samples=spec.timing.samples, timing_runs=spec.timing.runs,
-            precision=spec.timing.precision, gate=self.gate, validation=validation,
+            teacher, device, timing=spec.timing, gate=self.gate, validation=validation,
         )  # fmt: skip
         self.host = socket.gethostname()
         self.worker = f"{self.host}:{os.getpid()}"
         self.threads = torch.get_num_threads()  # this worker's share of the host's cores (launch's plan)
         self.latency = LatencyTable(opened.session, opened.study, home, host=self.host, device=str(device))
         self.answered: optuna.Trial | None = None  # the last trial this worker ran
+        self.epochs = student_run(get_preset(spec.preset), **spec.training.overrides()).settings.epochs
 
     def _surplus(self, trial: optuna.Trial) -> bool:
         earlier = [t for t in self.study.get_trials(deepcopy=False, states=LIVE) if t.number < trial.number]
@@ -169,7 +121,7 @@ class Objective:
 
     def _architecture_timing(self, trial: optuna.Trial, params: dict[str, float]) -> TableUse:
         """The student's timing (and in the realtime case its latency, the sampler's constraint:
-        `latency_ms` and `feasible`, read by swiftdiff/study/coordinator.py) from the study's
+        `latency_ms` and `feasible`, read by swiftdiff/study/sampling.py) from the study's
         latency table, measured there first where this host has not timed the architecture."""
         layers, width = params["num_layers"], params["latent_dim"]
         realtime = self.spec.realtime if self.spec.case == "realtime" else None
@@ -184,9 +136,9 @@ class Objective:
         )  # fmt: skip
         self._record(trial, latency_entry=use.key, latency_timed_here=use.timed_here)
         timing = use.timing
-        if use.timed_here and timing["timing_noisy"]:
-            print(f"trial {trial.number}: its timing stayed noisy (paired ratios spread {timing['timing_spread']:.2f} "
-                  f"over {len(timing['timing_ratios'])} pairs); Ratio_inf {timing['ratio_inf']:.4g} is a median",
+        if use.timed_here and timing.timing_noisy:
+            print(f"trial {trial.number}: its timing stayed noisy (paired ratios spread {timing.timing_spread:.2f} "
+                  f"over {len(timing.timing_ratios)} pairs); Ratio_inf {timing.ratio_inf:.4g} is a median",
                   flush=True)  # fmt: skip
         if use.drift is not None:
             self._record(trial, latency_drift=use.drift)
@@ -194,24 +146,24 @@ class Objective:
                 print(f"trial {trial.number}: {layers} x {width} timed again {use.drift:+.0%} off the latency table's "
                       "Time_s / Time_t; the table keeps its first timing", flush=True)  # fmt: skip
         if realtime:
-            feasible = use.latency["latency_ms"] <= realtime.budget_ms
-            self._record(trial, **use.latency, latency_budget_ms=realtime.budget_ms, feasible=feasible)
+            feasible = use.latency.latency_ms <= realtime.budget_ms
+            self._record(trial, latency=use.latency, latency_budget_ms=realtime.budget_ms, feasible=feasible)
         return use
 
     def _over_budget(self, trial: optuna.Trial, use: TableUse) -> tuple[float, ...]:
         """A realtime trial whose architecture the latency table puts over the deadline: not
         trained; it completes with the worst value the search can be told, beside its constraint."""
         realtime = self.spec.realtime
-        self._record(trial, untrained=f"over the latency budget: {use.latency['latency_ms']:.3g} ms at quantile "
+        self._record(trial, untrained=f"over the latency budget: {use.latency.latency_ms:.3g} ms at quantile "
                                       f"{realtime.quantile:g} against {realtime.budget_ms:g} ms")  # fmt: skip
         return self.scorer.searched_values((math.inf,), self.spec.case, self.spec.weights)
 
-    def _ask_again(self, trial: optuna.Trial, params: dict[str, float], proposed_by: str) -> None:
+    def _ask_again(self, trial: optuna.Trial, params: dict[str, float], origin: Origin, proposed_by: str) -> None:
         """A trial whose checkpoint could not be stored runs its parameters again (the disk may have
         room, the store may be back, by then); `budget.max_failed` stops a worker whose store stays
         away, leaving the retry waiting for the next one."""
-        asked = {key: trial.user_attrs[key] for key in ASKED_BEFORE_RUNNING if key in trial.user_attrs}
-        asked |= {"proposed_by": proposed_by, "retry_of": trial.user_attrs.get("retry_of", trial.number)}
+        first = read_trial(trial).retry_of
+        asked = question(origin, proposed_by, retry_of=trial.number if first is None else first)
         with self.session.failures("enqueue a retry in"):
             self.study.enqueue_trial(params, user_attrs=asked)
 
@@ -220,21 +172,58 @@ class Objective:
         once that one has completed, so the dashboard shows what each trial earned."""
         if len(searched) > 1:
             return
-        if trial.user_attrs.get("preset_trial"):
+        if read_trial(trial).is_preset:
             self._record(trial, versus_preset=0.0)
             return
         done = [t for t in self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-                if t.user_attrs.get("preset_trial") and "diverged" not in t.user_attrs]  # fmt: skip
+                if (record := read_trial(t)).is_preset and record.trained]  # fmt: skip
         if done:
             self._record(trial, versus_preset=searched[0] - done[0].value)
 
-    def _record(self, trial: optuna.Trial, **attributes: object) -> None:
-        for key, value in attributes.items():
-            self.session.set_user_attr(trial, key, value)
+    def _record(self, trial: optuna.Trial, **fields: object) -> None:
+        TrialWriter(self.session, trial)(**fields)
 
     def __call__(self, trial: optuna.Trial) -> tuple[float, ...]:
         self.answered = trial  # before it runs: a run that breaks off because the trial finished elsewhere counts
-        return self._run(trial)
+        values = None
+        try:
+            values = self._run(trial)
+            return values
+        finally:
+            self._note(trial, values)
+
+    def _upload_figure(self, trial: optuna.Trial, student: Predictor) -> None:
+        """A small figure of the trial's student beside its teacher on the middle validation window
+        (3 futures each), an image artifact the dashboard previews. Not drawn is said in the log."""
+        from swiftdiff.figures import save_figure
+        from swiftdiff.figures.predictions import prediction_grid, sample_futures
+
+        windows = self.data.windows("val")
+        index = len(windows) // 2
+        params = trial.params
+        predictors = {"one-step TransFusion": self.scorer.one_step,
+                      f"SwiftDiff {params['num_layers']} x {params['latent_dim']}": student}  # fmt: skip
+        try:
+            with tempfile.TemporaryDirectory() as folder, self.gate.computing():
+                models = sample_futures(predictors, windows[index], self.data.config, samples=3, seed=0)
+                grid = prediction_grid(windows[index], self.data.config, models,
+                                       title=f"trial {trial.number}: validation window {index}")  # fmt: skip
+                (path,) = save_figure(grid, Path(folder) / f"trial-{trial.number}-predictions", formats=("png",))
+                self.session.upload_artifact(trial, path, self.artifacts)
+        except (OSError, StorageError) as error:
+            print(f"trial {trial.number}: its prediction figure was not stored ({str(error).splitlines()[0]})",
+                  flush=True)  # fmt: skip
+
+    def _note(self, trial: optuna.Trial, values: tuple[float, ...] | None) -> None:
+        """The trial's story as the dashboard shows it, however it ended; a note the database does
+        not take is said in the log, and the trial goes on to be told."""
+        try:
+            stored = self.session.storage.get_trial(trial._trial_id)
+            told = values[0] if values and len(values) == 1 else None
+            body = trial_note(stored, metric=self.spec.objectives[0], epochs=self.epochs, value=told)
+            self.session.save_note(trial, body)
+        except (StorageError, sqlalchemy.exc.SQLAlchemyError) as error:
+            print(f"trial {trial.number}: its note was not written ({str(error).splitlines()[0]})", flush=True)
 
     def told_elsewhere(self) -> bool:
         """Whether the trial this worker ran last was finished by another before its answer arrived:
@@ -251,30 +240,34 @@ class Objective:
         params = self._suggest(trial)
         sampler = self.spec.sampler.type
         startup = sampler == "GPSampler" and not trial.relative_params
-        proposed_by = trial.user_attrs.get("proposed_by") or (RANDOM_STARTUP if startup else sampler)
-        self._record(trial, proposed_by=proposed_by, device=str(self.device), worker=self.worker)
+        asked = read_trial(trial)
+        if asked.proposed_by:  # an enqueued question: the preset's own, a retry
+            origin, proposed_by = asked.origin, asked.proposed_by
+        else:
+            origin, proposed_by = (Origin.RANDOM_START, RANDOM_STARTUP) if startup else (Origin.SAMPLER, sampler)
+        self._record(trial, origin=origin, proposed_by=proposed_by, device=str(self.device), worker=self.worker)
         use = self._architecture_timing(trial, params)
-        if self.spec.case == "realtime" and use.latency["latency_ms"] > self.spec.realtime.budget_ms:
+        if self.spec.case == "realtime" and use.latency.latency_ms > self.spec.realtime.budget_ms:
             return self._over_budget(trial, use)
-        preset = get_preset(self.spec.preset)
         training = self.spec.training
-        dropout = preset.student["dropout"] if training.dropout is None else training.dropout
-        settings = preset.stage2.with_overrides(lr=params["lr"], **training.overrides())
+        run = student_run(
+            get_preset(self.spec.preset), num_layers=params["num_layers"], latent_dim=params["latent_dim"],
+            dropout=training.dropout, lr=params["lr"], **training.overrides(),
+        )  # fmt: skip
         seed = trial_seed(self.spec.sampler.seed, trial.number) if training.seed is None else training.seed
 
-        def callbacks(timing: dict[str, float]) -> list[Callback]:
+        def callbacks(timing: StudentTiming) -> list[Callback]:
             hooks: list[Callback] = [StopWhenAsked(self.stop)]
             if self.device.type == "cpu" and self.threads < all_cores():
                 hooks.append(ShareIdleCores(self.study, trial, self.host, self.threads))
             if self.spec.pruner is not None:
-                every = max(1, settings.epochs // 10)
+                every = max(1, run.settings.epochs // 10)
                 hooks.append(ReportObjective(trial, self.scorer, self.spec, timing, every, self._record))
             return hooks
 
         try:
             result = distill_student(
-                self.teacher, self.data, settings, num_layers=params["num_layers"], latent_dim=params["latent_dim"],
-                dropout=dropout, device=self.device, seed=seed, callbacks=callbacks, progress=False,
+                self.teacher, self.data, run, device=self.device, seed=seed, callbacks=callbacks, progress=False,
                 scorer=self.scorer, timing=use.timing,
             )  # fmt: skip
         except DivergedError as error:
@@ -283,7 +276,7 @@ class Objective:
             self._record(trial, failure=str(error).splitlines()[0])
             return self._no_value()
         terms = result.terms
-        self._record(trial, **terms.as_dict())
+        self._record(trial, terms=terms)
         saving = time.perf_counter()
         try:
             with tempfile.TemporaryDirectory() as folder, self.gate.computing():
@@ -292,22 +285,18 @@ class Objective:
         except (OSError, StorageError) as error:  # a full or read-only disk, a store away: the trial fails, with why
             reason = error.strerror if isinstance(error, OSError) and error.strerror else str(error)
             self._record(trial, failure=f"the trial's checkpoint could not be stored: {reason.splitlines()[0]}")
-            self._ask_again(trial, params, proposed_by)
+            self._ask_again(trial, params, origin, proposed_by)
             return self._no_value()
         seconds = result.seconds | {"checkpoint": time.perf_counter() - saving}
+        self._upload_figure(trial, result.predictor)
         self._record(trial, seconds={phase: round(value, 2) for phase, value in seconds.items()})
         values = terms.objective(self.spec.case, self.spec.weights)
         searched = self.scorer.searched_values(values, self.spec.case, self.spec.weights)
-        self._record(trial, artifact_id=artifact_id, objective=list(values))
+        self._record(trial, artifact_id=artifact_id, objective=values)
         self._versus_preset(trial, searched)
         if searched != values:
             self._record(trial, softened="worse than holding the last pose: the search sees it squashed above that")
         return searched
-
-
-def host_of(worker: str | None) -> str | None:
-    """The host of a trial's `worker` attribute (host:pid)."""
-    return worker.rpartition(":")[0] if worker else None
 
 
 def next_step(study: optuna.Study, budget: int) -> str:
@@ -356,6 +345,8 @@ def run_worker(
             try:
                 step = next_step(study, spec.trials)
                 if step == "done":
+                    if ran:  # the study's note, from whichever worker ends last
+                        opened.session.save_note(study, study_note(run_summary(study, spec.trials)))
                     return ran
                 stop.check()
                 if step == "wait":
@@ -387,41 +378,3 @@ def run_one_trial(study: optuna.Study, objective: Objective) -> int:
         print(f"{root_cause(error)}: {FAILED_ELSEWHERE}; going on", flush=True)
         return 0
     return 1
-
-
-def wait_for_the_database(session: StorageSession, error: Exception, stop: StopSignal) -> None:
-    """The database went away: wait for it (the trial under way is left RUNNING; once its
-    heartbeat is stale, a worker fails it and runs its parameters again), then go on."""
-    print(f"the database went away ({root_cause(error)}); waiting up to {DATABASE_OUTAGE_S} s for it", flush=True)
-    waited = session.wait_until_reachable(DATABASE_OUTAGE_S, stop.sleep)
-    print(f"the database is back after {waited:.0f} s; going on", flush=True)
-
-
-def root_cause(error: BaseException) -> str:
-    """The first line of the innermost error behind `error`: the driver's own words (Optuna's
-    wrappers guess at causes that are not this one)."""
-    said = []
-    while error is not None:
-        if str(error).strip("() "):
-            said.append(str(error).splitlines()[0][:160])
-        error = error.__cause__ or error.__context__
-    return said[-1] if said else "no reason given"
-
-
-@contextmanager
-def heartbeat_failures_in_one_line() -> Iterator[None]:
-    """Optuna's heartbeat thread dies with a traceback when the database goes away; say it in one
-    line instead (the worker's own loop waits for the database)."""
-    default = threading.excepthook
-
-    def hook(failure: threading.ExceptHookArgs) -> None:
-        if failure.thread is not None and "heartbeat" in failure.thread.name:
-            print(f"heartbeat not recorded: {root_cause(failure.exc_value)}", flush=True)
-        else:
-            default(failure)
-
-    threading.excepthook = hook
-    try:
-        yield
-    finally:
-        threading.excepthook = default

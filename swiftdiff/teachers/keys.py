@@ -2,6 +2,7 @@
 
 import hashlib
 import json
+from dataclasses import asdict
 
 from swiftdiff.checkpoint import Checkpoint, weights_digest
 from swiftdiff.data import MotionData
@@ -20,7 +21,7 @@ def content_key(*parts: object) -> str:
 
 def stage0_key(preset: Preset, data: MotionData, *, settings: TrainSettings, seed: int) -> str:
     """Names the S-step teacher stage 0 trains from these inputs with today's algorithm."""
-    return content_key("stage0", STAGE0_ALGORITHM, data.fingerprint, preset.teacher, preset.teacher_steps,
+    return content_key("stage0", STAGE0_ALGORITHM, data.fingerprint, asdict(preset.teacher), preset.teacher_steps,
                        settings.recorded(), preset.cond_drop, preset.ema_decay, seed)  # fmt: skip
 
 

@@ -10,6 +10,7 @@ Shapes: B batch, N = t_his + t_pred frames, L = 20 coefficients, D = 3J features
 import copy
 from collections.abc import Callable, Sequence
 from contextlib import AbstractContextManager, nullcontext
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
@@ -142,7 +143,7 @@ def train_teacher(
     """Stage 0: TransFusion from scratch with eps-MSE, condition dropout, EMA and augmentation."""
     settings = settings or preset.teacher_training
     config = data.config
-    model_config = TransFusionConfig(input_feats=config.input_feats, num_frames=N_PRE, **preset.teacher)
+    model_config = TransFusionConfig(input_feats=config.input_feats, num_frames=N_PRE, **asdict(preset.teacher))
     torch.manual_seed(seed)
     model = build_denoiser(model_config).to(device)
     diffusion = MotionDiffusion(DCTBasis(config.t_his, config.t_pred, device=device))

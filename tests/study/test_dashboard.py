@@ -1,8 +1,8 @@
 """optuna-dashboard in a real browser: Debian's headless Chromium driven by Playwright opens a
-finished study, sees its trials under the project's metric and attribute names, and sees a
-trial's checkpoint among its artifacts; through `swiftdiff-study dashboard` and through the plain
-`optuna-dashboard` command on the same storage. Each run keeps its screenshots in the test's
-temporary folder."""
+finished study, sees its note, its trials under the project's metric and attribute names, a
+trial's note, and its checkpoint and prediction figure among its artifacts; through
+`swiftdiff-study dashboard` and through the plain `optuna-dashboard` command on the same storage.
+Each run keeps its screenshots in the test's temporary folder."""
 
 import os
 import shutil
@@ -87,10 +87,14 @@ def test_a_browser_sees_trials_metrics_and_artifacts(kind, browser, finished_stu
         page.goto(f"http://127.0.0.1:{port}/dashboard")
         page.get_by_text("svc").first.click()  # the study card on the home page
         page.get_by_text("balance").first.wait_for(timeout=20_000)  # the study's metric name, on its history
+        page.get_by_text("study svc: 3 complete").wait_for(timeout=20_000)  # the study's note: its run summary
         page.screenshot(path=tmp_path / "study.png", full_page=True)
         page.goto(page.url.rstrip("/") + "/trials")
         page.get_by_text("trial-0.pt").wait_for(timeout=20_000)  # the first trial's checkpoint, an artifact
+        page.get_by_text("trial-0-predictions.png").wait_for(timeout=20_000)  # and its figure, an image
+        page.get_by_text("Trial 0: ").first.wait_for(timeout=20_000)  # its note, a Markdown heading
         text = page.inner_text("body")
+        assert "proposed by" in text and "epochs trained" in text  # the note's story
         assert "3 Trials" in text and "Complete" in text
         for attribute in ("ratio_err", "ratio_acc", "ratio_inf", "ade_b", "proposed_by"):
             assert attribute in text, attribute

@@ -12,6 +12,7 @@ import os
 import urllib.request
 from pathlib import Path
 
+import optuna
 import pytest
 from optuna.trial import TrialState
 
@@ -67,11 +68,15 @@ def test_two_hosts_share_checkpoints_through_the_bucket(
     key = load(storage_url).user_attrs["swiftdiff"]["teacher_key"]
     for name in ("manifest.json", "one_step.pt", "validation.pt"):  # the teacher came through the bucket, whole
         assert (host_b / "teachers" / key / name).read_bytes() == (host_a / "teachers" / key / name).read_bytes()
-    trials = load(storage_url).trials
+    study = load(storage_url)
+    trials = study.trials
     assert len(trials) == 2 and all(trial.user_attrs.get("artifact_id") for trial in trials)
     assert not (host_a / "artifacts").exists() and not (host_b / "artifacts").exists()
     stored = set(keys(s3_server.client, "studies/svc/")) - set(keys(s3_server.client, "studies/svc/teachers/"))
-    assert stored == {f"studies/svc/{trial.user_attrs['artifact_id']}" for trial in trials}
+    artifacts = [meta for trial in trials
+                 for meta in optuna.artifacts.get_all_artifact_meta(trial, storage=study._storage)]  # fmt: skip
+    assert {meta.filename.rpartition(".")[2] for meta in artifacts} == {"pt", "png"}
+    assert stored == {f"studies/svc/{meta.artifact_id}" for meta in artifacts}  # checkpoints and figures
 
     best = min(trials, key=lambda trial: trial.value)
     out_path = tmp_path / "best.pt"

@@ -6,6 +6,7 @@ import json
 
 from optuna_dashboard._serializer import serialize_frozen_trial
 
+from swiftdiff.records import Latency
 from swiftdiff.scoring import StudentScorer
 from tests.study.conftest import cli, load
 
@@ -15,7 +16,7 @@ BUDGET_MS = 5.0
 def latency_by_size(self, num_layers, latent_dim, *, samples, runs, quantile):
     """A stand-in for the timing, so that which students fit is known: 0.1 ms per layer x width / 1."""
     latency = num_layers * latent_dim / 10
-    return {"latency_ms": latency, "latency_p50_ms": latency, "latency_quantile": quantile, "latency_runtime": "torch"}
+    return Latency(latency_ms=latency, latency_p50_ms=latency, latency_quantile=quantile, latency_runtime="torch")
 
 
 def realtime_spec(micro_spec, budget_ms: float, trials: int):

@@ -7,6 +7,7 @@ import optuna
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState, create_trial
 
+from swiftdiff.records import Origin, TrialTerms, attributes
 from swiftdiff.study.launch import time_left
 from swiftdiff.study.reading import run_summary
 
@@ -22,10 +23,22 @@ def _trial(state: TrialState, seconds: float, value: float | None = None, **attr
     return trial
 
 
+def terms(ratio_err=0.1, ratio_acc=0.0, ratio_inf=-0.5, **given) -> dict:
+    """A trained trial's terms as the worker records them (those a test gives; the rest made up)."""
+    measured = TrialTerms(**{
+        "mse": 1.0, "ratio_err": ratio_err, "ade_b": 0.5, "teacher_ade_b": 0.5, "ratio_acc": ratio_acc,
+        "inference_time": 0.01, "inference_time_mean": 0.01, "teacher_inference_time": 0.02,
+        "teacher_inference_time_mean": 0.02, "ratio_inf": ratio_inf, "ratio_inf_mean": ratio_inf, "timing_spread": 0.0,
+        "timing_noisy": False, "timing_ratios": (1 + ratio_inf,), "params": 10, "epochs_run": 80, "final_loss": 0.1,
+        **given,
+    })  # fmt: skip
+    return attributes(terms=measured)
+
+
 def _study() -> optuna.Study:
     study = optuna.create_study(study_name="svc")
-    study.add_trial(_trial(TrialState.COMPLETE, 60, 2.5, ratio_err=0.12, ratio_acc=0.04, ratio_inf=-0.24))
-    study.add_trial(_trial(TrialState.COMPLETE, 90, 2.1, ratio_err=0.10, ratio_acc=0.05, ratio_inf=-0.25))
+    study.add_trial(_trial(TrialState.COMPLETE, 60, 2.5, **terms(0.12, 0.04, -0.24)))
+    study.add_trial(_trial(TrialState.COMPLETE, 90, 2.1, **terms(0.10, 0.05, -0.25)))
     study.add_trial(_trial(TrialState.FAIL, 30, failure="CUDA out of memory"))
     diverged = "training diverged at epoch 6: loss 900 against 0.61"
     study.add_trial(_trial(TrialState.COMPLETE, 40, 9.9, diverged=diverged))
@@ -36,7 +49,7 @@ def test_the_end_of_a_run_says_what_happened_and_what_next():
     lines = run_summary(_study(), budget=8)
     assert lines[0] == "study svc: 3 complete (1 of them diverged), 1 failed, 0 pruned of a budget of 8"
     assert lines[1] == "  the last failure: training diverged at epoch 6: loss 900 against 0.61"
-    assert lines[2] == "best: trial 1, value 2.1, {'lr': 0.01} (ratio_err 0.1, ratio_acc 0.05, ratio_inf -0.25)"
+    assert lines[2] == "best: trial 1, value 2.1, {'lr': 0.01} (Ratio_err 0.1, Ratio_acc 0.05, Ratio_inf -0.25)"
     assert lines[3] == "next:" and "export --study svc --out best.pt" in lines[5] and "dashboard" in lines[-1]
 
 
@@ -56,13 +69,13 @@ def _searched(preset_value: float, other_value: float, repeat: float | None = No
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         study.set_metric_names(["balance"])
-    study.add_trial(_trial(TrialState.COMPLETE, 60, preset_value, preset_trial=True, ade_b=0.5650,
-                           inference_time=0.00045))  # fmt: skip
-    other = _trial(TrialState.COMPLETE, 60, other_value, ade_b=0.5612, inference_time=0.00031)
+    study.add_trial(_trial(TrialState.COMPLETE, 60, preset_value, **attributes(origin=Origin.PRESET),
+                           **terms(ade_b=0.5650, inference_time=0.00045)))  # fmt: skip
+    other = _trial(TrialState.COMPLETE, 60, other_value, **terms(ade_b=0.5612, inference_time=0.00031))
     other.params, other.distributions = {"lr": 0.02}, {"lr": FloatDistribution(1e-3, 0.1, log=True)}
     study.add_trial(other)
     if repeat is not None:
-        again = _trial(TrialState.COMPLETE, 60, repeat, ade_b=0.5630, inference_time=0.00031)
+        again = _trial(TrialState.COMPLETE, 60, repeat, **terms(ade_b=0.5630, inference_time=0.00031))
         again.params, again.distributions = other.params, other.distributions
         study.add_trial(again)
     return study

@@ -4,7 +4,7 @@ import json
 
 import optuna
 
-from swiftdiff.study.coordinator import make_sampler, trial_seed
+from swiftdiff.study.sampling import make_sampler, trial_seed
 from swiftdiff.study.spec import parse_spec
 from tests.study.conftest import cli, load, write_spec
 

@@ -7,11 +7,12 @@ import statistics
 import optuna
 import pytest
 from optuna.trial import TrialState
+from optuna_dashboard import get_note
 
 from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.models.packed import packing_available
 from swiftdiff.objectives import Weights
-from swiftdiff.study.coordinator import RECORD
+from swiftdiff.records import RECORD
 from swiftdiff.study.storage import open_storage
 from swiftdiff.teachers.entry import list_teachers
 from tests.study.conftest import cli, load, swiftdiff_process, write_spec
@@ -73,9 +74,14 @@ def test_budget_is_reached_exactly_with_gp_proposals(finished):
         assert terms["latency_entry"].endswith(f":{shape}")
         table = study.user_attrs[terms["latency_entry"]]
         assert terms["ratio_inf"] == table["timing"]["ratio_inf"]
-        artifacts = optuna.artifacts.get_all_artifact_meta(trial, storage=study._storage)
-        assert len(artifacts) == 1 and (home / "artifacts" / artifacts[0].artifact_id).is_file()
-        assert artifacts[0].mimetype == "application/octet-stream"  # served as a download, not a SNES page table
+        stored = optuna.artifacts.get_all_artifact_meta(trial, storage=study._storage)
+        artifacts = {meta.filename: meta for meta in stored}
+        checkpoint, figure = artifacts[f"trial-{trial.number}.pt"], artifacts[f"trial-{trial.number}-predictions.png"]
+        assert len(artifacts) == 2 and checkpoint.artifact_id == trial.user_attrs["artifact_id"]
+        assert all((home / "artifacts" / meta.artifact_id).is_file() for meta in artifacts.values())
+        assert checkpoint.mimetype == "application/octet-stream"  # served as a download, not a SNES page table
+        assert figure.mimetype == "image/png"  # the dashboard previews it
+        assert get_note(trial).startswith(f"### Trial {trial.number}: ")  # its story, as the dashboard shows it
     record = study.user_attrs["swiftdiff"]
     assert record["sampler"]["name"] == "GPSampler" and record["case"] == "balance"
     assert study.metric_names == ["balance"]

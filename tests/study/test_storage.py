@@ -4,6 +4,7 @@ import optuna
 import pytest
 import sqlalchemy
 
+from swiftdiff.records import Origin, question
 from swiftdiff.study.artifacts import open_artifact_store
 from swiftdiff.study.storage import RetryWithoutResults, StorageError, StorageSession, mask, open_storage
 
@@ -52,12 +53,16 @@ def test_reading_names_creates_nothing(storage_url):
 def test_one_session_opens_one_storage_and_turns_heartbeats_on(storage_url, monkeypatch, micro_spec):
     """Listing, loading and writing through one session build one RDBStorage; a worker's open
     turns Optuna's heartbeat on it with the spec's settings."""
-    from swiftdiff.study.coordinator import RECORD, open_study
+    from swiftdiff.records import RECORD, StudyRecord
     from swiftdiff.study.spec import load_spec
+    from swiftdiff.study.studies import open_study
 
     spec = load_spec(micro_spec())
     study = optuna.create_study(storage=open_storage(storage_url), study_name="svc")
-    study.set_user_attr(RECORD, {"spec": spec.to_dict(), "case": "balance", "teacher_key": "k"})
+    record = StudyRecord(version="0", created="2026-12-22T00:00:00Z", case="balance", spec=spec.to_dict(),
+                         sampler={"name": "GPSampler"}, teacher_key="k", data_fingerprint="f",
+                         validation={})  # fmt: skip
+    study.set_user_attr(RECORD, record.as_attribute())
     built = []
     original = optuna.storages.RDBStorage.__init__
 
@@ -83,7 +88,8 @@ def test_a_retried_trial_asks_again_without_the_dead_runs_results(storage_url, t
     none of what the dead run recorded: its terms, its checkpoint's id and its artifact."""
     session = StorageSession(storage_url)
     study = optuna.create_study(storage=session.storage, study_name="retry")
-    study.enqueue_trial({"x": 0.5}, user_attrs={"proposed_by": "the tiny preset's own"})
+    asked = question(Origin.PRESET, "the tiny preset's own")
+    study.enqueue_trial({"x": 0.5}, user_attrs=asked)
     trial = study.ask()
     trial.suggest_float("x", 0, 1)
     checkpoint = tmp_path / "trial-0.pt"
@@ -95,7 +101,7 @@ def test_a_retried_trial_asks_again_without_the_dead_runs_results(storage_url, t
     RetryWithoutResults(max_retry=3)(study, study.trials[0])
     retried = study.trials[1]
     assert retried.state == optuna.trial.TrialState.WAITING and retried.params == {"x": 0.5}
-    assert retried.user_attrs == {"proposed_by": "the tiny preset's own"}
+    assert retried.user_attrs == asked == {"origin": "preset", "proposed_by": "the tiny preset's own"}
     assert retried.system_attrs["failed_trial"] == 0 and retried.system_attrs["retry_history"] == [0]
     assert optuna.artifacts.get_all_artifact_meta(retried, storage=study._storage) == []
     assert len(optuna.artifacts.get_all_artifact_meta(study.trials[0], storage=study._storage)) == 1

@@ -31,8 +31,10 @@ def test_the_service_on(storage_url, micro_spec, home, tmp_path, capsys):
     assert len(complete) == BUDGET and not study.get_trials(states=(TrialState.RUNNING, TrialState.WAITING))
     assert len({t.number for t in study.trials}) == len(study.trials)
     for trial in complete:
-        (artifact,) = optuna.artifacts.get_all_artifact_meta(trial, storage=study._storage)
-        assert (home / "artifacts" / artifact.artifact_id).is_file()
+        stored = optuna.artifacts.get_all_artifact_meta(trial, storage=study._storage)
+        assert sorted(artifact.filename for artifact in stored) == [f"trial-{trial.number}-predictions.png",
+                                                                    f"trial-{trial.number}.pt"]  # fmt: skip
+        assert all((home / "artifacts" / artifact.artifact_id).is_file() for artifact in stored)
 
     status = json.loads(cli(capsys, "status", "--study", "svc", "--storage", storage_url, "--json")[1])
     assert status["finished"] == BUDGET and not status["running"]

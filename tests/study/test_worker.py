@@ -7,7 +7,7 @@ import torch
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState, create_trial
 
-from swiftdiff.study import worker
+from swiftdiff.study import callbacks
 from swiftdiff.study.launch import worker_plan
 from swiftdiff.study.worker import next_step
 from tests.study.conftest import cli, load
@@ -42,13 +42,13 @@ def test_worker_plan_round_robin_and_thread_split():
 
 
 def test_the_last_trial_running_on_a_host_takes_the_idle_cores(monkeypatch, capsys):
-    monkeypatch.setattr(worker, "all_cores", lambda: 4)
+    monkeypatch.setattr(callbacks, "all_cores", lambda: 4)
     study = optuna.create_study()
     mine, beside, elsewhere = study.ask(), study.ask(), study.ask()
     for trial, where in ((mine, "h:1"), (beside, "h:2"), (elsewhere, "other-host:1")):
         trial.set_user_attr("worker", where)
     run = SimpleNamespace(state=SimpleNamespace(epoch=3))
-    share = worker.ShareIdleCores(study, mine, "h", share=2)
+    share = callbacks.ShareIdleCores(study, mine, "h", share=2)
     before = torch.get_num_threads()
     try:
         share.on_train_start(run)

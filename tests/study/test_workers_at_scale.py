@@ -32,8 +32,10 @@ def pid_of(trial: optuna.trial.FrozenTrial) -> int | None:
 
 def assert_artifacts_kept(study: optuna.Study, home) -> None:
     for trial in study.get_trials(states=(COMPLETE,)):
-        (artifact,) = optuna.artifacts.get_all_artifact_meta(trial, storage=study._storage)
-        assert (home / "artifacts" / artifact.artifact_id).is_file(), trial.number
+        stored = optuna.artifacts.get_all_artifact_meta(trial, storage=study._storage)
+        (checkpoint,) = [artifact for artifact in stored if artifact.filename.endswith(".pt")]
+        assert checkpoint.artifact_id == trial.user_attrs["artifact_id"], trial.number
+        assert all((home / "artifacts" / artifact.artifact_id).is_file() for artifact in stored), trial.number
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,66 @@
+"""The callbacks a trial adds to its stage-2 training: the estimated objective reported to the
+pruner at its rungs (and said in the worker's log), and a lone last trial on a CPU host taking the
+cores the host's other workers left idle."""
+
+from collections.abc import Callable
+
+import optuna
+import torch
+from optuna.trial import TrialState
+
+from swiftdiff.records import StudentTiming, read_trial
+from swiftdiff.scoring import StudentScorer
+from swiftdiff.study.spec import StudySpec
+from swiftdiff.timing import all_cores
+from swiftdiff.training.loop import Callback, TrainingRun
+
+
+class ReportObjective(Callback):
+    """Reports the estimated objective every `every` epochs, says so in the worker's log, and lets
+    the pruner stop the trial (recording the epoch it stopped at)."""
+
+    def __init__(
+        self, trial: optuna.Trial, scorer: StudentScorer, spec: StudySpec, timing: StudentTiming, every: int,
+        record: Callable[..., None],
+    ) -> None:  # fmt: skip
+        self.trial, self.scorer, self.spec, self.timing, self.every = trial, scorer, spec, timing, every
+        self.record = record
+
+    def on_epoch_end(self, run: TrainingRun) -> None:
+        epoch = run.state.epoch
+        if epoch % self.every:
+            return
+        value = self.scorer.estimate(run.model, case=self.spec.case, weights=self.spec.weights, timing=self.timing)
+        self.trial.report(value, step=epoch)
+        pruned = self.trial.should_prune()
+        print(f"trial {self.trial.number}: epoch {epoch} of {run.settings.epochs}, loss {run.state.epoch_loss:.4g}, "
+              f"estimated {self.spec.objectives[0]} {value:.4g}{'; pruned' if pruned else ''}", flush=True)  # fmt: skip
+        if pruned:
+            self.record(self.trial, pruned_at_epoch=epoch)
+            raise optuna.TrialPruned(f"pruned at epoch {epoch} (estimated objective {value:.4g})")
+
+
+class ShareIdleCores(Callback):
+    """On a CPU, a trial that is the last one running on its host trains on every core the host's
+    other workers left idle (the demo's 2 workers: the round's last trial on both cores, not one
+    while the other waits), and goes back to its own share once another trial starts there. The
+    student's latency comes from the latency table, so its timing does not change with this."""
+
+    def __init__(self, study: optuna.Study, trial: optuna.Trial, host: str, share: int) -> None:
+        self.study, self.trial, self.host, self.share = study, trial, host, share
+        self.cores = all_cores()
+
+    def on_train_start(self, run: TrainingRun) -> None:
+        torch.set_num_threads(self.share)
+
+    def on_epoch_end(self, run: TrainingRun) -> None:
+        others = [t for t in self.study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
+                  if t.number != self.trial.number and read_trial(t).host == self.host]  # fmt: skip
+        wanted = self.share if others else self.cores
+        if torch.get_num_threads() != wanted:
+            print(f"trial {self.trial.number}: {wanted} thread(s) from epoch {run.state.epoch + 1}"
+                  f"{'' if others else ' (the last trial running on this host)'}", flush=True)  # fmt: skip
+            torch.set_num_threads(wanted)
+
+    def on_train_end(self, run: TrainingRun) -> None:
+        torch.set_num_threads(self.share)

@@ -1,0 +1,114 @@
+"""The study's sampler and pruner as Optuna objects, made from its spec: the GP (or the TPE and
+random baselines) seeded per trial, the realtime case's latency constraint, the pruner the spec
+names."""
+
+import warnings
+from collections.abc import Callable
+
+import numpy as np
+import optuna
+from optuna.trial import FrozenTrial, TrialState
+
+from swiftdiff.records import read_trial
+from swiftdiff.study.spec import SpecError, StudySpec
+
+
+def trial_seed(seed: int, number: int) -> int:
+    """A seed of its own for each (study seed, trial number): independent streams, so seed 1 is
+    not seed 0 shifted by one trial."""
+    return int(np.random.SeedSequence([seed, number]).generate_state(1)[0])
+
+
+class TrialSeededSampler(optuna.samplers.BaseSampler):
+    """A sampler made afresh for each trial, seeded by the spec's seed and the trial's number.
+
+    Every worker process loads the study with the same spec, so samplers seeded once per process
+    would draw the same random start in every worker: with 5 workers the first 5 trials would
+    share their parameters. Seeding by trial number gives each trial its own draw, and the same
+    one again when a study is rerun.
+    """
+
+    def __init__(self, make: Callable[[int], optuna.samplers.BaseSampler], seed: int) -> None:
+        self._make, self._seed = make, seed
+        self._sampler = make(seed)
+
+    def before_trial(self, study: optuna.Study, trial: FrozenTrial) -> None:
+        self._sampler = self._make(trial_seed(self._seed, trial.number))
+        self._sampler.before_trial(study, trial)
+
+    def infer_relative_search_space(self, study: optuna.Study, trial: FrozenTrial) -> dict:
+        return self._sampler.infer_relative_search_space(study, trial)
+
+    def sample_relative(self, study: optuna.Study, trial: FrozenTrial, search_space: dict) -> dict:
+        return self._sampler.sample_relative(study, trial, search_space)
+
+    def sample_independent(self, study: optuna.Study, trial: FrozenTrial, name: str, distribution) -> object:
+        return self._sampler.sample_independent(study, trial, name, distribution)
+
+    def after_trial(self, study: optuna.Study, trial: FrozenTrial, state: TrialState, values) -> None:
+        self._sampler.after_trial(study, trial, state, values)
+
+    def reseed_rng(self) -> None:
+        self._sampler.reseed_rng()
+
+
+def latency_constraint(budget_ms: float) -> Callable[[FrozenTrial], tuple[float]]:
+    """The realtime case's constraint (<= 0: met): the trial's measured latency minus the budget.
+    Every trial that completes has it: it is measured before training."""
+
+    def constraint(trial: FrozenTrial) -> tuple[float]:
+        return (read_trial(trial).latency.latency_ms - budget_ms,)
+
+    return constraint
+
+
+def make_sampler(spec: StudySpec) -> optuna.samplers.BaseSampler:
+    """Optuna's GPSampler (ARD Matern 5/2; log-EI, or for two objectives log-EHVI, each in its
+    q-batch form over the running trials; for the realtime case log-EI plus the log probability
+    of meeting the deadline), or for comparison TPE or random search with the same number of
+    startup trials; seeded per trial.
+
+    The constraint goes in as `constraints_func`, which Optuna 5 deprecates for
+    `Trial.set_constraint`: the list it writes is what optuna-dashboard 0.21 shows, and the new
+    per-key form it does not."""
+    sampler = spec.sampler
+    startup = sampler.n_startup_trials
+    constraints = latency_constraint(spec.realtime.budget_ms) if spec.case == "realtime" else None
+    if sampler.type == "TPESampler":
+        return TrialSeededSampler(
+            lambda seed: _constrained(
+                optuna.samplers.TPESampler, constraints, seed=seed, n_startup_trials=startup, constant_liar=True
+            ),
+            sampler.seed,
+        )
+    if sampler.type == "RandomSampler":
+        return TrialSeededSampler(lambda seed: optuna.samplers.RandomSampler(seed=seed), sampler.seed)
+    return TrialSeededSampler(
+        lambda seed: _constrained(
+            optuna.samplers.GPSampler, constraints, seed=seed, n_startup_trials=startup,
+            deterministic_objective=sampler.deterministic_objective,
+        ),
+        sampler.seed,
+    )
+
+
+def _constrained(sampler: type, constraints: Callable | None, **settings: object) -> optuna.samplers.BaseSampler:
+    if constraints is None:
+        return sampler(**settings)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # constraints_func's deprecation (see make_sampler)
+        return sampler(constraints_func=constraints, **settings)
+
+
+def make_pruner(spec: StudySpec) -> optuna.pruners.BasePruner:
+    if spec.pruner is None:
+        return optuna.pruners.NopPruner()
+    settings = dict(spec.pruner)
+    name = settings.pop("type")
+    pruner_class = getattr(optuna.pruners, name, None)
+    if not isinstance(pruner_class, type) or not issubclass(pruner_class, optuna.pruners.BasePruner):
+        raise SpecError(f"pruner: '{name}' is not an optuna.pruners class")
+    try:
+        return pruner_class(**settings)
+    except TypeError as error:
+        raise SpecError(f"pruner: {name}: {error}") from None

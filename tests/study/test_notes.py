@@ -1,0 +1,64 @@
+"""The notes optuna-dashboard shows: a trial's story (architecture, who proposed it, how it ended,
+its terms with their units, its latency) and the study's summary, in Markdown."""
+
+import optuna
+from optuna.distributions import FloatDistribution, IntDistribution
+from optuna.trial import TrialState, create_trial
+
+from swiftdiff.records import Latency, Origin, TrialTerms, attributes
+from swiftdiff.study.notes import study_note, trial_note
+
+PARAMS = {"lr": 0.02, "num_layers": 2, "latent_dim": 256}
+DISTRIBUTIONS = {"lr": FloatDistribution(1e-3, 1e-1, log=True), "num_layers": IntDistribution(1, 4),
+                 "latent_dim": IntDistribution(64, 384)}  # fmt: skip
+TERMS = TrialTerms(
+    mse=18.3, ratio_err=0.0622, ade_b=0.5639, teacher_ade_b=0.5673, ratio_acc=-0.006, inference_time=0.008,
+    inference_time_mean=0.0081, teacher_inference_time=0.0108, teacher_inference_time_mean=0.011, ratio_inf=-0.26,
+    ratio_inf_mean=-0.26, timing_spread=0.02, timing_noisy=False, timing_ratios=(0.74,), params=104_000,
+    epochs_run=80, final_loss=0.002,
+)  # fmt: skip
+
+
+def frozen(state: TrialState, value: float | None = None, intermediate: dict | None = None, **fields):
+    trial = create_trial(state=state, value=value, params=PARAMS, distributions=DISTRIBUTIONS,
+                         user_attrs=attributes(**fields), intermediate_values=intermediate or {})  # fmt: skip
+    study = optuna.create_study()
+    study.add_trial(trial)
+    return study.trials[0]
+
+
+def test_a_complete_trial_tells_its_terms_with_their_units():
+    trial = frozen(TrialState.COMPLETE, 0.556, origin=Origin.PRESET, proposed_by="the tiny preset's own",
+                   worker="host-a:12", device="cpu", terms=TERMS, versus_preset=0.0,
+                   latency_entry="latency:host-a:cpu:2x256", latency_timed_here=True)  # fmt: skip
+    note = trial_note(trial, metric="balance", epochs=80)
+    assert note.startswith("### Trial 0: 2 x 256, lr 0.02\n")
+    assert "- proposed by the tiny preset's own\n" in note and "- balance **0.556**\n" in note
+    assert "- ade_b **0.5639 m**: validation ADE-B" in note  # the unit, then the meaning
+    assert "- inference_time **8 ms**: Time_s: the student predicting K futures" in note  # seconds shown in ms
+    assert "- 104,000 parameters, 80 of 80 epochs trained" in note
+    assert "timed by this trial (latency:host-a:cpu:2x256)" in note and "trained on cpu by host-a:12" in note
+
+
+def test_a_pruned_trial_says_where_and_what_it_was_estimated_at():
+    trial = frozen(TrialState.PRUNED, intermediate={8: 40.0, 24: 57.85}, origin=Origin.RANDOM_START,
+                   proposed_by="random (startup)", pruned_at_epoch=24)  # fmt: skip
+    note = trial_note(trial, metric="balance", epochs=80)
+    assert "- **pruned at epoch 24** of 80 (estimated balance 57.85): it was losing" in note
+    assert "parameters" not in note  # no terms: it never finished
+
+
+def test_a_realtime_trial_over_its_budget_says_so():
+    latency = Latency(latency_ms=31.0, latency_p50_ms=25.0, latency_quantile=0.99, latency_runtime="onnx")
+    trial = frozen(TrialState.COMPLETE, 9.9, latency=latency, latency_budget_ms=20.0, feasible=False,
+                   untrained="over the latency budget: 31 ms at quantile 0.99 against 20 ms")  # fmt: skip
+    note = trial_note(trial, metric="ratio_err", epochs=80)
+    assert "**no student**: over the latency budget" in note
+    assert "latency **31 ms** at quantile 0.99 against a budget of 20 ms (missed, onnx)" in note
+
+
+def test_the_study_note_is_the_run_summary():
+    note = study_note(["study demo: 3 complete, 0 failed, 1 pruned of a budget of 4", "best: trial 0, value 0.6",
+                       "  the preset's own student (trial 0) is the best"])  # fmt: skip
+    assert note == ("**study demo: 3 complete, 0 failed, 1 pruned of a budget of 4**\n\n- best: trial 0, value 0.6\n"
+                    "- the preset's own student (trial 0) is the best\n")  # fmt: skip
