@@ -122,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
                             "ADE-B / teacher", "APD / teacher", "last pose ADE-B (m)", "within the bounds"], [row])
     print(table)
     smoke = " (smoke)" if args.smoke else ""
-    notes = (f"`python -m benchmarks.chain{' --smoke' if args.smoke else ''}`, {args.threads} threads: the bundled "
+    given = " --smoke" if args.smoke else f" --epochs {args.epochs}" if args.epochs else ""
+    notes = (f"`python -m benchmarks.chain{given} --threads {args.threads}`: the bundled "
              f"tiny teachers, the preset's 2 x 256 student, seed 0, test split K = {TINY.eval_samples}; bounds: "
              f"ADE-B at most {bounds.ade_of_teacher}x the teacher's and {bounds.ade_of_last_pose}x the last pose's, "
              f"APD at least {bounds.apd_of_teacher}x the teacher's.")  # fmt: skip

@@ -113,7 +113,7 @@ class TrialTerms:
         "mse", "ratio_err", "ratio_acc", "ratio_inf", "ade_b", "inference_time", "params", "epochs_run",
     )  # fmt: skip
     FRONT: ClassVar[tuple[str, ...]] = ("ade_b", "params")  # and beside a Pareto front's trials
-    NOTED: ClassVar[tuple[str, ...]] = ("ratio_err", "ratio_acc", "ratio_inf", "mse", "ade_b", "inference_time")
+    NOTED: ClassVar[tuple[str, ...]] = ("mse", "ratio_err", "ratio_acc", "ratio_inf", "ade_b", "inference_time")
 
     @classmethod
     def measured(

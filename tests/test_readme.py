@@ -14,6 +14,7 @@ from swiftdiff.data.synthetic import write_synthetic
 from swiftdiff.teachers.entry import BUNDLED_TEACHERS
 
 README = Path(__file__).parents[1] / "README.md"
+DOCS = Path(__file__).parents[1] / "docs"
 
 
 def blocks(language: str) -> list[str]:
@@ -36,4 +37,19 @@ def test_every_swiftdiff_study_command_in_the_readme_parses():
     calls = [shlex.split(command)[1:] for command in commands if command.startswith(f"{PROG} ")]
     assert len(calls) >= 5, calls
     for arguments in calls:
+        build_parser().parse_args(arguments)  # exits (and fails the test) on an unknown command or option
+
+
+def test_every_example_command_in_docs_parses():
+    """The commands of docs/'s code blocks as written, one to a line (usage lines, with their
+    brackets, alternatives and ellipses, are docs/cli.md's, held by tests/test_cli.py)."""
+    calls = []
+    for doc in sorted(DOCS.glob("*.md")):
+        for block in re.findall(r"```\w*\n(.*?)```", doc.read_text(), flags=re.S):
+            for line in block.splitlines():
+                command = line.split(" #")[0].strip()
+                if command.startswith(f"{PROG} ") and not re.search(r"[\[|]|\.\.\.|\\$", command):
+                    calls.append((doc.name, shlex.split(command)[1:]))
+    assert len(calls) >= 10, calls
+    for _, arguments in calls:
         build_parser().parse_args(arguments)  # exits (and fails the test) on an unknown command or option

@@ -54,8 +54,11 @@ def _ending(trial: FrozenTrial, record: TrialRecord, metric: str, epochs: int, v
         if reason:
             return f"**no student**: {reason}"
     told = value if value is not None else trial.value
-    softened = f" ({record.softened})" if record.softened else ""
-    return f"{metric} **{told:.4g}**{softened}" if told is not None else "running"
+    if told is None:
+        return "running"
+    if record.softened and record.objective:
+        return f"{metric} **{told:.4g}** as the search was told: measured {record.objective[0]:.4g}, {record.softened}"
+    return f"{metric} **{told:.4g}**"
 
 
 def study_note(summary: list[str]) -> str:

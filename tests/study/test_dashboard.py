@@ -87,9 +87,11 @@ def test_a_browser_sees_trials_metrics_and_artifacts(kind, browser, finished_stu
         page.goto(f"http://127.0.0.1:{port}/dashboard")
         page.get_by_text("svc").first.click()  # the study card on the home page
         page.get_by_text("balance").first.wait_for(timeout=20_000)  # the study's metric name, on its history
-        page.get_by_text("study svc: 3 complete").wait_for(timeout=20_000)  # the study's note: its run summary
         page.screenshot(path=tmp_path / "study.png", full_page=True)
-        page.goto(page.url.rstrip("/") + "/trials")
+        study_page = page.url.rstrip("/")
+        page.goto(study_page + "/note")
+        page.get_by_text("study svc: 3 complete").wait_for(timeout=20_000)  # the study's note: its run summary
+        page.goto(study_page + "/trials")
         page.get_by_text("trial-0.pt").wait_for(timeout=20_000)  # the first trial's checkpoint, an artifact
         page.get_by_text("trial-0-predictions.png").wait_for(timeout=20_000)  # and its figure, an image
         page.get_by_text("Trial 0: ").first.wait_for(timeout=20_000)  # its note, a Markdown heading

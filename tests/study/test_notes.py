@@ -62,3 +62,10 @@ def test_the_study_note_is_the_run_summary():
                        "  the preset's own student (trial 0) is the best"])  # fmt: skip
     assert note == ("**study demo: 3 complete, 0 failed, 1 pruned of a budget of 4**\n\n- best: trial 0, value 0.6\n"
                     "- the preset's own student (trial 0) is the best\n")  # fmt: skip
+
+
+def test_a_value_the_search_saw_softened_is_told_beside_the_measured_one():
+    trial = frozen(TrialState.COMPLETE, 0.47, terms=TERMS, objective=(0.99,),
+                   softened="worse than holding the last pose: the search sees it squashed above that")  # fmt: skip
+    note = trial_note(trial, metric="balance", epochs=1)
+    assert "- balance **0.47** as the search was told: measured 0.99, worse than holding the last pose" in note
