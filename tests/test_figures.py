@@ -104,7 +104,8 @@ def test_prediction_grid_and_gif(tmp_path, config):
     rows = ["ground truth", "a, sample 1", "a, sample 2", "b, sample 1", "b, sample 2"]
     assert [ax.get_ylabel() for ax in figure.axes] == rows  # the truth, then each sample of each model
     bones = len(list(config.skeleton.bones()))
-    assert all(len(ax.get_lines()) == (3 + 6) * bones for ax in figure.axes)  # 3 observed poses, 6 futures
+    for ax in figure.axes:  # 3 observed poses, then 6 futures, each its bones
+        assert [len(pose.get_segments()) for pose in ax.collections] == [bones] * (3 + 6)
     seconds = [label.get_text() for label in figure.axes[-1].get_xticklabels()]
     assert seconds[-1] == f"+{config.t_pred / config.fps:.1f}s"  # the horizon, last
     assert figure.get_suptitle() == "grid"

@@ -14,6 +14,8 @@ import numpy as np
 import torch
 from matplotlib.animation import FuncAnimation, PillowWriter
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection
+from matplotlib.colors import to_rgba
 from matplotlib.figure import Figure
 
 from swiftdiff.data import DatasetConfig
@@ -79,17 +81,28 @@ def project(points: np.ndarray, vertical_axis: int, view_deg: float) -> np.ndarr
     return np.stack([horizontal, points[..., vertical_axis]], axis=-1)
 
 
-def _draw_pose(ax, pose: np.ndarray, config: DatasetConfig, colour: str, shift: float = 0.0) -> list:
-    """One projected pose (J + 1, 2); the left side drawn lighter so the figure's facing shows."""
-    lines = []
-    for parent, child in config.skeleton.bones():
-        left = config.skeleton.joint_names[child].startswith("l_")
-        (line,) = ax.plot(
-            pose[[parent, child], 0] + shift, pose[[parent, child], 1], color=colour,
-            alpha=0.45 if left else 1.0, lw=1.6, solid_capstyle="round",
-        )  # fmt: skip
-        lines.append(line)
-    return lines
+def _segments(pose: np.ndarray, bones: list[tuple[int, int]], shift: float = 0.0) -> np.ndarray:
+    """(J + 1, 2) projected joints -> (bones, 2, 2): each bone from its parent to its child."""
+    parents, children = np.array(bones).T
+    segments = np.stack([pose[parents], pose[children]], axis=1)
+    segments[..., 0] += shift
+    return segments
+
+
+def _bone_colours(colour: str, config: DatasetConfig) -> np.ndarray:
+    """(bones, 4): the left side lighter, so the figure's facing shows."""
+    names = config.skeleton.joint_names
+    return np.array([to_rgba(colour, 0.45 if names[child].startswith("l_") else 1.0)
+                     for _, child in config.skeleton.bones()])  # fmt: skip
+
+
+def _draw_pose(ax, pose: np.ndarray, config: DatasetConfig, colour: str, shift: float = 0.0) -> LineCollection:
+    """One projected pose (J + 1, 2), one collection of its bones (one artist, not one a bone:
+    a figure of many poses draws in a fraction of the time)."""
+    bones = LineCollection(_segments(pose, config.skeleton.bones(), shift), colors=_bone_colours(colour, config),
+                           linewidths=1.6, capstyle="round")  # fmt: skip
+    ax.add_collection(bones)
+    return bones
 
 
 def _frames_shown(config: DatasetConfig, future_frames: int) -> tuple[list[int], list[int]]:
@@ -162,22 +175,21 @@ def write_gif(
     frames = list(range(0, config.t_total, every))
     clock = figure.suptitle("", fontsize=9)
     bones = config.skeleton.bones()
-    lines = []
+    drawn = []
     for ax, (label, _, _) in zip(axes, panels, strict=True):
         ax.set(xlim=(x_low, x_high), ylim=(y_low, y_high), xticks=[], yticks=[], aspect="equal")
         ax.set_title(label, fontsize=7)
-        lines.append(_draw_pose(ax, truth[0], config, OBSERVED_COLOUR))
+        drawn.append(_draw_pose(ax, truth[0], config, OBSERVED_COLOUR))
 
     def draw(frame: int) -> list:
         observed = frame < config.t_his
-        for panel_lines, (_, colour, future) in zip(lines, panels, strict=True):
+        for pose_bones, (_, colour, future) in zip(drawn, panels, strict=True):
             pose = truth[frame] if observed else future[frame - config.t_his]
-            for line, (parent, child) in zip(panel_lines, bones, strict=True):
-                line.set_data(pose[[parent, child], 0], pose[[parent, child], 1])
-                line.set_color(OBSERVED_COLOUR if observed else colour)
+            pose_bones.set_segments(_segments(pose, bones))
+            pose_bones.set_color(_bone_colours(OBSERVED_COLOUR if observed else colour, config))
         seconds = (frame - config.t_his + 1) / config.fps
         clock.set_text(f"{'observed' if observed else 'predicted'}, t = {seconds:+.2f} s")
-        return [clock, *(line for panel_lines in lines for line in panel_lines)]
+        return [clock, *drawn]
 
     animation = FuncAnimation(figure, draw, frames=frames, blit=False)
     bar = progress_bar(total=len(frames), desc="gif", unit="frame", disable=not progress, leave=False)
