@@ -134,7 +134,7 @@ class TrialTerms:
 
     def objective(self, case: str, weights: Weights) -> tuple[float, ...]:
         """The study's values: eq. 10 (mse), eq. 14 (balance), (Ratio_err, Time_s in ms) (pareto),
-        or Ratio_err (realtime, whose deadline is a constraint: swiftdiff/study/realtime.py)."""
+        or Ratio_err (realtime, whose deadline is a constraint: swiftdiff/study/sampling.py)."""
         if case == "pareto":
             return self.ratio_err, self.inference_time * 1e3
         if case == "mse":
