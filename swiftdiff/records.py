@@ -10,13 +10,14 @@ needs these and no model.
 
 import enum
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from typing import ClassVar
 
 from swiftdiff.objectives import Weights, balance
 
 RECORD = "swiftdiff"  # the study user attribute holding its StudyRecord
 RANDOM_STARTUP = "random (startup)"  # the proposed_by of a trial drawn before the GP takes over
+SAMPLERS = ("GPSampler", "TPESampler", "RandomSampler")  # the product's GP, and the baselines it is measured against
 
 
 class Origin(enum.Enum):
@@ -224,7 +225,7 @@ _NESTED = {"terms": TrialTerms, "latency": Latency}
 
 
 def _names(cls: type) -> tuple[str, ...]:
-    return tuple(field.name for field in fields(cls))
+    return tuple(each.name for each in fields(cls))
 
 
 def read_trial(trial: object) -> TrialRecord:
@@ -243,9 +244,12 @@ def read_trial(trial: object) -> TrialRecord:
 def _origin(attrs: Mapping[str, object]) -> Origin:
     if "origin" in attrs:
         return Origin(attrs["origin"])
-    if attrs.get("preset_trial"):  # written before origins were: the preset's own trial
+    proposed_by = attrs.get("proposed_by")  # a trial written before origins were
+    if attrs.get("preset_trial"):
         return Origin.PRESET
-    return Origin.RANDOM_START if attrs.get("proposed_by") == RANDOM_STARTUP else Origin.SAMPLER
+    if proposed_by == RANDOM_STARTUP:
+        return Origin.RANDOM_START
+    return Origin.SAMPLER if proposed_by is None or proposed_by in SAMPLERS else Origin.ENQUEUED
 
 
 def attributes(**given: object) -> dict[str, object]:
@@ -319,7 +323,8 @@ class LatencyEntry:
     def from_dict(cls, stored: Mapping[str, object]) -> "LatencyEntry":
         latency = stored.get("latency")
         return cls(**{
-            **stored, "timing": StudentTiming.from_dict(stored["timing"]),
+            **{name: stored[name] for name in _names(cls) if name in stored},
+            "timing": StudentTiming.from_dict(stored["timing"]),
             "latency": Latency.from_dict(latency) if latency else None,
             "retimed": tuple(Retiming(**again) for again in stored.get("retimed", ())),
         })  # fmt: skip
@@ -332,22 +337,22 @@ class LatencyEntry:
 class StudyRecord:
     """Everything a worker needs of a study besides its name and the storage URL."""
 
-    version: str  # of swiftdiff that created it
-    created: str  # UTC, ISO 8601
     case: str  # mse, balance, pareto or realtime
     spec: dict  # the spec, as StudySpec.to_dict wrote it
-    sampler: dict  # its name and settings
     teacher_key: str
-    data_fingerprint: str
-    validation: dict  # the split, Acc_t and holding the last pose's ADE on it
+    version: str = ""  # of swiftdiff that created it
+    created: str = ""  # UTC, ISO 8601
+    sampler: dict = field(default_factory=dict)  # its name and settings
+    data_fingerprint: str = ""  # "": recorded before studies checked each host's data
+    validation: dict = field(default_factory=dict)  # the split, Acc_t and holding the last pose's ADE on it
     artifacts: str | None = None  # the object store every host's workers and readers use
 
     @classmethod
     def read(cls, user_attrs: Mapping[str, object]) -> "StudyRecord | None":
-        """The study's record, or None for a study swiftdiff did not create."""
+        """The study's record, or None for a study swiftdiff did not create (the fields with a
+        default were added later: an older study's record lacks them)."""
         stored = user_attrs.get(RECORD)
-        required = [field.name for field in fields(cls) if field.name != "artifacts"]
-        if not isinstance(stored, dict) or not all(name in stored for name in required):
+        if not isinstance(stored, dict) or not all(name in stored for name in ("case", "spec", "teacher_key")):
             return None
         return cls(**{name: stored[name] for name in _names(cls) if name in stored})
 

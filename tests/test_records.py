@@ -116,8 +116,9 @@ def _asked(attributes: dict) -> optuna.trial.FrozenTrial:
         ({"proposed_by": "the tiny preset's own", "preset_trial": True}, Origin.PRESET),
         ({"proposed_by": RANDOM_STARTUP}, Origin.RANDOM_START),
         ({"proposed_by": "GPSampler"}, Origin.SAMPLER),
+        ({"proposed_by": "the confirmation of a leading architecture"}, Origin.ENQUEUED),
     ],
-    ids=["the preset's", "a random start", "the GP's"],
+    ids=["the preset's", "a random start", "the GP's", "another enqueued one"],
 )
 def test_studies_written_before_origins_were_recorded_still_tell_them(attributes, origin):
     assert read_trial(_asked(attributes)).origin is origin
@@ -137,3 +138,5 @@ def test_a_study_record_reads_back_and_another_tools_study_has_none():
     assert "artifacts" not in stored  # no store recorded: each host's own HOME/artifacts
     assert StudyRecord.read({"swiftdiff": stored}) == record
     assert StudyRecord.read({"something": "else"}) is None
+    older = {"case": "balance", "spec": {"preset": "tiny"}, "teacher_key": "c227d6ac"}  # before the later fields
+    assert StudyRecord.read({"swiftdiff": older}).data_fingerprint == ""

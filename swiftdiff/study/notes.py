@@ -17,15 +17,18 @@ def _shown(name: str, value: float) -> str:
     return f"{name} **{value:.4g}{' ' + unit if unit else ''}**: {words}"
 
 
-def trial_note(trial: FrozenTrial, *, metric: str, epochs: int, value: float | None = None) -> str:
-    """The Markdown note of `trial` (its record as stored), `value` being what the search was told
-    where the trial has not been told yet; `epochs` the full schedule's length."""
+def trial_note(
+    trial: FrozenTrial, *, metrics: tuple[str, ...], epochs: int, values: tuple[float, ...] | None = None
+) -> str:
+    """The Markdown note of `trial` (its record as stored): `values` are what the search was told,
+    one a metric, where the trial has not been told yet; `epochs` the full schedule's length."""
     record = read_trial(trial)
+    metric = metrics[0]
     layers, width = trial.params.get("num_layers"), trial.params.get("latent_dim")
     lines = [f"### Trial {trial.number}: {layers} x {width}, lr {trial.params.get('lr', float('nan')):.3g}", ""]
     lines.append(f"- proposed by {record.proposed_by or 'the sampler'}" +
                  (f", a retry of trial {record.retry_of}" if record.retry_of is not None else ""))  # fmt: skip
-    lines.append(f"- {_ending(trial, record, metric, epochs, value)}")
+    lines.append(f"- {_ending(trial, record, metrics, epochs, values)}")
     if record.terms is not None:
         terms = record.terms.as_dict()
         lines += [f"- {_shown(name, terms[name])}" for name in TrialTerms.NOTED]
@@ -45,20 +48,24 @@ def trial_note(trial: FrozenTrial, *, metric: str, epochs: int, value: float | N
     return "\n".join(lines) + "\n"
 
 
-def _ending(trial: FrozenTrial, record: TrialRecord, metric: str, epochs: int, value: float | None) -> str:
+def _ending(
+    trial: FrozenTrial, record: TrialRecord, metrics: tuple[str, ...], epochs: int, values: tuple[float, ...] | None
+) -> str:  # fmt: skip
     if record.pruned_at_epoch is not None:
         estimate = trial.intermediate_values.get(record.pruned_at_epoch)
-        said = f" (estimated {metric} {estimate:.4g})" if estimate is not None else ""
+        said = f" (estimated {metrics[0]} {estimate:.4g})" if estimate is not None else ""
         return f"**pruned at epoch {record.pruned_at_epoch}** of {epochs}{said}: it was losing"
     for reason in (record.diverged, record.untrained, record.surplus, record.failure):
         if reason:
             return f"**no student**: {reason}"
-    told = value if value is not None else trial.value
-    if told is None:
-        return "running"
+    told = values if values else trial.values
+    if not told or any(value is None or value != value for value in told):  # not told yet, or NaN: failed
+        return "running" if not told else "no value"
+    shown = ", ".join(f"{metric} **{value:.4g}**" for metric, value in zip(metrics, told, strict=False))
     if record.softened and record.objective:
-        return f"{metric} **{told:.4g}** as the search was told: measured {record.objective[0]:.4g}, {record.softened}"
-    return f"{metric} **{told:.4g}**"
+        measured = ", ".join(f"{value:.4g}" for value in record.objective)
+        return f"{shown} as the search was told: measured {measured}, {record.softened}"
+    return shown
 
 
 def study_note(summary: list[str]) -> str:

@@ -13,13 +13,13 @@ from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import read_yaml
 from swiftdiff.objectives import Weights
 from swiftdiff.presets import PRESETS, TimingSettings
+from swiftdiff.records import SAMPLERS
 
 # What each case asks Optuna to minimise: one value, or for pareto two (the trade-off is the user's);
 # realtime minimises Ratio_err under the constraint that the prediction meets its deadline.
 OBJECTIVES = {"mse": ("mse",), "balance": ("balance",), "pareto": ("ratio_err", "inference_time_ms"),
               "realtime": ("ratio_err",)}  # fmt: skip
 CASES = tuple(OBJECTIVES)
-SAMPLERS = ("GPSampler", "TPESampler", "RandomSampler")  # the product's GP, and the baselines it is measured against
 RANDOM_STARTUP = "random (startup)"  # a trial's proposed_by before the GP takes over
 
 

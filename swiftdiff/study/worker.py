@@ -18,7 +18,6 @@ import warnings
 from pathlib import Path
 
 import optuna
-import sqlalchemy
 import torch
 from optuna.trial import TrialState
 
@@ -29,7 +28,7 @@ from swiftdiff.prediction import Predictor, check_precision
 from swiftdiff.presets import get_preset
 from swiftdiff.records import RANDOM_STARTUP, Origin, StudentTiming, TrialWriter, question, read_trial
 from swiftdiff.scoring import StudentScorer
-from swiftdiff.study.artifacts import ArtifactStore, study_artifacts
+from swiftdiff.study.artifacts import ArtifactStore, one_line, study_artifacts
 from swiftdiff.study.callbacks import ReportObjective, ShareIdleCores
 from swiftdiff.study.inputs import spec_data, study_teacher
 from swiftdiff.study.latency import DRIFT_WARNING, LatencyTable, TableUse
@@ -210,20 +209,18 @@ class Objective:
                                        title=f"trial {trial.number}: validation window {index}")  # fmt: skip
                 (path,) = save_figure(grid, Path(folder) / f"trial-{trial.number}-predictions", formats=("png",))
                 self.session.upload_artifact(trial, path, self.artifacts)
-        except (OSError, StorageError) as error:
-            print(f"trial {trial.number}: its prediction figure was not stored ({str(error).splitlines()[0]})",
-                  flush=True)  # fmt: skip
+        except Exception as error:  # a picture: whatever stops it, the trial and its checkpoint stand
+            print(f"trial {trial.number}: its prediction figure was not stored ({one_line(error)})", flush=True)
 
     def _note(self, trial: optuna.Trial, values: tuple[float, ...] | None) -> None:
         """The trial's story as the dashboard shows it, however it ended; a note the database does
         not take is said in the log, and the trial goes on to be told."""
         try:
             stored = self.session.storage.get_trial(trial._trial_id)
-            told = values[0] if values and len(values) == 1 else None
-            body = trial_note(stored, metric=self.spec.objectives[0], epochs=self.epochs, value=told)
+            body = trial_note(stored, metrics=self.spec.objectives, epochs=self.epochs, values=values)
             self.session.save_note(trial, body)
-        except (StorageError, sqlalchemy.exc.SQLAlchemyError) as error:
-            print(f"trial {trial.number}: its note was not written ({str(error).splitlines()[0]})", flush=True)
+        except Exception as error:  # in a `finally`: never in the way of the trial's own answer or error
+            print(f"trial {trial.number}: its note was not written ({one_line(error)})", flush=True)
 
     def told_elsewhere(self) -> bool:
         """Whether the trial this worker ran last was finished by another before its answer arrived:
@@ -288,11 +285,11 @@ class Objective:
             self._ask_again(trial, params, origin, proposed_by)
             return self._no_value()
         seconds = result.seconds | {"checkpoint": time.perf_counter() - saving}
-        self._upload_figure(trial, result.predictor)
         self._record(trial, seconds={phase: round(value, 2) for phase, value in seconds.items()})
         values = terms.objective(self.spec.case, self.spec.weights)
         searched = self.scorer.searched_values(values, self.spec.case, self.spec.weights)
         self._record(trial, artifact_id=artifact_id, objective=values)
+        self._upload_figure(trial, result.predictor)
         self._versus_preset(trial, searched)
         if searched != values:
             self._record(trial, softened="worse than holding the last pose: the search sees it squashed above that")
@@ -346,7 +343,7 @@ def run_worker(
                 step = next_step(study, spec.trials)
                 if step == "done":
                     if ran:  # the study's note, from whichever worker ends last
-                        opened.session.save_note(study, study_note(run_summary(study, spec.trials)))
+                        write_study_note(opened)
                     return ran
                 stop.check()
                 if step == "wait":
@@ -364,6 +361,14 @@ def run_worker(
                     print(f"{root_cause(error)}: {FAILED_ELSEWHERE}; going on", flush=True)
                 else:
                     raise
+
+
+def write_study_note(opened: OpenStudy) -> None:
+    """The study's note (launch's summary) for the dashboard; one the database does not take is said."""
+    try:
+        opened.session.save_note(opened.study, study_note(run_summary(opened.study, opened.spec.trials)))
+    except Exception as error:  # the study is done whatever happens to its note
+        print(f"the study's note was not written ({one_line(error)})", flush=True)
 
 
 def run_one_trial(study: optuna.Study, objective: Objective) -> int:

@@ -31,7 +31,7 @@ def test_a_complete_trial_tells_its_terms_with_their_units():
     trial = frozen(TrialState.COMPLETE, 0.556, origin=Origin.PRESET, proposed_by="the tiny preset's own",
                    worker="host-a:12", device="cpu", terms=TERMS, versus_preset=0.0,
                    latency_entry="latency:host-a:cpu:2x256", latency_timed_here=True)  # fmt: skip
-    note = trial_note(trial, metric="balance", epochs=80)
+    note = trial_note(trial, metrics=("balance",), epochs=80)
     assert note.startswith("### Trial 0: 2 x 256, lr 0.02\n")
     assert "- proposed by the tiny preset's own\n" in note and "- balance **0.556**\n" in note
     assert "- ade_b **0.5639 m**: validation ADE-B" in note  # the unit, then the meaning
@@ -43,7 +43,7 @@ def test_a_complete_trial_tells_its_terms_with_their_units():
 def test_a_pruned_trial_says_where_and_what_it_was_estimated_at():
     trial = frozen(TrialState.PRUNED, intermediate={8: 40.0, 24: 57.85}, origin=Origin.RANDOM_START,
                    proposed_by="random (startup)", pruned_at_epoch=24)  # fmt: skip
-    note = trial_note(trial, metric="balance", epochs=80)
+    note = trial_note(trial, metrics=("balance",), epochs=80)
     assert "- **pruned at epoch 24** of 80 (estimated balance 57.85): it was losing" in note
     assert "parameters" not in note  # no terms: it never finished
 
@@ -52,7 +52,7 @@ def test_a_realtime_trial_over_its_budget_says_so():
     latency = Latency(latency_ms=31.0, latency_p50_ms=25.0, latency_quantile=0.99, latency_runtime="onnx")
     trial = frozen(TrialState.COMPLETE, 9.9, latency=latency, latency_budget_ms=20.0, feasible=False,
                    untrained="over the latency budget: 31 ms at quantile 0.99 against 20 ms")  # fmt: skip
-    note = trial_note(trial, metric="ratio_err", epochs=80)
+    note = trial_note(trial, metrics=("ratio_err",), epochs=80)
     assert "**no student**: over the latency budget" in note
     assert "latency **31 ms** at quantile 0.99 against a budget of 20 ms (missed, onnx)" in note
 
@@ -67,5 +67,11 @@ def test_the_study_note_is_the_run_summary():
 def test_a_value_the_search_saw_softened_is_told_beside_the_measured_one():
     trial = frozen(TrialState.COMPLETE, 0.47, terms=TERMS, objective=(0.99,),
                    softened="worse than holding the last pose: the search sees it squashed above that")  # fmt: skip
-    note = trial_note(trial, metric="balance", epochs=1)
+    note = trial_note(trial, metrics=("balance",), epochs=1)
     assert "- balance **0.47** as the search was told: measured 0.99, worse than holding the last pose" in note
+
+
+def test_a_pareto_trial_tells_both_objectives():
+    trial = frozen(TrialState.RUNNING, terms=TERMS, objective=(0.0622, 8.0))  # told once its note is written
+    note = trial_note(trial, metrics=("ratio_err", "inference_time_ms"), epochs=80, values=(0.0622, 8.0))
+    assert "- ratio_err **0.0622**, inference_time_ms **8**\n" in note
