@@ -16,8 +16,10 @@ search_space:
   num_layers: {low: 1, high: 4}
   latent_dim: {low: 64, high: 384, step: 64}
 # training: none given: the tiny preset's whole stage 2 (80 epochs, batches of 32), cut short at
-# epoch 24 or 48 by successive halving when a trial is not among the best half there
-pruner: {type: SuccessiveHalvingPruner, min_resource: 24, reduction_factor: 2}
+# epoch 48 by successive halving when a trial is not among the best half there: on bandai1 the
+# estimate at epoch 24 ranks students against their full-length validation balance at -0.16, at
+# 48 at 0.77 (benchmarks/RESULTS.md, "Headroom on bandai1"; on the synthetic default 24 ranks at 0.61)
+pruner: {type: SuccessiveHalvingPruner, min_resource: 48, reduction_factor: 2}
 validation: {pairs: 128, acc_samples: 10}
 timing: {samples: 50, runs: 10}
 budget: {trials: 8, parallel: 2}
