@@ -160,7 +160,7 @@ def buy_preset_seeds(study: optuna.Study, launch: list[str], budget: float) -> N
     """More seeds of the preset's student, a round of `parallel` at a time, while another round
     fits in `budget` core-minutes (the study's first round measured what a round costs)."""
     parsed = spec_from_dict(StudyRecord.read(study.user_attrs).spec)
-    parallel = parsed.parallel
+    parallel = parsed.budget.parallel
     while True:
         done = study.get_trials(states=FINISHED)
         spent = core_minutes(study)

@@ -46,7 +46,8 @@ def test_benchmark_smoke(name, extra, tmp_path):
 
 
 NUMBER = re.compile(r"[+-]?\d+(?:\.\d+)?(?:e[+-]?\d+)?")
-TIME = re.compile(r"\((?:ms|s)\)|^seconds|^minutes")
+TIMED = re.compile(r"\((?:ms|s)\)")  # a measured time: above zero
+DURATION = re.compile(r"^seconds|^minutes")  # a wall clock, rounded: a micro run's can be 0
 
 
 def table_cells(text: str) -> list[tuple[str, str]]:
@@ -66,16 +67,16 @@ def table_cells(text: str) -> list[tuple[str, str]]:
 
 def assert_recorded(text: str) -> None:
     """A smoke run's RESULTS file: its heading, the machine, and tables of measurements: numbers, all
-    finite (no nan or inf anywhere), every time or duration above zero."""
+    finite (no nan or inf anywhere), every measured time above zero, no duration below it."""
     assert text.startswith("# Benchmark results") and "(smoke)" in text and "Machine: " in text
     cells = table_cells(text)
     assert len({header for header, _ in cells}) >= 2 and len(cells) >= 4, cells
     assert not [cell for _, cell in cells if re.search(r"\b(?:nan|inf)\b", cell, re.IGNORECASE)], cells
-    numbers = [(header, float(found.group())) for header, cell in cells
-               if (found := NUMBER.fullmatch(cell.rstrip("%x")))]  # fmt: skip
+    numbers = [(header, float(found.group())) for header, cell in cells if (found := NUMBER.match(cell))]
     assert numbers, "a table of words alone"
-    slow = [(header, value) for header, value in numbers if TIME.search(header) and value <= 0]
-    assert not slow, f"times at or below zero: {slow}"
+    wrong = [(header, value) for header, value in numbers
+             if (TIMED.search(header) and value <= 0) or (DURATION.search(header) and value < 0)]  # fmt: skip
+    assert not wrong, f"times at or below zero: {wrong}"
 
 
 def test_search_goes_on_from_its_database(tmp_path):

@@ -81,7 +81,8 @@ def test_budget_is_reached_exactly_with_gp_proposals(finished):
         assert all((home / "artifacts" / meta.artifact_id).is_file() for meta in artifacts.values())
         assert checkpoint.mimetype == "application/octet-stream"  # served as a download, not a SNES page table
         assert figure.mimetype == "image/png"  # the dashboard previews it
-        assert get_note(trial).startswith(f"### Trial {trial.number}: ")  # its story, as the dashboard shows it
+        note = get_note(optuna.Trial(study, trial._trial_id))  # its story, as the dashboard shows it
+        assert note.startswith(f"### Trial {trial.number}: ") and "proposed by" in note
     record = study.user_attrs["swiftdiff"]
     assert record["sampler"]["name"] == "GPSampler" and record["case"] == "balance"
     assert study.metric_names == ["balance"]
