@@ -16,6 +16,10 @@ Arms (the spec is studies/demo.yaml on the synthetic default, studies/mocap.yaml
                rates up to 0.1, no preset first trial
     narrow     the shipped spec in the part of its space where the searching arms' students scored
                well on validation (NARROW): the GP's proposals no longer spent on its corners
+    neighbours the shipped spec with the preset's two smaller neighbours enqueued after its own
+               trial (one layer fewer; half as wide), then the spec's sampler: on both corpora the
+               full-length validation balance favoured smaller, faster students than the preset
+               (RESULTS.md, "Headroom"), which random starts in a space of 64 architectures rarely draw
     confirm    the shipped spec, then its CONFIRM_TOP best architectures by validation trained again
                with CONFIRM_SEEDS fresh seeds each; the winner is the architecture with the best mean
                validation balance, and its best-validated seed the student reported (a study of
@@ -71,7 +75,7 @@ DEMO, MOCAP = Path("studies/demo.yaml"), Path("studies/mocap.yaml")
 CPU = torch.device("cpu")
 SAMPLES = 50
 DEFAULT_ARMS = ("preset", "shipped", "no-preset", "random", "tpe")
-ARMS = (*DEFAULT_ARMS, "before", "narrow", "confirm")
+ARMS = (*DEFAULT_ARMS, "before", "narrow", "neighbours", "confirm")
 # From the validation balance of the 64 trials of the eight searching studies (four arms, seeds 0
 # and 1) on the synthetic default (RESULTS.md, "The search's gain on the synthetic default, seeds 0
 # and 1"): 22 of the 23 that scored under 1.9 were 128 wide or more (the other a 3 x 96), all at lr
@@ -87,6 +91,7 @@ PRESET_SEEDS = 5
 # architectures (RESULTS.md, both corpora): the confirm arm averages that out over the leaders.
 CONFIRM_TOP, CONFIRM_SEEDS = 2, 2
 CONFIRMATION = "the confirmation of a leading architecture"
+NEIGHBOUR = "a smaller neighbour of the preset's student"
 
 
 def arm_spec(base: dict, arm: str, seed: int, trials: int, equal_compute: bool = False) -> dict:
@@ -129,6 +134,10 @@ def run_study(
             preset_question = question(Origin.PRESET, preset_label(parsed.preset))
             for _ in range(spec["budget"]["trials"]):  # each trial number draws its own training seed
                 study.enqueue_trial(parsed.preset_params(), user_attrs=preset_question)
+        if arm == "neighbours":  # after the preset's trial, which create enqueued
+            study = optuna.load_study(study_name=name, storage=open_storage(url))
+            for params in smaller_neighbours(spec_from_dict(spec)):
+                study.enqueue_trial(params, user_attrs=question(Origin.ENQUEUED, NEIGHBOUR))
     launch = ["launch", "--study", name, "-n", str(spec["budget"]["parallel"]), "--quiet", *common]
     swiftdiff(*launch)
     study = optuna.load_study(study_name=name, storage=open_storage(url))
@@ -140,6 +149,17 @@ def run_study(
         buy_preset_seeds(study, launch, preset_budget)
         study = optuna.load_study(study_name=name, storage=open_storage(url))
     return study
+
+
+def smaller_neighbours(spec) -> list[dict]:
+    """The preset's student with one layer fewer, and half as wide (on the space's step), where the
+    space holds them; the preset's learning rate."""
+    preset, space = spec.preset_params(), spec.search_space
+    fewer = {**preset, "num_layers": preset["num_layers"] - 1}
+    step = space["latent_dim"].step or 1
+    narrower = {**preset, "latent_dim": max(step, round(preset["latent_dim"] / 2 / step) * step)}
+    sizes = ("num_layers", "latent_dim")
+    return [params for params in (fewer, narrower) if all(space[n].low <= params[n] <= space[n].high for n in sizes)]
 
 
 def architecture(trial) -> tuple:

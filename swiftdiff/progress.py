@@ -5,6 +5,7 @@ at the end, so a log of a long run reads in a few lines instead of a refresh a s
 import sys
 import time
 from collections.abc import Iterable, Iterator
+from typing import TextIO
 
 from tqdm import tqdm
 
@@ -20,6 +21,12 @@ def progress_bar(iterable: Iterable | None = None, *, total: int | None = None, 
     if disable or sys.stderr.isatty():
         return tqdm(iterable, total=total, desc=desc, unit=unit, initial=initial, disable=disable, **bar_options)
     return ProgressLines(iterable, total=total, desc=desc, unit=unit, initial=initial, each_step=line_each_step)
+
+
+def log_line(text: str, *, file: TextIO | None = None) -> None:
+    """One line of a log nobody may be watching (a worker's, CI's): stamped with the time of day,
+    flushed at once."""
+    print(f"{time.strftime('%H:%M:%S')} {text}", file=file or sys.stdout, flush=True)
 
 
 def close_bars() -> None:
@@ -73,4 +80,4 @@ class ProgressLines:
         if self.postfix:
             parts.append(self.postfix)
         ended = "" if not done else "done, " if self.total is None or self.n >= self.total else "stopped, "
-        print(f"{time.strftime('%H:%M:%S')} {self.desc}: {ended}{', '.join(parts)}", file=sys.stderr, flush=True)
+        log_line(f"{self.desc}: {ended}{', '.join(parts)}", file=sys.stderr)

@@ -188,6 +188,9 @@ def test_predict_from_a_bvh_clip_is_predicting_from_its_import(one_step, cmu_cli
         (lambda folder: _write(folder / "text.npy", b"not an array"), "f.npz", "not a readable .npy or .npz"),
         (lambda folder: _save(folder / "short.npy", np.zeros((10, 32, 3))), "f.npz", "T >= 25 frames"),
         (lambda folder: _save(folder / "ok.npy", np.zeros((25, 32, 3))), "f.txt", "--out must be a .npz"),
+        (lambda folder: folder, "f.npz", "is a folder: give a .npy, .npz or .bvh file"),
+        (lambda folder: _pickled(folder / "objects.npy"), "f.npz", "pickled Python objects, which are never read"),
+        (lambda folder: _save(folder / "ok.npy", np.zeros((25, 32, 3))), "no-such-folder/f.npz", "does not exist"),
     ],
 )
 def test_predict_refuses_bad_input_in_one_line(tmp_path, capsys, make_input, out_name, message):
@@ -196,6 +199,19 @@ def test_predict_refuses_bad_input_in_one_line(tmp_path, capsys, make_input, out
     error = capsys.readouterr().err.strip()
     assert code == 2 and len(error.splitlines()) == 1 and message in error, error
     assert not (tmp_path / out_name).exists()
+
+
+def test_predict_refuses_a_unit_it_does_not_know_whatever_the_input(tmp_path, capsys):
+    source = _save(tmp_path / "ok.npy", np.zeros((25, 32, 3)))
+    code = main(["predict", "--checkpoint", str(ONE_STEP), "--input", str(source), "--units", "furlong",
+                 "--out", str(tmp_path / "f.npz")])  # fmt: skip
+    error = capsys.readouterr().err.strip()
+    assert code == 2 and "--units 'furlong'" in error and not (tmp_path / "f.npz").exists(), error
+
+
+def _pickled(path):
+    np.save(path, np.array([{"joints": 32}], dtype=object), allow_pickle=True)
+    return path
 
 
 def _write(path, content: bytes):

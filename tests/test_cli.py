@@ -82,9 +82,12 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     assert_one_line_error(capsys, ["data", "info", str(wrong)], str(wrong), "expected (frames, 32, 3)")
     assert_one_line_error(capsys, ["data", "synth", "--out", str(tmp_path / "o"), "--seconds", "0.5"], "126 frames")
     assert not (tmp_path / "o").exists()
-    with pytest.raises(SystemExit) as exited:  # argparse: --out is required
-        main(["data", "synth"])
-    assert exited.value.code == 2 and "--out" in capsys.readouterr().err
+    # argparse's own refusals are one line too, with where the command's help is
+    assert_one_line_error(capsys, ["data", "synth"], "the following arguments are required: --out",
+                          "(see swiftdiff-study data synth --help)")  # fmt: skip
+    assert_one_line_error(capsys, ["data", "synth", "--out", str(tmp_path / "o"), "--seed", "-1"],
+                          "argument --seed: must be a whole number of at least 0, got -1")  # fmt: skip
+    assert not (tmp_path / "o").exists()
 
 
 SHARED_OPTIONS = {"-h", "--help", "--storage", "--home", "--device", "--quiet"}  # described once, above the block
@@ -157,7 +160,7 @@ def test_gpu_check_commands_are_ones_the_parser_takes():
     assert len(calls) >= 8, calls
     for call in calls:
         arguments = shlex.split(call.replace("$SWIFTDIFF_HOME", "/h").replace("$key", "k").replace("$out", "/o"))
-        build_parser().parse_args(arguments)  # exits (and fails the test) on an unknown command or option
+        build_parser().parse_args(arguments)  # refuses (and fails the test) an unknown command or option
 
 
 def test_gpu_check_without_a_gpu_is_one_line_and_exit_2(tmp_path):

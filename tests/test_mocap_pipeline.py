@@ -58,6 +58,8 @@ def test_bad_imports_are_one_line(tmp_path, cmu_source, capsys):
         capsys, [*base, str(tmp_path / "d"), "--rig", str(tmp_path / "lab.yaml")], "rig 'lab' cannot place", "head"
     )
     assert not any((tmp_path / name).exists() for name in "abcd")
+    # a folder of clips given where a dataset is wanted: what converts it
+    assert_one_line_error(capsys, ["data", "info", str(cmu_source)], "holds BVH clips", "data import")
 
 
 def test_an_import_whose_validation_comes_out_empty_says_what_fixes_it(tmp_path, cmu_source, capsys):

@@ -37,7 +37,7 @@ def test_every_swiftdiff_study_command_in_the_readme_parses():
     calls = [shlex.split(command)[1:] for command in commands if command.startswith(f"{PROG} ")]
     assert len(calls) >= 5, calls
     for arguments in calls:
-        build_parser().parse_args(arguments)  # exits (and fails the test) on an unknown command or option
+        build_parser().parse_args(arguments)  # refuses (and fails the test) an unknown command or option
 
 
 def test_every_example_command_in_docs_parses():
@@ -52,4 +52,4 @@ def test_every_example_command_in_docs_parses():
                     calls.append((doc.name, shlex.split(command)[1:]))
     assert len(calls) >= 10, calls
     for _, arguments in calls:
-        build_parser().parse_args(arguments)  # exits (and fails the test) on an unknown command or option
+        build_parser().parse_args(arguments)  # refuses (and fails the test) an unknown command or option

@@ -2,7 +2,7 @@
 
 import yaml
 
-from benchmarks.search import DEMO, PRESET_SEEDS, arm_spec
+from benchmarks.search import DEMO, MOCAP, PRESET_SEEDS, arm_spec, smaller_neighbours
 from swiftdiff.study.spec import spec_from_dict
 
 BASE = yaml.safe_load(DEMO.read_text())
@@ -29,3 +29,14 @@ def test_the_preset_arm_proposes_nothing_of_its_own():
     assert spec["sampler"]["start_with_preset"] is False  # its five trials are enqueued by the benchmark
     assert spec["search_space"] == BASE["search_space"] and spec.get("training") == BASE.get("training")
     assert spec["pruner"] == BASE["pruner"]  # full-length trials, cut short as the shipped spec cuts them
+
+
+def test_the_neighbours_arm_starts_with_the_presets_smaller_neighbours():
+    """The tiny preset's 2 x 256 at lr 0.02: one layer fewer, and half as wide, both inside the space."""
+    for path in (DEMO, MOCAP):
+        spec = spec_from_dict(arm_spec(yaml.safe_load(path.read_text()), "neighbours", 0, 8))
+        assert spec.sampler.start_with_preset  # the preset's own trial first, as shipped
+        assert smaller_neighbours(spec) == [{"lr": 0.02, "num_layers": 1, "latent_dim": 256},
+                                            {"lr": 0.02, "num_layers": 2, "latent_dim": 128}]  # fmt: skip
+    deep = {**BASE, "search_space": {**BASE["search_space"], "num_layers": {"low": 2, "high": 4}}}
+    assert smaller_neighbours(spec_from_dict(deep)) == [{"lr": 0.02, "num_layers": 2, "latent_dim": 128}]

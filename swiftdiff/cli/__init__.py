@@ -4,9 +4,11 @@ an action returning an exit code. `main()` turns the project's errors into one l
 import argparse
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from swiftdiff import __version__
 from swiftdiff.cli import data, distill, evaluate, plot, predict, study, teacher
+from swiftdiff.cli.common import check_paths
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.progress import close_bars
 
@@ -14,8 +16,16 @@ COMMANDS = (data, teacher, evaluate, distill, predict, study, plot)
 PROG = "swiftdiff-study"
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse's parser (its subcommands' too) whose usage errors are one line like every other
+    error here: what is wrong and where the command's help is, exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        raise SwiftDiffError(f"{message} (see {self.prog} --help)")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog=PROG,
         description="Bayesian-optimised one-step diffusion for human motion prediction: data, teachers, studies.",
     )
@@ -28,11 +38,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
-    if not hasattr(args, "action"):
-        parser.print_help()
-        return 0
     try:
+        args = parser.parse_args(argv)
+        if not hasattr(args, "action"):
+            parser.print_help()
+            return 0
+        check_paths(args)
         return args.action(args)
     except SwiftDiffError as error:
         close_bars()  # the error on its own line, not glued to an unfinished bar

@@ -7,12 +7,14 @@ train nothing start in well under a second (docs/development.md)."""
 import argparse
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from swiftdiff.data import DEFAULT_VAL_FRACTION
 from swiftdiff.data.units import UNITS, UP_CHOICES
 from swiftdiff.device import PRECISIONS, resolve_device
+from swiftdiff.errors import SwiftDiffError
 from swiftdiff.locations import ARTIFACTS_ENV, DEFAULT_HOME, DEFAULT_STORAGE, HOME_ENV, STORAGE_ENV
 
 if TYPE_CHECKING:
@@ -23,9 +25,55 @@ if TYPE_CHECKING:
     from swiftdiff.study.storage import StorageSession
 
 
+def whole_number(low: int, high: int | None = None) -> Callable[[str], int]:
+    """An argparse type: a whole number from `low` (to `high`), so that a count, a seed or a port
+    out of range is refused with the usage line instead of failing deep inside the command."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a whole number: '{text}'") from None
+        if value < low or (high is not None and value > high):
+            wanted = f"from {low} to {high}" if high is not None else f"of at least {low}"
+            raise argparse.ArgumentTypeError(f"must be a whole number {wanted}, got {value}")
+        return value
+
+    return parse
+
+
+POSITIVE, NON_NEGATIVE = whole_number(1), whole_number(0)  # counts; seeds and indices
+
+
+def check_paths(args: argparse.Namespace) -> None:
+    """Folders and files the command will write, checked before it does anything: a home or an
+    output folder that is a file, an output file that is a folder."""
+    for option in ("home", "out_dir"):
+        path = getattr(args, option, None)
+        if isinstance(path, Path) and path.exists() and not path.is_dir():
+            raise SwiftDiffError(f"--{option.replace('_', '-')} {path} is a file, not a folder")
+
+
+def check_output_file(path: Path, option: str = "--out") -> None:
+    """An output file the command will write: not a folder, and in a folder that exists."""
+    if path.is_dir():
+        raise SwiftDiffError(f"{option} {path} is a folder: give a file name in it")
+    if not path.parent.is_dir():
+        raise SwiftDiffError(f"{option} {path}: the folder {path.parent} does not exist")
+
+
+def check_output_folder(path: Path, option: str = "--out") -> None:
+    if path.exists() and not path.is_dir():
+        raise SwiftDiffError(f"{option} {path} is a file, not a folder")
+
+
+def default_home() -> Path:
+    return Path(os.environ.get(HOME_ENV, DEFAULT_HOME))
+
+
 def add_home(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--home", type=Path, default=Path(os.environ.get(HOME_ENV, DEFAULT_HOME)),
+        "--home", type=Path, default=default_home(),
         help=f"folder of cached teachers, artifacts and reports (default: ${HOME_ENV} or {DEFAULT_HOME})",
     )  # fmt: skip
 

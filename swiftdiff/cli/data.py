@@ -8,9 +8,12 @@ from dataclasses import asdict, replace
 from pathlib import Path
 
 from swiftdiff.cli.common import (
+    NON_NEGATIVE,
+    POSITIVE,
     add_mocap_options,
     add_quiet,
     add_val_fraction,
+    check_output_folder,
     mocap_settings,
     named_subjects,
     print_notices,
@@ -26,10 +29,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     synth = commands.add_parser("synth", help="write the built-in synthetic dataset in a benchmark layout")
     synth.add_argument("--out", type=Path, required=True, help="folder to write the dataset file(s) into")
-    synth.add_argument("--seed", type=int, default=0, help="random seed; the same seed gives the same files")
+    synth.add_argument("--seed", type=NON_NEGATIVE, default=0, help="random seed; the same seed gives the same files")
     synth.add_argument("--format", choices=FORMATS, default="h36m", help="file layout (default: h36m)")
     synth.add_argument("--seconds", type=float, default=36.0, help="length of each sequence (default: 36)")
-    synth.add_argument("--sequences", type=int, default=3, help="sequences per subject (default: 3)")
+    synth.add_argument("--sequences", type=POSITIVE, default=3, help="sequences per subject (default: 3)")
     synth.set_defaults(action=run_synth)
 
     info = commands.add_parser("info", help="load a dataset and summarise its splits and windows")
@@ -102,6 +105,7 @@ def _print_summary(summary: dict[str, object]) -> None:
 def run_synth(args: argparse.Namespace) -> int:
     from swiftdiff.data.synthetic import write_synthetic
 
+    check_output_folder(args.out)
     written = write_synthetic(args.out, args.format, args.seed, args.seconds, args.sequences)
     for path in written:
         print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")

@@ -5,7 +5,17 @@ import json
 import sys
 from pathlib import Path
 
-from swiftdiff.cli.common import add_data, add_device, add_home, add_precision, add_quiet, device_from
+from swiftdiff.cli.common import (
+    NON_NEGATIVE,
+    POSITIVE,
+    add_data,
+    add_device,
+    add_home,
+    add_precision,
+    add_quiet,
+    check_output_file,
+    device_from,
+)
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.presets import PRESETS, TimingSettings, get_preset
 from swiftdiff.study.spec import check_positive
@@ -15,13 +25,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     distill = subparsers.add_parser("distill", help="stage 2: train one SwiftDiff MLP against a cached teacher")
     distill.add_argument("--teacher", required=True, help="key of the cached one-step teacher (see `teacher show`)")
     distill.add_argument("--preset", choices=sorted(PRESETS), default="tiny", help="stage-2 defaults (default: tiny)")
-    distill.add_argument("--layers", type=int, help="number of mixer blocks (default: the preset's)")
-    distill.add_argument("--dim", type=int, help="latent dimension (default: the preset's)")
+    distill.add_argument("--layers", type=POSITIVE, help="number of mixer blocks (default: the preset's)")
+    distill.add_argument("--dim", type=POSITIVE, help="latent dimension (default: the preset's)")
     distill.add_argument("--lr", type=float, help="peak learning rate (default: the preset's)")
-    distill.add_argument("--epochs", type=int, help="epochs (default: the preset's)")
+    distill.add_argument("--epochs", type=POSITIVE, help="epochs (default: the preset's)")
     distill.add_argument("--grad-clip", type=float, help="largest gradient norm a step takes (default: the preset's)")
     distill.add_argument("--dropout", type=float, help="the student's dropout (default: the preset's)")
-    distill.add_argument("--seed", type=int, default=0, help="seed of the initial weights and the noise (default: 0)")
+    distill.add_argument("--seed", type=NON_NEGATIVE, default=0,
+                         help="seed of the initial weights and the noise (default: 0)")
     distill.add_argument("--out", type=Path, required=True, help="student checkpoint file to write")
     add_precision(distill, "how the trained student is timed and its Acc measured")
     for add in (add_data, add_home, add_device, add_quiet):
@@ -36,10 +47,11 @@ def run_distill(args: argparse.Namespace) -> int:
     from swiftdiff.scoring import StudentScorer
     from swiftdiff.teachers.entry import open_teacher
 
-    for option in ("layers", "dim", "lr", "epochs", "grad_clip"):
+    for option in ("lr", "grad_clip"):
         check_positive(f"--{option.replace('_', '-')}", getattr(args, option))
     if args.dropout is not None and not 0 <= args.dropout < 1:
         raise SwiftDiffError(f"--dropout is a probability in [0, 1), got {args.dropout}")
+    check_output_file(args.out)
     preset = get_preset(args.preset)
     teacher = open_teacher(args.home, args.teacher)
     data = preset_data(preset, args.data, home=args.home)

@@ -3,7 +3,16 @@
 import argparse
 from pathlib import Path
 
-from swiftdiff.cli.common import add_data, add_device, add_home, add_precision, add_quiet, device_from
+from swiftdiff.cli.common import (
+    NON_NEGATIVE,
+    POSITIVE,
+    add_data,
+    add_device,
+    add_home,
+    add_precision,
+    add_quiet,
+    device_from,
+)
 from swiftdiff.errors import SwiftDiffError
 
 ROLE_NAMES = {"teacher": "Teacher", "one-step": "One-step TransFusion", "student": "SwiftDiff"}
@@ -13,9 +22,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev = subparsers.add_parser("evaluate", help="the paper's table (time, APD, ADE/FDE/MMADE/MMFDE) for checkpoints")
     ev.add_argument("--checkpoint", type=Path, action="append", required=True,
                     help="a teacher, one-step or SwiftDiff checkpoint; repeat to compare several")  # fmt: skip
-    ev.add_argument("--steps", type=int, help="DDIM steps for teacher checkpoints (default: the teacher's own)")
-    ev.add_argument("--samples", type=int, default=50, help="K predictions per observation (default: 50)")
-    ev.add_argument("--seed", type=int, default=0, help="noise seed of the sampled futures (default: 0)")
+    ev.add_argument("--steps", type=POSITIVE, help="DDIM steps for teacher checkpoints (default: the teacher's own)")
+    ev.add_argument("--samples", type=POSITIVE, default=50, help="K predictions per observation (default: 50)")
+    ev.add_argument("--seed", type=NON_NEGATIVE, default=0, help="noise seed of the sampled futures (default: 0)")
     ev.add_argument(
         "--baseline", action="store_true",
         help="add the last observed pose and its constant-velocity extrapolation as rows",
@@ -38,6 +47,8 @@ def _data_for(checkpoint_path: Path, dataset: str, data_arg: Path | None):
     if not sources:
         raise SwiftDiffError(f"{checkpoint_path}: the checkpoint does not record its data; pass --data")
     source = Path(sources[0])
+    if not source.exists():  # recorded relative to where it was trained, or on another host
+        raise SwiftDiffError(f"{checkpoint_path}: the data it was trained on ({source}) is not here; pass --data")
     return load_dataset(dataset, source if dataset == "h36m" else source.parent)
 
 
@@ -46,8 +57,6 @@ def run_evaluate(args: argparse.Namespace) -> int:
     from swiftdiff.prediction import Predictor, constant_velocity_metrics, last_pose_metrics
     from swiftdiff.tables import format_text, legend, model_row, write_tables
 
-    if args.samples < 1:
-        raise SwiftDiffError(f"--samples must be at least 1, got {args.samples}")
     if args.name and len(args.name) != len(args.checkpoint):
         raise SwiftDiffError(f"{len(args.name)} --name for {len(args.checkpoint)} --checkpoint")
     device = device_from(args)

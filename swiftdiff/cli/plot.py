@@ -4,7 +4,17 @@ predictions optionally as a GIF too (drawn by swiftdiff/study/report.py, which `
 import argparse
 from pathlib import Path
 
-from swiftdiff.cli.common import add_artifacts, add_device, add_home, add_quiet, add_storage, device_from, session_from
+from swiftdiff.cli.common import (
+    NON_NEGATIVE,
+    POSITIVE,
+    add_artifacts,
+    add_device,
+    add_home,
+    add_quiet,
+    add_storage,
+    device_from,
+    session_from,
+)
 from swiftdiff.errors import SwiftDiffError
 
 
@@ -22,10 +32,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "predictions", help="stick figures of sampled futures: the teacher, the one-step model, the chosen SwiftDiff"
     )
     predictions.add_argument("--study", required=True, help="the study whose trial is drawn")
-    predictions.add_argument("--trial", type=int, help="trial number (default: the best; pareto studies need one)")
-    predictions.add_argument("--window", type=int, help="test window index (default: the most multimodal one)")
-    predictions.add_argument("--samples", type=int, default=3, help="futures drawn per model (default: 3)")
-    predictions.add_argument("--seed", type=int, default=0, help="noise seed, the same for every model")
+    predictions.add_argument("--trial", type=NON_NEGATIVE,
+                             help="trial number (default: the best; pareto studies need one)")
+    predictions.add_argument("--window", type=NON_NEGATIVE, help="test window index (default: the most multimodal one)")
+    predictions.add_argument("--samples", type=POSITIVE, default=3, help="futures drawn per model (default: 3)")
+    predictions.add_argument("--seed", type=NON_NEGATIVE, default=0, help="noise seed, the same for every model")
     predictions.add_argument("--gif", action="store_true", help="also write an animated GIF")
     predictions.add_argument(
         "--view", type=float, metavar="DEG",

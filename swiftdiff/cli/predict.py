@@ -6,7 +6,14 @@ from pathlib import Path
 
 import numpy as np
 
-from swiftdiff.cli.common import add_mocap_options, add_precision, mocap_settings
+from swiftdiff.cli.common import (
+    NON_NEGATIVE,
+    POSITIVE,
+    add_mocap_options,
+    add_precision,
+    check_output_file,
+    mocap_settings,
+)
 from swiftdiff.device import RUNTIMES
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import written_whole
@@ -23,8 +30,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         f"are the history), a .npz holding one such array (or one named '{INPUT_KEY}'), or a .bvh clip "
         "(converted as `data import` would, at the model's rate; its last t_his frames are the history)",
     )  # fmt: skip
-    predict.add_argument("--samples", type=int, default=10, help="K futures per history (default: 10)")
-    predict.add_argument("--seed", type=int, help="noise seed: the same seed gives the same futures")
+    predict.add_argument("--samples", type=POSITIVE, default=10, help="K futures per history (default: 10)")
+    predict.add_argument("--seed", type=NON_NEGATIVE, help="noise seed: the same seed gives the same futures")
     predict.add_argument("--out", type=Path, required=True, help="the .npz to write (futures and metadata)")
     predict.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (default: cpu)")
     add_precision(predict, "how the network runs")
@@ -39,12 +46,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def read_positions(path: Path) -> np.ndarray:
     """The array of a .npy, or of a .npz's only array (or its 'history'), read without pickles."""
+    if path.is_dir():
+        raise SwiftDiffError(f"--input {path} is a folder: give a .npy, .npz or .bvh file")
     if not path.is_file():
         raise SwiftDiffError(f"input not found: {path}")
     try:
         loaded = np.load(path, allow_pickle=False)
     except (ValueError, OSError, EOFError, zipfile.BadZipFile) as error:
         reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        if "pickle" in reason:  # numpy's advice to load it unsafely is not ours to give
+            reason = "it holds pickled Python objects, which are never read"
         raise SwiftDiffError(f"{path}: not a readable .npy or .npz of positions ({reason})") from None
     if isinstance(loaded, np.ndarray):
         return loaded
@@ -60,12 +71,12 @@ def read_positions(path: Path) -> np.ndarray:
 
 def run_predict(args: argparse.Namespace) -> int:
     from swiftdiff.api import load_predictor
-    from swiftdiff.data.importer import convert_file
+    from swiftdiff.data.importer import convert_file, given_scale
 
+    given_scale(args.units)  # refused whatever the input, not only where a BVH reads it
     if args.out.suffix != ".npz":
         raise SwiftDiffError(f"--out must be a .npz file, got {args.out}")
-    if args.samples < 1:
-        raise SwiftDiffError(f"--samples must be at least 1, got {args.samples}")
+    check_output_file(args.out)
     predictor = load_predictor(args.checkpoint, device=args.device, precision=args.precision, runtime=args.runtime)
     if args.input.suffix.lower() == ".bvh":
         positions, _ = convert_file(args.input, mocap_settings(args, predictor.config.name))

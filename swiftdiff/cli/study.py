@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import shlex
 import socket
 import tempfile
 from dataclasses import asdict, replace
@@ -9,14 +10,19 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from swiftdiff.cli.common import (
+    NON_NEGATIVE,
+    POSITIVE,
     add_artifacts,
     add_device,
     add_home,
     add_quiet,
     add_storage,
+    check_output_file,
+    default_home,
     device_from,
     print_notices,
     session_from,
+    whole_number,
 )
 from swiftdiff.device import resolve_device
 from swiftdiff.errors import SwiftDiffError
@@ -30,6 +36,7 @@ if TYPE_CHECKING:
     from swiftdiff.study.studies import OpenStudy
 
 DEFAULT_SPEC = Path("studies/demo.yaml")
+CHECKPOINT_SUFFIXES = (".pt", ".pth")
 
 
 def _study(parser: argparse.ArgumentParser) -> None:
@@ -60,14 +67,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     worker = subparsers.add_parser("worker", help="run trials of a study until its budget is reached")
     _study(worker)
-    worker.add_argument("--threads", type=int, help="CPU threads for this worker")
+    worker.add_argument("--threads", type=POSITIVE, help="CPU threads for this worker")
     for add in (add_artifacts, add_home, add_device):
         add(worker)
     worker.set_defaults(action=run_worker_command)
 
     launch_parser = subparsers.add_parser("launch", help="start N workers on this host and follow the study")
     _study(launch_parser)
-    launch_parser.add_argument("-n", type=int, default=None, help="number of workers (default: the spec's parallel)")
+    launch_parser.add_argument("-n", type=POSITIVE, help="number of workers (default: the spec's parallel)")
     launch_parser.add_argument(
         "--devices", help="comma-separated devices, assigned round-robin (default: cuda:0 or cpu)"
     )
@@ -91,9 +98,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     source = export.add_mutually_exclusive_group(required=True)
     source.add_argument("--study", help="the study whose trial to export")
     source.add_argument("--checkpoint", type=Path, help="a checkpoint to export as ONNX instead of a study's trial")
-    export.add_argument("--trial", type=int, help="trial number (default: the best)")
+    export.add_argument("--trial", type=NON_NEGATIVE, help="trial number (default: the best)")
     export.add_argument("--out", type=Path, required=True, help="a checkpoint file, or an .onnx graph")
-    export.add_argument("--joints", type=int, help="ONNX: the joint layout (default: H36M's 32, AMASS's 22)")
+    export.add_argument("--joints", type=POSITIVE, help="ONNX: the joint layout (default: H36M's 32, AMASS's 22)")
     add_storage(export)
     add_artifacts(export)
     add_home(export)
@@ -102,7 +109,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     dash = subparsers.add_parser("dashboard", help="optuna-dashboard on the project's storage and artifact store")
     add_storage(dash)
     dash.add_argument("--host", default="127.0.0.1", help="address to bind (default: 127.0.0.1, this machine only)")
-    dash.add_argument("--port", type=int, default=8080, help="port to listen on (default: 8080)")
+    dash.add_argument("--port", type=whole_number(1, 65535), default=8080, help="port to listen on (default: 8080)")
     add_artifacts(dash)
     add_home(dash)
     dash.set_defaults(action=run_dashboard)
@@ -113,7 +120,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_storage(rep)
     rep.add_argument("--study", action="extend", nargs="+",
                      help="studies to include (default: every swiftdiff study there)")
-    rep.add_argument("--samples", type=int, default=50, help="K predictions per observation (default: 50)")
+    rep.add_argument("--samples", type=POSITIVE, default=50, help="K predictions per observation (default: 50)")
     rep.add_argument("--out-dir", type=Path, help="where report.csv and report.md go (default: HOME/reports)")
     for add in (add_artifacts, add_home, add_device, add_quiet):
         add(rep)
@@ -151,10 +158,12 @@ def run_create(args: argparse.Namespace) -> int:
     )  # fmt: skip
     print(f"{'reopened' if existed else 'created'} study '{name}' ({case}) in {session.masked}")
     launch_command = f"swiftdiff-study launch --study {name} -n {spec.budget.parallel}"
+    if args.home != default_home():
+        launch_command += f" --home {shlex.quote(str(args.home))}"
     if not args.storage:
         print(f"next: {launch_command}")
     elif session.parsed.password is None:
-        print(f"next: {launch_command} --storage '{args.storage}'")
+        print(f"next: {launch_command} --storage {shlex.quote(args.storage)}")
     else:  # a password is never printed: the command reads the URL from the environment
         print(f"next: export {STORAGE_ENV}='<the URL you gave, password included>'; {launch_command}")
     return 0
@@ -292,6 +301,9 @@ def run_export(args: argparse.Namespace) -> int:
     from swiftdiff.study.studies import open_study
 
     onnx = args.out.suffix == ".onnx"
+    check_output_file(args.out)
+    if not onnx and args.out.suffix not in CHECKPOINT_SUFFIXES:
+        raise SwiftDiffError(f"--out {args.out}: write a checkpoint as .pt or a graph as .onnx")
     if args.checkpoint is not None:
         if not onnx:
             raise SwiftDiffError(f"--checkpoint is exported as ONNX: give an --out ending in .onnx, not {args.out}")

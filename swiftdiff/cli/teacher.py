@@ -8,18 +8,20 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from swiftdiff.cli.common import (
+    NON_NEGATIVE,
+    POSITIVE,
     add_data,
     add_device,
     add_home,
     add_quiet,
     add_val_fraction,
+    check_output_file,
     device_from,
     named_subjects,
     print_notices,
 )
 from swiftdiff.data import dataset_config, preset_data
 from swiftdiff.presets import PRESETS, get_preset
-from swiftdiff.study.spec import check_positive
 
 if TYPE_CHECKING:
     import torch
@@ -34,9 +36,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     build.add_argument("--preset", choices=sorted(PRESETS), default="tiny", help="sizes and schedules (default: tiny)")
     build.add_argument("--teacher", type=Path, help="an S-step teacher checkpoint to start from (skips stage 0)")
-    build.add_argument("--teacher-epochs", type=int, help="override the preset's stage-0 epochs")
-    build.add_argument("--stage1-epochs", type=int, help="override the preset's stage-1 epochs")
-    build.add_argument("--seed", type=int, default=0, help="seed of stages 0 and 1 (default: 0); part of the key")
+    build.add_argument("--teacher-epochs", type=POSITIVE, help="override the preset's stage-0 epochs")
+    build.add_argument("--stage1-epochs", type=POSITIVE, help="override the preset's stage-1 epochs")
+    build.add_argument("--seed", type=NON_NEGATIVE, default=0,
+                       help="seed of stages 0 and 1 (default: 0); part of the key")
     for add in (add_data, add_val_fraction, add_home, add_device, add_quiet):
         add(build)
     build.set_defaults(action=run_build)
@@ -44,8 +47,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     train = commands.add_parser("train", help="stage 0 only: train a TransFusion teacher from scratch")
     train.add_argument("--preset", choices=sorted(PRESETS), default="tiny", help="sizes and schedule (default: tiny)")
     train.add_argument("--out", type=Path, required=True, help="checkpoint file to write")
-    train.add_argument("--epochs", type=int, help="override the preset's epochs")
-    train.add_argument("--seed", type=int, default=0, help="seed of the weights and the windows (default: 0)")
+    train.add_argument("--epochs", type=POSITIVE, help="override the preset's epochs")
+    train.add_argument("--seed", type=NON_NEGATIVE, default=0, help="seed of the weights and the windows (default: 0)")
     for add in (add_data, add_val_fraction, add_home, add_device, add_quiet):
         add(train)
     train.set_defaults(action=run_train)
@@ -53,7 +56,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     imp = commands.add_parser("import", help="wrap a released TransFusion state dict as a teacher checkpoint")
     imp.add_argument("--checkpoint", type=Path, required=True, help="the plain state dict file")
     imp.add_argument("--dataset", choices=("h36m", "amass"), required=True, help="which paper configuration it has")
-    imp.add_argument("--steps", type=int, help="DDIM steps the teacher samples with (default: 20 H36M, 50 AMASS)")
+    imp.add_argument("--steps", type=POSITIVE, help="DDIM steps the teacher samples with (default: 20 H36M, 50 AMASS)")
     imp.add_argument("--out", type=Path, required=True, help="teacher checkpoint file to write")
     imp.set_defaults(action=run_import)
 
@@ -68,8 +71,6 @@ def run_build(args: argparse.Namespace) -> int:
     from swiftdiff.teachers.build import build_teacher
     from swiftdiff.teachers.entry import check_validation
 
-    check_positive("--teacher-epochs", args.teacher_epochs)
-    check_positive("--stage1-epochs", args.stage1_epochs)
     preset = get_preset(args.preset)
     data = preset_data(preset, args.data, args.val_fraction, named_subjects(args.val_subjects), home=args.home)
     print_notices(data)
@@ -95,7 +96,7 @@ def run_train(args: argparse.Namespace) -> int:
     from swiftdiff.checkpoint import save_checkpoint
     from swiftdiff.training.stages import train_teacher
 
-    check_positive("--epochs", args.epochs)
+    check_output_file(args.out)
     preset = get_preset(args.preset)
     data = preset_data(preset, args.data, args.val_fraction, named_subjects(args.val_subjects), home=args.home)
     print_notices(data)
@@ -130,6 +131,7 @@ def run_import(args: argparse.Namespace) -> int:
     from swiftdiff.diffusion import ddim_timesteps, one_step_timestep
     from swiftdiff.models import TransFusionConfig, build_denoiser
 
+    check_output_file(args.out)
     preset = get_preset(args.dataset)
     config = dataset_config(args.dataset)
     steps = args.steps or preset.teacher_steps

@@ -39,6 +39,10 @@ def load_dataset(
     path = Path(path)
     if not path.exists():
         raise DataError(f"data path not found: {path}")
+    expected = path / (H36M_FILE if name == "h36m" else AMASS_TRAIN_FILE)
+    if path.is_dir() and not expected.exists() and next(path.rglob("*.bvh"), None) is not None:
+        raise DataError(f"{path} holds BVH clips, not a dataset: `swiftdiff-study data import {path} --out NEW "
+                        "--layout h36m` converts them, then give NEW")  # fmt: skip
     if name == "h36m":
         return load_h36m(path / H36M_FILE if path.is_dir() else path, val_fraction, val_subjects)
     if not path.is_dir():

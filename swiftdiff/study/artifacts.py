@@ -38,12 +38,14 @@ class WholeFileArtifactStore(optuna.artifacts.FileSystemArtifactStore):
     disk that fills or turns read-only in the middle leaves no part of a checkpoint behind."""
 
     def __init__(self, folder: Path) -> None:
-        folder.mkdir(parents=True, exist_ok=True)
+        if folder.exists() and not folder.is_dir():
+            raise ArtifactStoreError(f"artifact store {folder.resolve().as_uri()} is a file, not a folder")
         super().__init__(str(folder))
         self.folder = folder
         self.url = folder.resolve().as_uri()
 
     def write(self, artifact_id: str, content_body: BinaryIO) -> None:
+        self.folder.mkdir(parents=True, exist_ok=True)  # made by the first write: a refused command makes nothing
         with written_whole(self.folder / artifact_id) as partial, partial.open("wb") as file:
             shutil.copyfileobj(content_body, file)
 

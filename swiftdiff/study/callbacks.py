@@ -2,12 +2,14 @@
 pruner at its rungs (and said in the worker's log), and a lone last trial on a CPU host taking the
 cores the host's other workers left idle."""
 
+import time
 from collections.abc import Callable
 
 import optuna
 import torch
 from optuna.trial import TrialState
 
+from swiftdiff.progress import log_line
 from swiftdiff.records import StudentTiming, read_trial
 from swiftdiff.scoring import StudentScorer
 from swiftdiff.study.spec import StudySpec
@@ -25,16 +27,23 @@ class ReportObjective(Callback):
     ) -> None:  # fmt: skip
         self.trial, self.scorer, self.spec, self.timing, self.every = trial, scorer, spec, timing, every
         self.record = record
+        self.started, self.first_epoch = time.monotonic(), 0
+
+    def on_train_start(self, run: TrainingRun) -> None:
+        self.started, self.first_epoch = time.monotonic(), run.state.epoch
 
     def on_epoch_end(self, run: TrainingRun) -> None:
-        epoch = run.state.epoch
+        epoch, epochs = run.state.epoch, run.settings.epochs
         if epoch % self.every:
             return
         value = self.scorer.estimate(run.model, case=self.spec.case, weights=self.spec.weights, timing=self.timing)
         self.trial.report(value, step=epoch)
         pruned = self.trial.should_prune()
-        print(f"trial {self.trial.number}: epoch {epoch} of {run.settings.epochs}, loss {run.state.epoch_loss:.4g}, "
-              f"estimated {self.spec.objectives[0]} {value:.4g}{'; pruned' if pruned else ''}", flush=True)  # fmt: skip
+        elapsed = time.monotonic() - self.started
+        left = f", about {elapsed / (epoch - self.first_epoch) * (epochs - epoch):.0f} s left" if epoch < epochs else ""
+        log_line(f"trial {self.trial.number}: epoch {epoch} of {epochs} ({elapsed:.0f} s{left}), loss "
+                 f"{run.state.epoch_loss:.4g}, estimated {self.spec.objectives[0]} {value:.4g}"
+                 f"{'; pruned' if pruned else ''}")  # fmt: skip
         if pruned:
             self.record(self.trial, pruned_at_epoch=epoch)
             raise optuna.TrialPruned(f"pruned at epoch {epoch} (estimated objective {value:.4g})")
@@ -58,8 +67,8 @@ class ShareIdleCores(Callback):
                   if t.number != self.trial.number and read_trial(t).host == self.host]  # fmt: skip
         wanted = self.share if others else self.cores
         if torch.get_num_threads() != wanted:
-            print(f"trial {self.trial.number}: {wanted} thread(s) from epoch {run.state.epoch + 1}"
-                  f"{'' if others else ' (the last trial running on this host)'}", flush=True)  # fmt: skip
+            log_line(f"trial {self.trial.number}: {wanted} thread(s) from epoch {run.state.epoch + 1}"
+                     f"{'' if others else ' (the last trial running on this host)'}")  # fmt: skip
             torch.set_num_threads(wanted)
 
     def on_train_end(self, run: TrainingRun) -> None:

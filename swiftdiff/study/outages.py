@@ -6,6 +6,7 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+from swiftdiff.progress import log_line
 from swiftdiff.study.stopping import StopSignal
 from swiftdiff.study.storage import StorageSession
 
@@ -15,9 +16,9 @@ DATABASE_OUTAGE_S = 300  # how long a worker waits for its database to come back
 def wait_for_the_database(session: StorageSession, error: Exception, stop: StopSignal) -> None:
     """The database went away: wait for it (the trial under way is left RUNNING; once its
     heartbeat is stale, a worker fails it and runs its parameters again), then go on."""
-    print(f"the database went away ({root_cause(error)}); waiting up to {DATABASE_OUTAGE_S} s for it", flush=True)
+    log_line(f"the database went away ({root_cause(error)}); waiting up to {DATABASE_OUTAGE_S} s for it")
     waited = session.wait_until_reachable(DATABASE_OUTAGE_S, stop.sleep)
-    print(f"the database is back after {waited:.0f} s; going on", flush=True)
+    log_line(f"the database is back after {waited:.0f} s; going on")
 
 
 def root_cause(error: BaseException) -> str:
@@ -39,7 +40,7 @@ def heartbeat_failures_in_one_line() -> Iterator[None]:
 
     def hook(failure: threading.ExceptHookArgs) -> None:
         if failure.thread is not None and "heartbeat" in failure.thread.name:
-            print(f"heartbeat not recorded: {root_cause(failure.exc_value)}", flush=True)
+            log_line(f"heartbeat not recorded: {root_cause(failure.exc_value)}")
         else:
             default(failure)
 

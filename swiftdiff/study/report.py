@@ -150,6 +150,7 @@ def write_report(
     studies = swiftdiff_studies(session, names)
     if not names:  # named studies must have a completed trial; of the rest, those that have one
         studies = [opened for opened in studies if has_completed(opened.study)]
+    reported = {opened.study.study_name: reported_trials(opened.study) for opened in studies}  # refused before any work
     results, teacher_rows, drawn, noisy, searched = [], {}, [], [], []
     for opened in studies:
         study, record, spec = opened.study, opened.record, opened.spec
@@ -160,7 +161,7 @@ def write_report(
             teacher_rows[teacher.key] = model_row(name, teacher.predictor(device), data, samples=samples,
                                                   progress=progress)  # fmt: skip
             results.append(teacher_rows[teacher.key])
-        trials = reported_trials(study)
+        trials = reported[study.study_name]
         noisy += [f"{study.study_name}: {note}" for trial in trials if (note := timing_note(trial))]
         store = study_artifacts(record, home, artifacts)
         rows = {}

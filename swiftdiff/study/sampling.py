@@ -10,7 +10,7 @@ import optuna
 from optuna.trial import FrozenTrial, TrialState
 
 from swiftdiff.records import read_trial
-from swiftdiff.study.spec import SpecError, StudySpec
+from swiftdiff.study.spec import StudySpec
 
 
 def trial_seed(seed: int, number: int) -> int:
@@ -103,12 +103,5 @@ def _constrained(sampler: type, constraints: Callable | None, **settings: object
 def make_pruner(spec: StudySpec) -> optuna.pruners.BasePruner:
     if spec.pruner is None:
         return optuna.pruners.NopPruner()
-    settings = dict(spec.pruner)
-    name = settings.pop("type")
-    pruner_class = getattr(optuna.pruners, name, None)
-    if not isinstance(pruner_class, type) or not issubclass(pruner_class, optuna.pruners.BasePruner):
-        raise SpecError(f"pruner: '{name}' is not an optuna.pruners class")
-    try:
-        return pruner_class(**settings)
-    except TypeError as error:
-        raise SpecError(f"pruner: {name}: {error}") from None
+    settings = dict(spec.pruner)  # checked when the spec was read (spec.check_pruner)
+    return getattr(optuna.pruners, settings.pop("type"))(**settings)

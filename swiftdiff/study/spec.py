@@ -292,7 +292,22 @@ def warmup_epochs(preset: str, training: Training) -> int:
 
 
 def check_pruner(source: str, pruner: dict | None, preset: str, training: Training) -> None:
-    if pruner is None or pruner["type"] not in RUNG_PRUNERS:
+    """An optuna.pruners class that takes these settings; a rung pruner's first rung past the warm-up."""
+    if pruner is None:
+        return
+    import optuna  # here, not above: the commands that read no pruner start without it
+
+    settings = {name: value for name, value in pruner.items() if name != "type"}
+    known = sorted(name for name, value in vars(optuna.pruners).items() if isinstance(value, type)
+                   and issubclass(value, optuna.pruners.BasePruner) and name != "BasePruner")  # fmt: skip
+    if pruner["type"] not in known:
+        raise SpecError(f"{source}: pruner.type: '{pruner['type']}' is not an optuna.pruners class "
+                        f"(choose from: {', '.join(known)})")  # fmt: skip
+    try:
+        getattr(optuna.pruners, pruner["type"])(**settings)
+    except (TypeError, ValueError) as error:
+        raise SpecError(f"{source}: pruner: {pruner['type']}: {error}") from None
+    if pruner["type"] not in RUNG_PRUNERS:
         return
     first = pruner.get("min_resource")
     warmup = warmup_epochs(preset, training)

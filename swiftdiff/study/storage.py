@@ -58,10 +58,17 @@ def mask(url: str) -> str:
         return "<malformed storage URL>"
 
 
+SQLITE_SLASHES = "sqlite:///RELATIVE/PATH.db or sqlite:////ABSOLUTE/PATH.db"
+
+
 def _prepare_sqlite(url: sqlalchemy.engine.URL) -> None:
+    if url.host:  # sqlite://name.db: the name parsed as a host, the database left in memory
+        raise StorageError(f"storage {url}: an SQLite file path follows three slashes, {SQLITE_SLASHES}")
     if not url.database or url.database == ":memory:":
         raise StorageError("an in-memory SQLite database cannot be shared by workers; give a file path")
     path = Path(url.database)
+    if path.is_dir():
+        raise StorageError(f"storage {url}: {path} is a folder, not an SQLite database file")
     path.parent.mkdir(parents=True, exist_ok=True)
     with sqlite3.connect(path, timeout=SQLITE_BUSY_TIMEOUT_S) as connection:
         connection.execute("PRAGMA journal_mode=WAL")  # persistent: stored in the database file
@@ -71,7 +78,9 @@ def _parse(url: str) -> sqlalchemy.engine.URL:
     try:
         parsed = make_url(url)
     except sqlalchemy.exc.ArgumentError:
-        raise StorageError(f"not a database URL: {mask(url)} (e.g. {DEFAULT_STORAGE})") from None
+        shown = url if "@" not in url else mask(url)  # a malformed URL with a password is not echoed
+        path = f"; an SQLite file is sqlite:///{url}" if "@" not in url and url.endswith(".db") else ""
+        raise StorageError(f"not a database URL: {shown} (e.g. {DEFAULT_STORAGE}){path}") from None
     try:
         parsed.get_dialect()
     except sqlalchemy.exc.NoSuchModuleError:
@@ -120,6 +129,19 @@ class StorageSession:
         with self.failures("read the studies of"):
             summaries = optuna.get_all_study_summaries(self.storage, include_best_trial=False)
         return [summary.study_name for summary in summaries]
+
+    def nothing_there(self) -> str:
+        """Why no study is listed there: no SQLite file where the URL points (or a folder, or a URL
+        with two slashes), or a database without studies."""
+        if self.parsed.get_backend_name() == "sqlite":
+            path = Path(self.parsed.database or "")
+            if self.parsed.host:
+                return f"an SQLite file path follows three slashes, {SQLITE_SLASHES}"
+            if path.is_dir():
+                return f"{path} is a folder, not an SQLite database file"
+            if not path.is_file():
+                return f"no database file at {path}"
+        return "it holds no study"
 
     def _has_tables(self) -> bool:
         sqlite = self.parsed.get_backend_name() == "sqlite"

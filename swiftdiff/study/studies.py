@@ -2,6 +2,7 @@
 (its `StudyRecord`), so a worker needs nothing but the study's name and the storage URL."""
 
 import os
+import re
 import time
 import warnings
 from collections.abc import Callable
@@ -26,6 +27,9 @@ from swiftdiff.study.storage import StorageSession
 
 if TYPE_CHECKING:
     import torch
+
+
+STUDY_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 
 
 class StudyError(SwiftDiffError):
@@ -55,11 +59,20 @@ def create_study(
     recorded for every host's workers and readers. Returns the study and whether it already existed."""
     from swiftdiff.teachers.entry import check_validation
 
+    if not STUDY_NAME.fullmatch(name):
+        raise StudyError(f"study name {name!r}: use letters, digits, '.', '_' and '-' (it names its log folder)")
     spec = spec.with_case(case)
     if name in session.study_names():
         if not resume:
             raise StudyError(f"study '{name}' already exists in {session.masked}; add --resume to reopen it")
-        return open_study(name, session).study, True
+        opened = open_study(name, session)
+        stored, given = opened.spec.to_dict(), spec.to_dict()
+        differing = sorted(field for field in stored.keys() | given.keys() if stored.get(field) != given.get(field))
+        if differing:
+            raise StudyError(f"study '{name}' exists with another spec (it differs in {', '.join(differing)}): "
+                             "--resume reopens a study as it was created; give another --study name to search "
+                             "with this spec")  # fmt: skip
+        return opened.study, True
     artifacts = artifacts or os.environ.get(ARTIFACTS_ENV)
     store = open_artifact_store(artifacts) if artifacts else None
     if store is not None:
@@ -112,8 +125,8 @@ def open_study(name: str, session: StorageSession, *, heartbeat: bool = False) -
     died, with the spec's settings (workers need it)."""
     names = session.study_names()
     if name not in names:
-        known = ", ".join(names) or "none"
-        raise StudyError(f"no study named '{name}' in {session.masked} (studies there: {known})")
+        known = f"studies there: {', '.join(names)}" if names else session.nothing_there()
+        raise StudyError(f"no study named '{name}' in {session.masked} ({known})")
     with session.failures("read"):
         record = StudyRecord.read(session.storage.get_study_user_attrs(session.storage.get_study_id_from_name(name)))
     if record is None:

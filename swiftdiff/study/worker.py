@@ -26,6 +26,7 @@ from swiftdiff.distill import distill_student, student_run
 from swiftdiff.host_gate import host_gate
 from swiftdiff.prediction import Predictor, check_precision
 from swiftdiff.presets import get_preset
+from swiftdiff.progress import log_line
 from swiftdiff.records import RANDOM_STARTUP, Origin, StudentTiming, TrialWriter, question, read_trial
 from swiftdiff.scoring import StudentScorer
 from swiftdiff.study.artifacts import ArtifactStore, one_line, study_artifacts
@@ -136,14 +137,14 @@ class Objective:
         self._record(trial, latency_entry=use.key, latency_timed_here=use.timed_here)
         timing = use.timing
         if use.timed_here and timing.timing_noisy:
-            print(f"trial {trial.number}: its timing stayed noisy (paired ratios spread {timing.timing_spread:.2f} "
-                  f"over {len(timing.timing_ratios)} pairs); Ratio_inf {timing.ratio_inf:.4g} is a median",
-                  flush=True)  # fmt: skip
+            log_line(f"trial {trial.number}: its timing stayed noisy (paired ratios spread "
+                     f"{timing.timing_spread:.2f} over {len(timing.timing_ratios)} pairs); Ratio_inf "
+                     f"{timing.ratio_inf:.4g} is a median")  # fmt: skip
         if use.drift is not None:
             self._record(trial, latency_drift=use.drift)
             if abs(use.drift) > DRIFT_WARNING:
-                print(f"trial {trial.number}: {layers} x {width} timed again {use.drift:+.0%} off the latency table's "
-                      "Time_s / Time_t; the table keeps its first timing", flush=True)  # fmt: skip
+                log_line(f"trial {trial.number}: {layers} x {width} timed again {use.drift:+.0%} off the latency "
+                         "table's Time_s / Time_t; the table keeps its first timing")  # fmt: skip
         if realtime:
             feasible = use.latency.latency_ms <= realtime.budget_ms
             self._record(trial, latency=use.latency, latency_budget_ms=realtime.budget_ms, feasible=feasible)
@@ -210,7 +211,7 @@ class Objective:
                 (path,) = save_figure(grid, Path(folder) / f"trial-{trial.number}-predictions", formats=("png",))
                 self.session.upload_artifact(trial, path, self.artifacts)
         except Exception as error:  # a picture: whatever stops it, the trial and its checkpoint stand
-            print(f"trial {trial.number}: its prediction figure was not stored ({one_line(error)})", flush=True)
+            log_line(f"trial {trial.number}: its prediction figure was not stored ({one_line(error)})")
 
     def _note(self, trial: optuna.Trial, values: tuple[float, ...] | None) -> None:
         """The trial's story as the dashboard shows it, however it ended; a note the database does
@@ -220,7 +221,7 @@ class Objective:
             body = trial_note(stored, metrics=self.spec.objectives, epochs=self.epochs, values=values)
             self.session.save_note(trial, body)
         except Exception as error:  # in a `finally`: never in the way of the trial's own answer or error
-            print(f"trial {trial.number}: its note was not written ({one_line(error)})", flush=True)
+            log_line(f"trial {trial.number}: its note was not written ({one_line(error)})")
 
     def told_elsewhere(self) -> bool:
         """Whether the trial this worker ran last was finished by another before its answer arrived:
@@ -358,7 +359,7 @@ def run_worker(
                 if not opened.session.reachable():
                     wait_for_the_database(opened.session, error, stop)
                 elif isinstance(error, optuna.exceptions.UpdateFinishedTrialError):
-                    print(f"{root_cause(error)}: {FAILED_ELSEWHERE}; going on", flush=True)
+                    log_line(f"{root_cause(error)}: {FAILED_ELSEWHERE}; going on")
                 else:
                     raise
 
@@ -368,7 +369,7 @@ def write_study_note(opened: OpenStudy) -> None:
     try:
         opened.session.save_note(opened.study, study_note(run_summary(opened.study, opened.spec.trials)))
     except Exception as error:  # the study is done whatever happens to its note
-        print(f"the study's note was not written ({one_line(error)})", flush=True)
+        log_line(f"the study's note was not written ({one_line(error)})")
 
 
 def run_one_trial(study: optuna.Study, objective: Objective) -> int:
@@ -380,6 +381,6 @@ def run_one_trial(study: optuna.Study, objective: Objective) -> int:
     except (ValueError, AssertionError) as error:  # Optuna's "Cannot tell a FAIL trial.", or its
         if not objective.told_elsewhere():  # "Should not reach." while it logs a trial failed elsewhere
             raise
-        print(f"{root_cause(error)}: {FAILED_ELSEWHERE}; going on", flush=True)
+        log_line(f"{root_cause(error)}: {FAILED_ELSEWHERE}; going on")
         return 0
     return 1

@@ -75,6 +75,13 @@ SPEC_CASES = {
     "a first rung left to Optuna": (
         {"training": {"epochs": 20}, "pruner": {"type": "HyperbandPruner"}}, "give an epoch count above 2, got None"
     ),
+    "a pruner Optuna does not have": (
+        {"pruner": {"type": "SuccessiveHalving"}},
+        "pruner.type: 'SuccessiveHalving' is not an optuna.pruners class (choose from: HyperbandPruner,",
+    ),
+    "a pruner setting it does not take": (
+        {"pruner": {"type": "MedianPruner", "min_resource": 3}}, "pruner: MedianPruner: ",
+    ),
     "validation subjects not a list": ({"validation": {"subjects": "S1"}}, "validation.subjects: expected a list"),
     "unknown validation subject": ({"validation": {"subjects": ["S99"]}}, "no training subject S99"),
     "missing dataset": (lambda tmp: {"data": str(tmp / "nowhere")}, "not found"),
@@ -186,19 +193,43 @@ def test_commands_on_a_study_refuse_and_write_nothing(existing, tmp_path, capsys
     cases = [
         (["status", "--study", "nope", "--storage", url], "no study named 'nope'", "svc"),
         (["worker", "--study", "nope", *common], "no study named 'nope'"),
-        (["launch", "--study", "svc", "-n", "0", *common], "-n must be at least 1"),
+        (["launch", "--study", "svc", "-n", "0", *common], "argument -n: must be a whole number of at least 1, got 0"),
         (["launch", "--study", "svc", "--devices", "tpu:0", *common], "unknown device 'tpu:0'"),
         (["status", "--study", "svc", "--storage", unreachable], "cannot open storage", "postgres:***@127.0.0.1:1"),
         (["best", "--study", "svc", "--storage", url], "no completed trial"),
-        (["report", "--study", "svc", "--samples", "0", *common], "--samples must be at least 1, got 0"),
+        (["report", "--study", "svc", "--samples", "0", *common], "--samples: must be a whole number of at least 1"),
         (["export", "--study", "svc", "--trial", "7", "--out", str(tmp_path / "x.pt"), *common], "trial 7"),
         (["evaluate", "--checkpoint", str(corrupted_checkpoint(tmp_path / "bad.pt")), "--quiet"], "not a readable"),
+        (["report", "--study", "svc", *common], "study 'svc' has no completed trial yet"),
+        (["export", "--study", "svc", "--out", str(tmp_path), *common], "is a folder: give a file name"),
+        (["export", "--study", "svc", "--out", str(tmp_path / "best.onx"), *common], "as .pt or a graph as .onnx"),
+        (["worker", "--study", "svc", "--threads", "0", *common], "--threads: must be a whole number of at least 1"),
+        (["dashboard", "--port", "99999", "--storage", url], "--port: must be a whole number from 1 to 65535"),
+        (["status", "--study", "svc", "--storage", f"sqlite:///{tmp_path / 'none.db'}"], "no database file at"),
+        (["status", "--study", "svc", "--storage", f"sqlite:///{tmp_path}"], "is a folder, not an SQLite"),
+        (["status", "--study", "svc", "--storage", "sqlite://study.db"], "follows three slashes"),
+        (["status", "--study", "svc", "--storage", str(tmp_path / "s.db")], f"an SQLite file is sqlite:///{tmp_path}"),
+        (["report", "--study", "svc", "--out-dir", str(tmp_path / "bad.pt"), *common], "is a file, not a folder"),
     ]
     for args, *fragments in cases:
         assert_one_line_error(capsys, args, *fragments)
     assert snapshot() == before
-    assert not (tmp_path / "x.pt").exists()
+    assert not (tmp_path / "x.pt").exists() and not (tmp_path / "best.onx").exists()
+    assert not (tmp_path / "none.db").exists() and not (tmp_path / "home" / "artifacts").exists()
     assert "secret-pw" not in capsys.readouterr().err
+
+
+def test_resuming_with_another_spec_is_refused_and_the_same_one_reopens(existing, micro_spec, capsys):
+    """--resume reopens a study as it was created: a changed spec or case is said, not ignored."""
+    _, common, snapshot = existing
+    before = snapshot()
+    resume = ["create", "--no-build", "--quiet", "--resume", "--study", "svc", *common]
+    assert_one_line_error(capsys, [*resume, "--spec", str(micro_spec()), "--case", "mse"], "differs in case")
+    changed = micro_spec("changed.yaml", budget={"trials": 9, "parallel": 2})
+    assert_one_line_error(capsys, [*resume, "--spec", str(changed)], "differs in budget", "another --study name")
+    assert snapshot() == before
+    code, out, _ = cli(capsys, *resume, "--spec", str(micro_spec()))
+    assert code == 0 and "reopened study 'svc' (balance)" in out
 
 
 def test_data_that_changed_under_the_study_is_refused(micro_data, micro_spec, home, tmp_path, capsys):

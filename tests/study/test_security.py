@@ -2,16 +2,20 @@
 worker's command line; the dashboard listening beyond this machine unless told to."""
 
 import json
+import shlex
 import socket
 from pathlib import Path
 
 import optuna
 import pytest
 
+from swiftdiff.cli import build_parser
+from swiftdiff.cli.study import run_launch
 from swiftdiff.locations import STORAGE_ENV
 from swiftdiff.study.launch import worker_command
 from tests.servers import wait_for
 from tests.study.conftest import PASSWORD, cli, load, swiftdiff_process
+from tests.study.test_bad_input import assert_one_line_error
 
 
 @pytest.mark.slow  # launches a worker
@@ -79,4 +83,17 @@ def test_the_next_hint_is_a_command_to_paste(micro_spec, home, tmp_path, capsys)
     url = f"sqlite:///{tmp_path / 'study.db'}"
     code, out, _ = cli(capsys, "create", "--spec", str(micro_spec()), "--no-build", "--quiet", "--storage", url,
                        "--home", str(home))  # fmt: skip
-    assert code == 0 and f"next: swiftdiff-study launch --study svc -n 2 --storage '{url}'" in out
+    (hint,) = [line.removeprefix("next: ") for line in out.splitlines() if line.startswith("next: ")]
+    program, *arguments = shlex.split(hint)
+    args = build_parser().parse_args(arguments)  # pasted as printed, it launches the study just made
+    assert code == 0 and program == "swiftdiff-study" and args.action == run_launch, hint
+    assert (args.study, args.n, args.storage, args.home) == ("svc", 2, url, home), hint
+
+
+def test_a_study_name_that_is_no_folder_name_is_refused(micro_spec, home, tmp_path, capsys):
+    """A study's name names its log folder: a slash or a leading dot would put the logs elsewhere."""
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    create = ["create", "--spec", str(micro_spec()), "--no-build", "--quiet", "--storage", url, "--home", str(home)]
+    for name in ("bad name/x", "../up", ".hidden"):
+        assert_one_line_error(capsys, [*create, "--study", name], f"study name {name!r}")
+    assert not (tmp_path / "study.db").exists()

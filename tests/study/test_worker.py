@@ -1,3 +1,4 @@
+import re
 import statistics
 from types import SimpleNamespace
 
@@ -111,7 +112,9 @@ def test_a_pruned_trial_keeps_its_intermediate_values_and_no_checkpoint(micro_sp
     assert list(trial.intermediate_values) == [1] and trial.user_attrs["pruned_at_epoch"] == 1
     assert trial.value == trial.intermediate_values[1]
     assert "artifact_id" not in trial.user_attrs and "ratio_err" not in trial.user_attrs
-    assert "trial 0: epoch 1 of 4" in out and "pruned" in out
+    # a log line a reader can place in time: the clock, the time so far and what is left
+    assert re.search(r"^\d\d:\d\d:\d\d trial 0: epoch 1 of 4 \(\d+ s, about \d+ s left\), loss \S+, "
+                     r"estimated balance \S+; pruned$", out, re.MULTILINE), out  # fmt: skip
 
 
 def test_a_full_length_trial_reports_at_every_tenth_and_a_successive_halving_pruner_judges_it(
