@@ -138,8 +138,14 @@ def test_distill_refuses_overrides_the_spec_would_refuse(built, tmp_path, capsys
     out = tmp_path / "s.pt"
     code = main(["distill", "--teacher", key, "--preset", "micro", option, value, "--out", str(out), *common])
     error = capsys.readouterr().err.strip()
-    given = float(value) if option in ("--lr", "--grad-clip") else int(value)
-    assert code == 2 and error == f"swiftdiff-study: error: {option}: must be positive, got {given}"
+    if option in ("--lr", "--grad-clip"):  # a float is checked where the spec's own values are
+        expected = f"swiftdiff-study: error: {option}: must be positive, got {float(value)}"
+    else:  # a count is refused by the parser, before any work
+        expected = (
+            f"swiftdiff-study: error: argument {option}: must be a whole number of at least 1, got {value}"
+            " (see swiftdiff-study distill --help)"
+        )
+    assert code == 2 and error == expected
     assert not out.exists()
 
 
