@@ -1,5 +1,7 @@
 """The figures: the math under them against hand-computed values, and each figure drawn to files."""
 
+import itertools
+
 import numpy as np
 import optuna
 import pytest
@@ -102,11 +104,13 @@ def test_prediction_grid_and_gif(tmp_path, config):
     models = [ModelFutures(name, rng.normal(scale=0.3, size=(2, config.t_pred, config.input_feats))) for name in "ab"]
     figure = prediction_grid(window, config, models, title="grid")
     rows = ["ground truth", "a, sample 1", "a, sample 2", "b, sample 1", "b, sample 2"]
-    assert [ax.get_ylabel() for ax in figure.axes] == rows  # the truth, then each sample of each model
+    (ax,) = figure.axes
+    assert [label.get_text() for label in ax.get_yticklabels()] == rows  # the truth, then each sample of each model
     bones = len(list(config.skeleton.bones()))
-    for ax in figure.axes:  # 3 observed poses, then 6 futures, each its bones
-        assert [len(pose.get_segments()) for pose in ax.collections] == [bones] * (3 + 6)
-    seconds = [label.get_text() for label in figure.axes[-1].get_xticklabels()]
+    assert [len(row.get_segments()) for row in ax.collections] == [bones * (3 + 6)] * len(rows)  # 3 observed, 6 futures
+    tops = [row.get_segments()[0][:, 1].max() for row in ax.collections]
+    assert all(upper > lower for upper, lower in itertools.pairwise(tops))  # each row below the one before
+    seconds = [label.get_text() for label in ax.get_xticklabels()]
     assert seconds[-1] == f"+{config.t_pred / config.fps:.1f}s"  # the horizon, last
     assert figure.get_suptitle() == "grid"
     assert [path.suffix for path in save_figure(figure, tmp_path / "grid")] == [".png", ".svg"]

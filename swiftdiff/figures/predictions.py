@@ -81,11 +81,13 @@ def project(points: np.ndarray, vertical_axis: int, view_deg: float) -> np.ndarr
     return np.stack([horizontal, points[..., vertical_axis]], axis=-1)
 
 
-def _segments(pose: np.ndarray, bones: list[tuple[int, int]], shift: float = 0.0) -> np.ndarray:
-    """(J + 1, 2) projected joints -> (bones, 2, 2): each bone from its parent to its child."""
+def _segments(pose: np.ndarray, bones: list[tuple[int, int]], shift: float = 0.0, rise: float = 0.0) -> np.ndarray:
+    """(J + 1, 2) projected joints -> (bones, 2, 2): each bone from its parent to its child, moved
+    by `shift` along the image's x and `rise` along its y."""
     parents, children = np.array(bones).T
     segments = np.stack([pose[parents], pose[children]], axis=1)
     segments[..., 0] += shift
+    segments[..., 1] += rise
     return segments
 
 
@@ -96,10 +98,10 @@ def _bone_colours(colour: str, config: DatasetConfig) -> np.ndarray:
                      for _, child in config.skeleton.bones()])  # fmt: skip
 
 
-def _draw_pose(ax, pose: np.ndarray, config: DatasetConfig, colour: str, shift: float = 0.0) -> LineCollection:
+def _draw_pose(ax, pose: np.ndarray, config: DatasetConfig, colour: str) -> LineCollection:
     """One projected pose (J + 1, 2), one collection of its bones (one artist, not one a bone:
     a figure of many poses draws in a fraction of the time)."""
-    bones = LineCollection(_segments(pose, config.skeleton.bones(), shift), colors=_bone_colours(colour, config),
+    bones = LineCollection(_segments(pose, config.skeleton.bones()), colors=_bone_colours(colour, config),
                            linewidths=1.6, capstyle="round")  # fmt: skip
     ax.add_collection(bones)
     return bones
@@ -117,7 +119,8 @@ def prediction_grid(
 ) -> Figure:  # fmt: skip
     """Rows: the ground truth, then each sample of each model; in every row three observed poses
     (grey) then `future_frames` future poses at even steps to the horizon; every row seen from
-    `view_deg` (None: facing the person, `facing_view`)."""
+    `view_deg` (None: facing the person, `facing_view`). One axes holds every row, each row one
+    collection of its poses' bones: a grid drawn in half the time of an axes a row."""
     observed_frames, future_frames_shown = _frames_shown(config, future_frames)
     view = facing_view(window, config) if view_deg is None else view_deg
     truth = project(joints(window), config.vertical_axis, view)  # (T, J + 1, 2)
@@ -129,26 +132,29 @@ def prediction_grid(
     everything = np.concatenate([truth.reshape(-1, 2), *(row[2].reshape(-1, 2) for row in rows)])
     width = np.ptp(everything[:, 0]) + 0.15
     low, high = everything[:, 1].min() - 0.05, everything[:, 1].max() + 0.05
+    height = high - low
     columns = len(observed_frames) + len(future_frames_shown)
     figure = Figure(figsize=(0.9 * columns + 1.6, 1.05 * len(rows) + 0.6), layout="constrained")
-    axes = figure.subplots(len(rows), 1, squeeze=False)[:, 0]
-    for ax, (label, colour, future) in zip(axes, rows, strict=True):
-        for column, frame in enumerate(observed_frames):
-            _draw_pose(ax, truth[frame], config, OBSERVED_COLOUR, shift=column * width)
-        for column, frame in enumerate(future_frames_shown, start=len(observed_frames)):
-            _draw_pose(ax, future[frame], config, colour, shift=column * width)
-        ax.set_xlim(-width, columns * width)
-        ax.set_ylim(low, high)
-        ax.set_aspect("equal")
-        ax.set_xticks([])
-        ax.set_yticks([])
-        ax.set_ylabel(label, rotation=0, ha="right", va="center", fontsize=8)
-        for side in ax.spines.values():
-            side.set_visible(False)
+    ax = figure.subplots()
+    bones = config.skeleton.bones()
+    for row, (_, colour, future) in enumerate(rows):
+        poses = [(truth[frame], OBSERVED_COLOUR) for frame in observed_frames]
+        poses += [(future[frame], colour) for frame in future_frames_shown]
+        segments = [_segments(pose, bones, column * width, -row * height) for column, (pose, _) in enumerate(poses)]
+        colours = [_bone_colours(pose_colour, config) for _, pose_colour in poses]
+        ax.add_collection(LineCollection(np.concatenate(segments), colors=np.concatenate(colours), linewidths=1.6,
+                                         capstyle="round"))  # fmt: skip
+    ax.set_xlim(-width, columns * width)
+    ax.set_ylim(low - (len(rows) - 1) * height, high)
+    ax.set_aspect("equal")
+    ax.set_yticks([(low + high) / 2 - row * height for row in range(len(rows))], [row[0] for row in rows], fontsize=8)
     seconds = [f"+{(frame + 1) / config.fps:.1f}s" for frame in future_frames_shown]
-    axes[-1].set_xticks(np.arange(columns) * width)
-    axes[-1].set_xticklabels([f"{(frame - config.t_his + 1) / config.fps:.1f}s" for frame in observed_frames] + seconds,
-                             fontsize=7)  # fmt: skip
+    ax.set_xticks(np.arange(columns) * width,
+                  [f"{(frame - config.t_his + 1) / config.fps:.1f}s" for frame in observed_frames] + seconds,
+                  fontsize=7)  # fmt: skip
+    ax.tick_params(length=0)
+    for side in ax.spines.values():
+        side.set_visible(False)
     figure.suptitle(title, fontsize=10)
     return figure
 

@@ -9,6 +9,7 @@ overshoot. The trial's student checkpoint is stored with optuna.artifacts and ev
 score is recorded as a user attribute.
 """
 
+import gc
 import math
 import os
 import socket
@@ -23,6 +24,8 @@ from optuna.trial import TrialState
 
 from swiftdiff.checkpoint import save_checkpoint
 from swiftdiff.distill import distill_student, student_run
+from swiftdiff.figures import save_figure
+from swiftdiff.figures.predictions import ModelFutures, prediction_grid, sample_futures
 from swiftdiff.host_gate import host_gate
 from swiftdiff.prediction import Predictor, check_precision
 from swiftdiff.presets import get_preset
@@ -88,6 +91,7 @@ class Objective:
         self.latency = LatencyTable(opened.session, opened.study, home, host=self.host, device=str(device))
         self.answered: optuna.Trial | None = None  # the last trial this worker ran
         self.epochs = student_run(get_preset(spec.preset), **spec.training.overrides()).settings.epochs
+        self.teacher_futures: ModelFutures | None = None  # for each trial's figure
 
     def _surplus(self, trial: optuna.Trial) -> bool:
         earlier = [t for t in self.study.get_trials(deepcopy=False, states=LIVE) if t.number < trial.number]
@@ -195,17 +199,20 @@ class Objective:
     def _upload_figure(self, trial: optuna.Trial, student: Predictor) -> None:
         """A small figure of the trial's student beside its teacher on the middle validation window
         (3 futures each), an image artifact the dashboard previews. Not drawn is said in the log."""
-        from swiftdiff.figures import save_figure
-        from swiftdiff.figures.predictions import prediction_grid, sample_futures
-
         windows = self.data.windows("val")
         index = len(windows) // 2
         params = trial.params
-        predictors = {"one-step TransFusion": self.scorer.one_step,
-                      f"SwiftDiff {params['num_layers']} x {params['latent_dim']}": student}  # fmt: skip
+        name = f"SwiftDiff {params['num_layers']} x {params['latent_dim']}"
+
+        def futures(model: str, predictor: Predictor) -> ModelFutures:
+            (drawn,) = sample_futures({model: predictor}, windows[index], self.data.config, samples=3, seed=0)
+            return drawn
+
         try:
             with tempfile.TemporaryDirectory() as folder, self.gate.computing():
-                models = sample_futures(predictors, windows[index], self.data.config, samples=3, seed=0)
+                if self.teacher_futures is None:  # the same window and noise every trial: drawn once
+                    self.teacher_futures = futures("one-step TransFusion", self.scorer.one_step)
+                models = [self.teacher_futures, futures(name, student)]
                 grid = prediction_grid(windows[index], self.data.config, models,
                                        title=f"trial {trial.number}: validation window {index}")  # fmt: skip
                 (path,) = save_figure(grid, Path(folder) / f"trial-{trial.number}-predictions", formats=("png",))
@@ -339,6 +346,10 @@ def run_worker(
     ran = 0
     with StopSignal() as stop, heartbeat_failures_in_one_line():
         objective = Objective(opened, teacher, home, device, stop, store)
+        # What the worker holds for its life (modules, teacher, data) leaves the collector's view: the
+        # full collection after each trial, which hands a trial's freed accelerator memory back before
+        # the next one allocates, then scans only what trials made (a fifth of a micro trial before).
+        gc.freeze()
         while True:
             try:
                 step = next_step(study, spec.trials)
