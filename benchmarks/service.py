@@ -215,6 +215,9 @@ def launched_study(
     wall = time.perf_counter() - start
     study = optuna.load_study(study_name=name, storage=open_storage(url))
     done = study.get_trials(states=(TrialState.COMPLETE,))
+    unfinished = study.get_trials(states=(TrialState.RUNNING, TrialState.WAITING))
+    if len(done) != trials or unfinished:  # what tests/study/test_workers_at_scale.py holds, here at 16 workers
+        raise RuntimeError(f"{name}: {len(done)} of {trials} trials completed, {len(unfinished)} unfinished")
     first = (min(t.datetime_start for t in done) - launched).total_seconds()
     lengths = [(t.datetime_complete - t.datetime_start).total_seconds() for t in done]
     uploads = [read_trial(t).seconds["checkpoint"] for t in done]

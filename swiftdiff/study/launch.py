@@ -58,6 +58,8 @@ def launch(
     opened: OpenStudy, *, n: int, devices: list[str], home: Path, progress: bool = True, artifacts: str | None = None
 ) -> int:
     study, spec, name, storage_url = opened.study, opened.spec, opened.study.study_name, opened.session.url
+    if finished_trials(study) >= spec.trials:  # nothing left to run: no worker started only to find so
+        return 0
     study_teacher(opened.record, home, artifacts)  # fetched or refused here, not in every worker
     study_artifacts(opened.record, home, artifacts).check()  # and when the artifact store is not usable
     plan = worker_plan(n, devices, os.cpu_count() or 1)

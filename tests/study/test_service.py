@@ -92,6 +92,16 @@ def test_budget_is_reached_exactly_with_gp_proposals(finished):
     assert len(by_gp) >= BUDGET - STARTUP - 2, by_gp  # at most the 2 in flight when the GP took over
 
 
+def test_launching_a_complete_study_starts_no_worker(finished):
+    _, home, _, _, common = finished
+    logs = sorted((home / "logs" / "svc").glob("worker-*.log"))
+    written = [log.read_text() for log in logs]
+    again = run("launch", "--study", "svc", "-n", "2", "--quiet", *common)
+    assert again.returncode == 0, again.stderr
+    assert again.stdout.startswith(f"study svc: {BUDGET} complete"), again.stdout  # what the first launch said
+    assert [log.read_text() for log in logs] == written and len(logs) == 2  # no worker started, none logged
+
+
 def test_best_export_and_evaluate(finished, tmp_path):
     _root, home, _, url, common = finished
     best = run("best", "--study", "svc", "--storage", url, "--format", "json")
