@@ -14,8 +14,9 @@ DATABASE_OUTAGE_S = 300  # how long a worker waits for its database to come back
 
 
 def wait_for_the_database(session: StorageSession, error: Exception, stop: StopSignal) -> None:
-    """The database went away: wait for it (the trial under way is left RUNNING; once its
-    heartbeat is stale, a worker fails it and runs its parameters again), then go on."""
+    """The database went away: wait for it, then go on. The trial under way is left RUNNING until
+    then: the worker fails it once the database is back (Objective.fail_cut_off), or another does
+    once its heartbeat is stale, and its parameters run again."""
     log_line(f"the database went away ({root_cause(error)}); waiting up to {DATABASE_OUTAGE_S} s for it")
     waited = session.wait_until_reachable(DATABASE_OUTAGE_S, stop.sleep)
     log_line(f"the database is back after {waited:.0f} s; going on")

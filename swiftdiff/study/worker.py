@@ -238,6 +238,26 @@ class Objective:
             return False
         return self.session.storage.get_trial(self.answered._trial_id).state.is_finished()
 
+    def fail_cut_off(self) -> None:
+        """After an outage, the trial this worker was running when the database went away, if still
+        RUNNING, is failed here and its parameters run again (as for a stale heartbeat). Optuna's
+        heartbeat check passes over a RUNNING trial whose first heartbeat never reached the
+        database: left alone, such a trial would hold its slot for ever and the study never end."""
+        if self.answered is None:
+            return
+        storage, number = self.session.storage, self.answered.number
+        trial_id, self.answered = self.answered._trial_id, None
+        try:
+            if storage.get_trial(trial_id).state != TrialState.RUNNING:
+                return
+            storage.set_trial_state_values(trial_id, state=TrialState.FAIL)
+        except optuna.exceptions.UpdateFinishedTrialError:  # another worker failed it first
+            return
+        log_line(f"trial {number}: cut off by the outage; failed here, its parameters to run again")
+        retry = storage.get_heartbeat_stale_trial_callback()
+        if retry is not None:
+            retry(self.study, storage.get_trial(trial_id))
+
     def _run(self, trial: optuna.Trial) -> tuple[float, ...]:
         if self._surplus(trial):
             self._record(trial, surplus="the budget was already filled by earlier trials")
@@ -369,6 +389,7 @@ def run_worker(
             except Exception as error:  # Optuna lets a lost connection out as many kinds of error
                 if not opened.session.reachable():
                     wait_for_the_database(opened.session, error, stop)
+                    objective.fail_cut_off()
                 elif isinstance(error, optuna.exceptions.UpdateFinishedTrialError):
                     log_line(f"{root_cause(error)}: {FAILED_ELSEWHERE}; going on")
                 else:

@@ -1,5 +1,6 @@
 import re
 import statistics
+import time
 from types import SimpleNamespace
 
 import optuna
@@ -10,7 +11,8 @@ from optuna.trial import TrialState, create_trial
 
 from swiftdiff.study import callbacks
 from swiftdiff.study.launch import worker_plan
-from swiftdiff.study.worker import next_step
+from swiftdiff.study.storage import StorageSession
+from swiftdiff.study.worker import Objective, next_step
 from tests.study.conftest import cli, load
 
 
@@ -33,6 +35,29 @@ def test_next_step_counts_running_trials_elsewhere():
     pruned = study_with(complete=5, running=0)
     pruned.add_trial(create_trial(state=TrialState.PRUNED, params={}, distributions={}))
     assert next_step(pruned, budget=6) == "done"
+
+
+def test_a_trial_cut_off_before_its_first_heartbeat_is_failed_and_run_again(tmp_path, capsys):
+    """The database went away between a trial's start and its first heartbeat: Optuna's stale check
+    never fails such a trial, so the worker that ran it does, once the database is back."""
+    session = StorageSession(f"sqlite:///{tmp_path / 'db.sqlite'}")
+    session.enable_heartbeat(interval=1, grace_period=1, max_retry=2)
+    study = optuna.create_study(storage=session.storage, study_name="cut")
+    study.enqueue_trial({"x": 0.3})
+    with pytest.warns(UserWarning, match="Heartbeat"):  # a trial asked outside optimize, as a cut-off one looks
+        trial = study.ask({"x": FloatDistribution(0, 1)})  # RUNNING, and no heartbeat ever recorded
+    time.sleep(1.5)  # past the grace period
+    with pytest.warns(optuna.exceptions.ExperimentalWarning):
+        optuna.storages.fail_stale_trials(study)
+    assert [t.state for t in study.trials] == [TrialState.RUNNING]  # passed over: it would hold its slot for ever
+    worker = SimpleNamespace(answered=trial, session=session, study=study)
+    Objective.fail_cut_off(worker)
+    cut, retry = study.trials
+    assert cut.state == TrialState.FAIL and retry.state == TrialState.WAITING and retry.params == {"x": 0.3}
+    assert retry.system_attrs["failed_trial"] == 0 and worker.answered is None
+    assert "trial 0: cut off by the outage; failed here" in capsys.readouterr().out
+    Objective.fail_cut_off(SimpleNamespace(answered=trial, session=session, study=study))  # failed already
+    assert len(study.trials) == 2 and not capsys.readouterr().out
 
 
 def test_worker_plan_round_robin_and_thread_split():
