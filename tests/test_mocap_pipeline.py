@@ -30,13 +30,16 @@ def test_import_then_info_counts_the_short_clip(tmp_path, cmu_source, capsys):
     from swiftdiff.cli import main
 
     out = tmp_path / "cmu"
-    assert main(["data", "import", str(cmu_source), "--out", str(out), "--layout", "h36m", "--quiet"]) == 0
+    imported = ["data", "import", str(cmu_source), "--out", str(out), "--layout", "h36m", "--quiet"]
+    assert main([*imported, "--val-fraction", "0.2"]) == 0
     printed = capsys.readouterr()
     assert "rig cmu" in printed.out and "test subjects 12" in printed.out
+    assert "validation subjects none (the last 20% of each training sequence)" in printed.out
     assert "notice: skipped 1 train sequence(s) shorter than a window (125 frames)" in printed.err
     manifest = json.loads((out / "swiftdiff-import.json").read_text())
     assert [f["frames_out"] for f in manifest["files"]] == [1147, 100, 218]
-    assert main(["data", "info", str(out), "--val-fraction", "0.2", "--json"]) == 0
+    assert manifest["split"]["val_fraction"] == 0.2
+    assert main(["data", "info", str(out), "--json"]) == 0  # the import's fraction, not given again
     summary = json.loads(capsys.readouterr().out)
     assert summary["windows"] == {"train": 32, "val": 5, "test": 4} and summary["skipped_short"]["train"] == 1
     # the body in metres: the legs scaled to an adult's by --units auto, the CMU head End Site 10 cm up
@@ -62,18 +65,23 @@ def test_bad_imports_are_one_line(tmp_path, cmu_source, capsys):
     assert_one_line_error(capsys, ["data", "info", str(cmu_source)], "holds BVH clips", "data import")
 
 
-def test_an_import_whose_validation_comes_out_empty_says_what_fixes_it(tmp_path, cmu_source, capsys):
+def test_an_import_whose_validation_comes_out_empty_is_refused_with_what_fixes_it(tmp_path, cmu_source, capsys):
     from swiftdiff.cli import main
+    from swiftdiff.data import load_dataset
 
     (cmu_source / "01" / "01_short.bvh").unlink()
     # one training recording whose last 10 % (115 frames) is shorter than a window: no validation
     # at the default fraction, which 0.15 (172 of its 1147 frames) fixes
     out = tmp_path / "cmu"
-    assert main(["data", "import", str(cmu_source), "--out", str(out), "--layout", "h36m", "--quiet"]) == 0
-    (notice,) = [line for line in capsys.readouterr().err.splitlines() if "validation" in line]
-    assert notice.startswith("notice: at the default validation fraction 0.1 this data has no validation windows")
-    assert "--val-fraction 0.15 (validation.fraction: 0.15 in a spec)" in notice, notice
-    assert "--val-subjects NAME; the training subjects: 01" in notice, notice
+    imported = ["data", "import", str(cmu_source), "--out", str(out), "--layout", "h36m", "--quiet"]
+    assert_one_line_error(capsys, imported, "at validation fraction 0.1 this data has no validation windows",
+                          "--val-fraction 0.15 (the smallest that gives", "nothing was written")  # fmt: skip
+    assert sorted(path.name for path in tmp_path.iterdir()) == ["src"]  # no folder, no partial one
+    assert_one_line_error(capsys, [*imported, "--val-fraction", "0.105"], "at validation fraction 0.105", "0.15")
+    assert main([*imported, "--val-fraction", "0.15"]) == 0
+    data = load_dataset("h36m", out)  # every later load holds out the import's 15 %
+    assert len(data.windows("val")) > 0 and data.fingerprint == load_dataset("h36m", out, 0.15).fingerprint
+    assert load_dataset("h36m", out, 0.3).fingerprint != data.fingerprint  # and a fraction given still rules
 
 
 def one_short_training_recording(folder: Path) -> Path:
@@ -120,13 +128,14 @@ def test_the_whole_pipeline_on_the_cmu_clips(tmp_path, cmu_source):
         "name": "cmu", "dataset": "h36m", "preset": "micro", "data": str(data), "case": "balance",
         "search_space": {"lr": {"low": 1e-4, "high": 1e-2, "log": True}, "num_layers": {"low": 1, "high": 2},
                          "latent_dim": {"low": 16, "high": 32, "step": 16}},
-        "validation": {"fraction": 0.2}, "timing": {"samples": 4, "runs": 2},
+        "timing": {"samples": 4, "runs": 2},
         "budget": {"trials": 3, "parallel": 1}, "sampler": {"n_startup_trials": 2, "seed": 0},
     }))  # fmt: skip
     steps = [
-        ("data", "import", str(cmu_source), "--out", str(data), "--layout", "h36m", "--test-subjects", "12", "--quiet"),
-        ("data", "info", str(data), "--val-fraction", "0.2"),
-        ("teacher", "build", "--preset", "micro", "--data", str(data), "--val-fraction", "0.2", *on_home),
+        ("data", "import", str(cmu_source), "--out", str(data), "--layout", "h36m", "--test-subjects", "12",
+         "--val-fraction", "0.2", "--quiet"),
+        ("data", "info", str(data)),  # the import's 20 % from here on: no command or spec gives it again
+        ("teacher", "build", "--preset", "micro", "--data", str(data), *on_home),
         ("create", "--spec", str(spec), "--storage", storage, *on_home),
         ("launch", "--study", "cmu", "-n", "1", "--storage", storage, *on_home),
         ("report", "--study", "cmu", "--samples", "4", "--out-dir", str(tmp_path / "report"), "--storage", storage,

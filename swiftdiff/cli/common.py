@@ -119,9 +119,9 @@ def add_data(parser: argparse.ArgumentParser) -> None:
 def add_val_fraction(parser: argparse.ArgumentParser) -> None:
     """--val-fraction and --val-subjects: how validation is held out of the training subjects."""
     parser.add_argument(
-        "--val-fraction", type=float, default=DEFAULT_VAL_FRACTION,
+        "--val-fraction", type=float, default=None,
         help="share of each training sequence's end (or, for short clips, of whole sequences) held out "
-        f"for validation where no subject is (default: {DEFAULT_VAL_FRACTION})",
+        f"for validation where no subject is (default: the one `data import` recorded, else {DEFAULT_VAL_FRACTION})",
     )
     parser.add_argument(
         "--val-subjects", nargs="+", metavar="NAME",

@@ -3,7 +3,6 @@ any dataset."""
 
 import argparse
 import json
-import sys
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -54,6 +53,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--val-subjects", nargs="+", metavar="NAME",
         help="training subjects held out whole for validation (default: one where three or more train; "
         "'none': the tail of each training sequence)",
+    )  # fmt: skip
+    imp.add_argument(
+        "--val-fraction", type=float, metavar="F",
+        help="share of each training sequence's end held out for validation where no subject is, recorded "
+        f"for every later use of the data (default: {DEFAULT_VAL_FRACTION})",
     )  # fmt: skip
     add_mocap_options(imp)
     add_quiet(imp)
@@ -125,35 +129,24 @@ def run_info(args: argparse.Namespace) -> int:
 
 
 def run_import(args: argparse.Namespace) -> int:
-    from swiftdiff.data.importer import import_mocap
+    from swiftdiff.data.importer import import_mocap, require_validation
 
     test_subjects = tuple(args.test_subjects) if args.test_subjects else None
     val_subjects = named_subjects(args.val_subjects)
-    settings = replace(mocap_settings(args, args.layout), test_subjects=test_subjects, val_subjects=val_subjects)
-    manifest = import_mocap(args.src, args.out, settings, progress=not args.quiet)
+    settings = replace(mocap_settings(args, args.layout), test_subjects=test_subjects, val_subjects=val_subjects,
+                       val_fraction=args.val_fraction)  # fmt: skip
+    manifest = import_mocap(args.src, args.out, settings, progress=not args.quiet, check=require_validation)
     for record in manifest["files"]:
         print(f"{record['file']:<28} {record['subject']:<10} {record['split']:<5} rig {record['rig']:<8} "
               f"{record['units']}, up {record['up']}, {record['rate']:g} Hz x {record['frames']} -> "
               f"{manifest['rate']} Hz x {record['frames_out']}")  # fmt: skip
     split = manifest["split"]
-    val = ", ".join(split["val"]) or "none (the tail of each training sequence)"
+    tail = split.get("val_fraction", DEFAULT_VAL_FRACTION)
+    val = ", ".join(split["val"]) or f"none (the last {tail:.0%} of each training sequence)"
     print(f"wrote {args.out}: train subjects {', '.join(split['train'])}; validation subjects {val}; "
           f"test subjects {', '.join(split['test'])}")  # fmt: skip
     data = load_dataset(args.layout, args.out)
     print_notices(data)
-    if len(data.windows("val")) == 0:
-        print(f"notice: {empty_validation_advice(args.layout, args.out, split['train'])}", file=sys.stderr)
     _print_summary(describe(data))
     return 0
 
-
-def empty_validation_advice(layout: str, out: Path, train_subjects: list[str]) -> str:
-    """What to do about an import whose validation split comes out empty at the default fraction:
-    the smallest fraction that gives one, or a training subject held out whole."""
-    works = next((fraction for fraction in (0.15, 0.2, 0.25, 0.3, 0.4, 0.5)
-                  if len(load_dataset(layout, out, fraction).windows("val"))), None)  # fmt: skip
-    fraction = (f"give the commands --val-fraction {works} (validation.fraction: {works} in a spec), or "
-                if works else "")  # fmt: skip
-    return (f"at the default validation fraction {DEFAULT_VAL_FRACTION} this data has no validation windows, and "
-            f"`teacher build` and `create` refuse it: {fraction}import again holding out a training subject whole "
-            f"(--val-subjects NAME; the training subjects: {', '.join(train_subjects)})")

@@ -6,7 +6,13 @@ from pathlib import Path
 from swiftdiff.data.amass import AMASS_TEST_FILE, AMASS_TRAIN_FILE, load_amass
 from swiftdiff.data.config import AMASS_CONFIG, DATASETS, H36M_CONFIG, DatasetConfig, dataset_config
 from swiftdiff.data.h36m import H36M_FILE, load_h36m
-from swiftdiff.data.motion import MotionData, MotionSequence, MultimodalGT, multimodal_ground_truth
+from swiftdiff.data.motion import (
+    DEFAULT_VAL_FRACTION,
+    MotionData,
+    MotionSequence,
+    MultimodalGT,
+    multimodal_ground_truth,
+)
 from swiftdiff.errors import DataError, SwiftDiffError
 from swiftdiff.presets import Preset
 
@@ -26,15 +32,14 @@ __all__ = [
 ]
 
 
-DEFAULT_VAL_FRACTION = 0.1
-
 
 def load_dataset(
-    name: str, path: str | Path, val_fraction: float = DEFAULT_VAL_FRACTION, val_subjects: tuple[str, ...] | None = None
+    name: str, path: str | Path, val_fraction: float | None = None, val_subjects: tuple[str, ...] | None = None
 ) -> MotionData:
     """Load dataset `name` ('h36m' or 'amass') from a folder holding its standard file names, or,
     for H36M, from the `.npz` file itself. Validation holds out `val_subjects` whole (None: the
-    subjects the import chose, if any; an empty tuple: none), else the `val_fraction` tail."""
+    subjects the import chose, if any; an empty tuple: none), else the `val_fraction` tail (None:
+    the fraction the import recorded, else DEFAULT_VAL_FRACTION)."""
     dataset_config(name)
     path = Path(path)
     if not path.exists():
@@ -53,7 +58,7 @@ def load_dataset(
 def preset_data(
     preset: Preset,
     path: Path | None,
-    val_fraction: float = DEFAULT_VAL_FRACTION,
+    val_fraction: float | None = None,
     val_subjects: tuple[str, ...] | None = None,
     *,
     home: Path,

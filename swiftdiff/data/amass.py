@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from swiftdiff.data.config import AMASS_CONFIG
-from swiftdiff.data.imported import IMPORT_MANIFEST, read_import_manifest, validation_subjects
+from swiftdiff.data.imported import IMPORT_MANIFEST, read_import_manifest, validation_fraction, validation_subjects
 from swiftdiff.data.layouts import AMASS_FILE_LAYOUT
 from swiftdiff.data.motion import MotionData, MotionSequence, check_frames, file_digest, split_validation
 from swiftdiff.data.npz import read_npz
@@ -47,7 +47,9 @@ def _windows_of(windows: np.ndarray, recordings: list | None, path: Path) -> lis
     ]
 
 
-def load_amass(directory: Path, val_fraction: float = 0.1, val_subjects: tuple[str, ...] | None = None) -> MotionData:
+def load_amass(
+    directory: Path, val_fraction: float | None = None, val_subjects: tuple[str, ...] | None = None
+) -> MotionData:
     """Train windows from the train file (minus the held-out validation windows: whole subjects
     where named or the import chose them, else whole recordings), test windows from the test file."""
     manifest = read_import_manifest(directory, "amass")
@@ -60,6 +62,7 @@ def load_amass(directory: Path, val_fraction: float = 0.1, val_subjects: tuple[s
         splits[split] = _windows_of(windows, recordings, path)
         digests.append(file_digest(path))
     held = validation_subjects(manifest, val_subjects)
+    val_fraction = validation_fraction(manifest, val_fraction)
     splits["train"], splits["val"], how = split_validation(splits["train"], AMASS_CONFIG, val_fraction, held)
     sources = [directory / AMASS_TRAIN_FILE, directory / AMASS_TEST_FILE]
     if manifest is not None:

@@ -10,7 +10,13 @@ from pathlib import Path
 import numpy as np
 
 from swiftdiff.data.config import H36M_CONFIG
-from swiftdiff.data.imported import IMPORT_MANIFEST, read_import_manifest, training_pool, validation_subjects
+from swiftdiff.data.imported import (
+    IMPORT_MANIFEST,
+    read_import_manifest,
+    training_pool,
+    validation_fraction,
+    validation_subjects,
+)
 from swiftdiff.data.layouts import H36M_FILE_LAYOUT
 from swiftdiff.data.motion import (
     MotionData,
@@ -46,7 +52,7 @@ def root_relative(frames: np.ndarray) -> np.ndarray:
     return H36M_FILE_LAYOUT.pose(frames.astype(np.float32))
 
 
-def load_h36m(path: Path, val_fraction: float = 0.1, val_subjects: tuple[str, ...] | None = None) -> MotionData:
+def load_h36m(path: Path, val_fraction: float | None = None, val_subjects: tuple[str, ...] | None = None) -> MotionData:
     """Train on the training subjects (minus the held-out validation: whole subjects where named
     or the import chose them, else each sequence's tail), test on the test subjects; sequences
     shorter than a window are left out and counted."""
@@ -69,6 +75,7 @@ def load_h36m(path: Path, val_fraction: float = 0.1, val_subjects: tuple[str, ..
         ]
         splits[split], skipped[split] = long_enough(sequences, H36M_CONFIG, split, path)
     held = validation_subjects(manifest, val_subjects)
+    val_fraction = validation_fraction(manifest, val_fraction)
     splits["train"], splits["val"], how = split_validation(splits["train"], H36M_CONFIG, val_fraction, held)
     identity = f"h36m|{file_digest(path)}|val={val_fraction if not held else 'subjects ' + ','.join(held)}"
     if manifest is not None:

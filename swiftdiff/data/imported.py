@@ -3,6 +3,7 @@ split. The loaders read it for the split; a folder without one is a standard ben
 
 from pathlib import Path
 
+from swiftdiff.data.motion import DEFAULT_VAL_FRACTION
 from swiftdiff.errors import DataError
 from swiftdiff.files import content_digest, read_json
 
@@ -53,3 +54,13 @@ def validation_subjects(manifest: dict | None, given: tuple[str, ...] | None) ->
     if manifest is None:
         return ()
     return tuple(manifest["split"].get("val", []))
+
+
+def validation_fraction(manifest: dict | None, given: float | None) -> float:
+    """The share of each training sequence's end held out where no subject is: the one given,
+    else the one the import recorded (`data import --val-fraction`), else the default."""
+    if given is not None:
+        return given
+    if manifest is None:
+        return DEFAULT_VAL_FRACTION
+    return float(manifest["split"].get("val_fraction", DEFAULT_VAL_FRACTION))

@@ -18,12 +18,14 @@ import json
 import os
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from swiftdiff import __version__
+from swiftdiff.data import load_dataset
 from swiftdiff.data.amass import AMASS_KEY, AMASS_TEST_FILE, AMASS_TRAIN_FILE, load_amass
 from swiftdiff.data.body import (
     PLAUSIBLE_HEIGHT_M,
@@ -37,7 +39,7 @@ from swiftdiff.data.bvh import BvhClip, forward_kinematics, read_bvh, rest_pose
 from swiftdiff.data.config import dataset_config
 from swiftdiff.data.h36m import H36M_FILE, H36M_KEY, load_h36m
 from swiftdiff.data.imported import IMPORT_MANIFEST, MANIFEST_FORMAT, with_digest
-from swiftdiff.data.motion import check_held_out, file_digest
+from swiftdiff.data.motion import DEFAULT_VAL_FRACTION, MotionData, check_held_out, file_digest
 from swiftdiff.data.rigs import HEAD_TOP_OF_LEG, LAYOUT_ROLES, NOMINAL_LEG_M, PlacedRig, Rig, leg_length, place_rig
 from swiftdiff.data.skeleton import H36M_DROPPED_ANCHORS, H36M_FILE_JOINTS, H36M_KEPT_JOINTS
 from swiftdiff.data.units import UNITS, UP_TO_Z
@@ -57,6 +59,7 @@ class ImportSettings:
     rig: Rig | None = None  # None: the built-in rig that fits
     test_subjects: tuple[str, ...] | None = None  # None: a deterministic fifth of the subjects
     val_subjects: tuple[str, ...] | None = None  # None: one training subject where there are three or more
+    val_fraction: float | None = None  # recorded for every later load; None: DEFAULT_VAL_FRACTION
     allow_stretch: bool = False  # skip the skeleton's checks (bone lengths, height)
 
 
@@ -236,11 +239,15 @@ def _write_layout(folder: Path, layout: str, converted: dict, test: tuple[str, .
     manifest["windows"] = sources
 
 
-def import_mocap(src: Path, out: Path, settings: ImportSettings, *, progress: bool = True) -> dict:
+def import_mocap(
+    src: Path, out: Path, settings: ImportSettings, *, progress: bool = True,
+    check: Callable[[MotionData, ImportSettings], None] | None = None,
+) -> dict:  # fmt: skip
     """Convert every clip under `src` into `out` in the layout; returns the manifest written.
 
-    The files are written to a folder beside `out` and renamed onto it when all are done, so a
-    failed import leaves `out` as it was; an `out` that holds anything already is refused."""
+    The files are written to a folder beside `out` and renamed onto it when all are done and the
+    data loads (and passes `check`, e.g. `require_validation`), so a failed import leaves `out` as
+    it was; an `out` that holds anything already is refused."""
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise DataError(f"--out {out}: exists and is not an empty folder; choose a new one")
     given_scale(settings.units)
@@ -280,6 +287,7 @@ def import_mocap(src: Path, out: Path, settings: ImportSettings, *, progress: bo
             "val": list(val),
             "test": list(test),
             "chosen": "given" if settings.test_subjects else "default: a fifth of the subjects by name hash",
+            **({"val_fraction": settings.val_fraction} if settings.val_fraction is not None else {}),
             "val_chosen": "given" if settings.val_subjects is not None else (
                 "default: one training subject by name hash" if val
                 else "default: fewer than three training subjects, so the tail of each training sequence"
@@ -304,10 +312,34 @@ def import_mocap(src: Path, out: Path, settings: ImportSettings, *, progress: bo
         _write_layout(work, settings.layout, converted, test, manifest)  # adds what it wrote to the manifest
         manifest = with_digest(manifest)
         (work / IMPORT_MANIFEST).write_text(json.dumps(manifest, indent=2))
-        LOADERS[settings.layout](work / H36M_FILE if settings.layout == "h36m" else work)  # loads, or says why not
+        data = LOADERS[settings.layout](work / H36M_FILE if settings.layout == "h36m" else work)  # or says why not
+        if check is not None:
+            check(data, settings)
         if out.exists():
             out.rmdir()
         work.rename(out)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return manifest
+
+
+
+def require_validation(data: MotionData, settings: ImportSettings) -> None:
+    """`data import`'s check: data whose validation comes out empty cannot be trained on, so the
+    import is refused, naming what fixes it there (the smallest tail fraction that gives validation
+    windows, or a training subject held out whole)."""
+    if len(data.windows("val")):
+        return
+    folder = data.sources[0].parent  # the layout's files in the folder being written
+    fraction = settings.val_fraction if settings.val_fraction is not None else DEFAULT_VAL_FRACTION
+    larger = [share for share in (0.15, 0.2, 0.25, 0.3, 0.4, 0.5) if share > fraction]
+    works = next((share for share in larger if len(load_dataset(settings.layout, folder, share).windows("val"))), None)
+    fixes = [f"--val-fraction {works} (the smallest that gives validation windows)"] if works else []
+    training = sorted({sequence.group for sequence in data.sequences("train")})
+    if len(training) > 1:
+        fixes.append(f"a training subject held out whole (--val-subjects NAME; the training subjects: "
+                     f"{', '.join(training)})")  # fmt: skip
+    remedy = f"import again with {' or '.join(fixes)}" if fixes else "add recordings"
+    raise DataError(f"at validation fraction {fraction} this data has no validation windows (the tail of each "
+                    f"training sequence is shorter than a window), so nothing could be trained on it: {remedy}; "
+                    "nothing was written")  # fmt: skip

@@ -19,6 +19,7 @@ from swiftdiff.data.config import DatasetConfig
 from swiftdiff.errors import DataError
 
 SPLITS = ("train", "val", "test")
+DEFAULT_VAL_FRACTION = 0.1  # the tail of each training sequence held out, where no subject is
 # What fixes an empty validation split, by where the split is chosen.
 COMMAND_LINE_REMEDY = "hold out a whole subject (--val-subjects NAME), raise --val-fraction or add sequences"
 SPEC_REMEDY = "hold out a whole subject (validation.subjects in the spec), raise validation.fraction or add sequences"

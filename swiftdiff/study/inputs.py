@@ -7,7 +7,7 @@ that build or open a teacher, so that `status` and `best` start fast."""
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from swiftdiff.data import DEFAULT_VAL_FRACTION, MotionData, preset_data
+from swiftdiff.data import MotionData, preset_data
 from swiftdiff.presets import get_preset
 from swiftdiff.records import StudyRecord
 from swiftdiff.study.artifacts import S3ArtifactStore, fetch_teacher, study_artifacts
@@ -37,7 +37,7 @@ def build_command(spec: StudySpec) -> str:
         parts += ["--teacher", str(spec.teacher.checkpoint)]
     if spec.teacher.seed:
         parts += ["--seed", str(spec.teacher.seed)]
-    if spec.validation.fraction != DEFAULT_VAL_FRACTION:
+    if spec.validation.fraction is not None:
         parts += ["--val-fraction", str(spec.validation.fraction)]
     if spec.validation.subjects is not None:
         parts += ["--val-subjects", *(spec.validation.subjects or ["none"])]

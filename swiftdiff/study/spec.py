@@ -7,7 +7,6 @@ from dataclasses import MISSING, asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import get_type_hints
 
-from swiftdiff.data import DEFAULT_VAL_FRACTION
 from swiftdiff.device import PRECISIONS
 from swiftdiff.errors import SwiftDiffError
 from swiftdiff.files import read_yaml
@@ -68,7 +67,7 @@ class Validation:
 
     pairs: int | None = None
     acc_samples: int | None = None
-    fraction: float = DEFAULT_VAL_FRACTION  # the tail split's share, where no subject is held out
+    fraction: float | None = None  # the tail split's share where no subject is held out; None: the import's, else 0.1
     subjects: tuple[str, ...] | None = None  # held out whole; None: the import's choice; (): the tail split
 
 

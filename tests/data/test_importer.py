@@ -231,7 +231,8 @@ def test_the_real_cmu_clips(tmp_path, cmu_clips):
     for clip, subject in (("01_01", "01"), ("12_01", "12")):
         (src / subject).mkdir(parents=True)
         (src / subject / f"{clip}.bvh").write_bytes((cmu_clips / f"{clip}.bvh").read_bytes())
-    manifest = import_mocap(src, tmp_path / "out", ImportSettings("h36m", test_subjects=("12",)), progress=False)
+    settings = ImportSettings("h36m", test_subjects=("12",), val_fraction=0.2)  # recorded for every load
+    manifest = import_mocap(src, tmp_path / "out", settings, progress=False)
     assert [(r["rig"], r["up"], r["frames_out"]) for r in manifest["files"]] == [
         ("cmu", "auto: y", 1147), ("cmu", "auto: y", 218),
     ]  # fmt: skip
@@ -241,5 +242,5 @@ def test_the_real_cmu_clips(tmp_path, cmu_clips):
     assert (walk[:, HEAD_TOP, 2] > walk[:, 0, 2] + 0.3).all() and (walk[:, 0, 2] > 0.7).all()
     speed = np.linalg.norm(np.diff(walk[:, 0, :2], axis=0), axis=1).mean() * 50
     assert 0.6 < speed < 1.6  # a steady walk, m/s
-    data = load_dataset("h36m", tmp_path / "out", val_fraction=0.2)
+    data = load_dataset("h36m", tmp_path / "out")  # the import's 20 %
     assert [len(data.windows(split)) for split in ("train", "val", "test")] == [32, 5, 4]
