@@ -139,8 +139,10 @@ def run_study(
             for params in smaller_neighbours(spec_from_dict(spec)):
                 study.enqueue_trial(params, user_attrs=question(Origin.ENQUEUED, NEIGHBOUR))
     launch = ["launch", "--study", name, "-n", str(spec["budget"]["parallel"]), "--quiet", *common]
-    swiftdiff(*launch)
     study = optuna.load_study(study_name=name, storage=open_storage(url))
+    if len(study.get_trials(states=FINISHED)) < StudyRecord.read(study.user_attrs).spec["budget"]["trials"]:
+        swiftdiff(*launch)
+        study = optuna.load_study(study_name=name, storage=open_storage(url))
     if arm == "confirm" and not any(read_trial(t).proposed_by == CONFIRMATION for t in study.trials):
         enqueue_confirmation(study)
         swiftdiff(*launch)
