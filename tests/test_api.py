@@ -13,6 +13,7 @@ from swiftdiff.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
 from swiftdiff.cli import main
 from swiftdiff.data import load_dataset
 from swiftdiff.data.h36m import H36M_FILE, read_h36m_file
+from swiftdiff.data.importer import ImportSettings, import_mocap
 from swiftdiff.data.layouts import H36M_FILE_LAYOUT
 from swiftdiff.data.npz import read_npz
 from swiftdiff.data.skeleton import H36M_KEPT_JOINTS
@@ -168,8 +169,8 @@ def test_predict_from_a_bvh_clip_is_predicting_from_its_import(one_step, cmu_cli
     for subject in ("a", "b"):  # the same clip twice: the import's shared scale is this clip's own
         (tmp_path / "src" / subject).mkdir(parents=True)
         (tmp_path / "src" / subject / "walk.bvh").write_bytes((cmu_clips / "12_01.bvh").read_bytes())
-    assert main(["data", "import", str(tmp_path / "src"), "--out", str(tmp_path / "data"), "--layout", "h36m",
-                 "--quiet"]) == 0  # fmt: skip
+    # as `data import` converts (which would refuse these clips: too short to hold out validation)
+    import_mocap(tmp_path / "src", tmp_path / "data", ImportSettings("h36m"), progress=False)
     imported = read_npz(tmp_path / "data" / "data_3d_h36m.npz", "positions_3d")["a"]["walk"]
     out = tmp_path / "futures.npz"
     args = ["predict", "--checkpoint", str(ONE_STEP), "--input", str(tmp_path / "src" / "a" / "walk.bvh")]
