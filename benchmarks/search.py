@@ -16,10 +16,8 @@ Arms (the spec is studies/demo.yaml on the synthetic default, studies/mocap.yaml
                rates up to 0.1, no preset first trial
     narrow     the shipped spec in the part of its space where the searching arms' students scored
                well on validation (NARROW): the GP's proposals no longer spent on its corners
-    neighbours the shipped spec with the preset's two smaller neighbours enqueued after its own
-               trial (one layer fewer; half as wide), then the spec's sampler: on both corpora the
-               full-length validation balance favoured smaller, faster students than the preset
-               (RESULTS.md, "Headroom"), which random starts in a space of 64 architectures rarely draw
+    neighbours the shipped spec with the preset's two smaller neighbours after its own trial (one
+               layer fewer; half as wide: `sampler.start_with_neighbours`), then the spec's sampler
     confirm    the shipped spec, then its CONFIRM_TOP best architectures by validation trained again
                with CONFIRM_SEEDS fresh seeds each; the winner is the architecture with the best mean
                validation balance, and its best-validated seed the student reported (a study of
@@ -91,7 +89,6 @@ PRESET_SEEDS = 5
 # architectures (RESULTS.md, both corpora): the confirm arm averages that out over the leaders.
 CONFIRM_TOP, CONFIRM_SEEDS = 2, 2
 CONFIRMATION = "the confirmation of a leading architecture"
-NEIGHBOUR = "a smaller neighbour of the preset's student"
 
 
 def arm_spec(base: dict, arm: str, seed: int, trials: int, equal_compute: bool = False) -> dict:
@@ -102,7 +99,7 @@ def arm_spec(base: dict, arm: str, seed: int, trials: int, equal_compute: bool =
     if arm == "preset":  # its trials are enqueued: the sampler proposes nothing
         seeds = base["budget"]["parallel"] if equal_compute else PRESET_SEEDS
         return {**spec, "budget": {**spec["budget"], "trials": seeds},
-                "sampler": {**sampler, "start_with_preset": False}}  # fmt: skip
+                "sampler": {**sampler, "start_with_preset": False, "start_with_neighbours": False}}  # fmt: skip
     if arm == "no-preset":
         sampler["start_with_preset"] = False
     if arm in ("random", "tpe"):
@@ -110,7 +107,10 @@ def arm_spec(base: dict, arm: str, seed: int, trials: int, equal_compute: bool =
     if arm == "before":
         space = {**base["search_space"], "lr": {"low": 1.0e-3, "high": 1.0e-1, "log": True}}
         training = {**base.get("training", {}), "batch_size": 128}
-        return {**spec, "search_space": space, "training": training, "sampler": {**sampler, "start_with_preset": False}}
+        before = {**sampler, "start_with_preset": False, "start_with_neighbours": False}
+        return {**spec, "search_space": space, "training": training, "sampler": before}
+    if arm == "neighbours":
+        sampler["start_with_neighbours"] = True
     if arm == "narrow":
         return {**spec, "search_space": NARROW, "sampler": sampler}
     return {**spec, "sampler": sampler}
@@ -134,10 +134,6 @@ def run_study(
             preset_question = question(Origin.PRESET, preset_label(parsed.preset))
             for _ in range(spec["budget"]["trials"]):  # each trial number draws its own training seed
                 study.enqueue_trial(parsed.preset_params(), user_attrs=preset_question)
-        if arm == "neighbours":  # after the preset's trial, which create enqueued
-            study = optuna.load_study(study_name=name, storage=open_storage(url))
-            for params in smaller_neighbours(spec_from_dict(spec)):
-                study.enqueue_trial(params, user_attrs=question(Origin.ENQUEUED, NEIGHBOUR))
     launch = ["launch", "--study", name, "-n", str(spec["budget"]["parallel"]), "--quiet", *common]
     study = optuna.load_study(study_name=name, storage=open_storage(url))
     if len(study.get_trials(states=FINISHED)) < StudyRecord.read(study.user_attrs).spec["budget"]["trials"]:
@@ -151,17 +147,6 @@ def run_study(
         buy_preset_seeds(study, launch, preset_budget)
         study = optuna.load_study(study_name=name, storage=open_storage(url))
     return study
-
-
-def smaller_neighbours(spec) -> list[dict]:
-    """The preset's student with one layer fewer, and half as wide (on the space's step), where the
-    space holds them; the preset's learning rate."""
-    preset, space = spec.preset_params(), spec.search_space
-    fewer = {**preset, "num_layers": preset["num_layers"] - 1}
-    step = space["latent_dim"].step or 1
-    narrower = {**preset, "latent_dim": max(step, round(preset["latent_dim"] / 2 / step) * step)}
-    sizes = ("num_layers", "latent_dim")
-    return [params for params in (fewer, narrower) if all(space[n].low <= params[n] <= space[n].high for n in sizes)]
 
 
 def architecture(trial) -> tuple:

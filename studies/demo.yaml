@@ -5,7 +5,11 @@
 # Those rungs rank students like the full length (Spearman 0.61 and 0.87 over 10 students; epoch
 # 16 ranks them like chance: benchmarks/RESULTS.md, "Headroom").
 # The first trial is the tiny preset's own student (2 x 256, lr 2e-2, inside the space, not on its
-# edge); random ones follow until 3 trials complete, then the GP (it models completed trials only).
+# edge), then its two smaller neighbours (1 x 256 and 2 x 128: the full-length headroom table's
+# faster students; with them the study's winner scored validation balance 0.363 +- 0.024 against
+# 0.447 for the preset's best-validated seed at equal compute, benchmarks/RESULTS.md, "The
+# preset's smaller neighbours"); random ones follow until 3 trials complete, then the GP (it models
+# completed trials only).
 name: demo
 dataset: h36m
 preset: tiny
@@ -21,5 +25,5 @@ pruner: {type: SuccessiveHalvingPruner, min_resource: 24, reduction_factor: 2}
 validation: {pairs: 128, acc_samples: 10}
 timing: {samples: 50, runs: 10}
 budget: {trials: 4, parallel: 2}
-sampler: {n_startup_trials: 3, seed: 0, start_with_preset: true}
+sampler: {n_startup_trials: 3, seed: 0, start_with_preset: true, start_with_neighbours: true}
 heartbeat: {interval: 10, grace_period: 30, max_retry: 2}

@@ -2,8 +2,9 @@
 
 import yaml
 
-from benchmarks.search import DEMO, MOCAP, PRESET_SEEDS, arm_spec, smaller_neighbours
+from benchmarks.search import DEMO, MOCAP, PRESET_SEEDS, arm_spec
 from swiftdiff.study.spec import spec_from_dict
+from swiftdiff.study.studies import smaller_neighbours
 
 BASE = yaml.safe_load(DEMO.read_text())
 
@@ -27,6 +28,7 @@ def test_the_searching_arms_differ_from_the_shipped_spec_in_their_one_setting():
 def test_the_preset_arm_proposes_nothing_of_its_own():
     spec = arm_spec(BASE, "preset", 0, 8)
     assert spec["sampler"]["start_with_preset"] is False  # its five trials are enqueued by the benchmark
+    assert spec["sampler"]["start_with_neighbours"] is False
     assert spec["search_space"] == BASE["search_space"] and spec.get("training") == BASE.get("training")
     assert spec["pruner"] == BASE["pruner"]  # full-length trials, cut short as the shipped spec cuts them
 
@@ -35,7 +37,7 @@ def test_the_neighbours_arm_starts_with_the_presets_smaller_neighbours():
     """The tiny preset's 2 x 256 at lr 0.02: one layer fewer, and half as wide, both inside the space."""
     for path in (DEMO, MOCAP):
         spec = spec_from_dict(arm_spec(yaml.safe_load(path.read_text()), "neighbours", 0, 8))
-        assert spec.sampler.start_with_preset  # the preset's own trial first, as shipped
+        assert spec.sampler.start_with_preset and spec.sampler.start_with_neighbours  # the preset's own first
         assert smaller_neighbours(spec) == [{"lr": 0.02, "num_layers": 1, "latent_dim": 256},
                                             {"lr": 0.02, "num_layers": 2, "latent_dim": 128}]  # fmt: skip
     deep = {**BASE, "search_space": {**BASE["search_space"], "num_layers": {"low": 2, "high": 4}}}

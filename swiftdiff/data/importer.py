@@ -323,7 +323,6 @@ def import_mocap(
     return manifest
 
 
-
 def require_validation(data: MotionData, settings: ImportSettings) -> None:
     """`data import`'s check: data whose validation comes out empty cannot be trained on, so the
     import is refused, naming what fixes it there (the smallest tail fraction that gives validation

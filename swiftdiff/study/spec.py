@@ -96,6 +96,7 @@ class SamplerSettings:
     seed: int = 0
     deterministic_objective: bool = False
     start_with_preset: bool = False  # the first trial is the preset's own student and learning rate
+    start_with_neighbours: bool = False  # then its smaller neighbours: one layer fewer, half as wide
 
 
 @dataclass(frozen=True)

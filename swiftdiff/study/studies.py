@@ -30,6 +30,7 @@ if TYPE_CHECKING:
 
 
 STUDY_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
+NEIGHBOUR = "a smaller neighbour of the preset's student"  # the proposed_by of `start_with_neighbours`
 
 
 class StudyError(SwiftDiffError):
@@ -95,9 +96,12 @@ def create_study(
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
             study.set_metric_names(list(spec.objectives))
-    if spec.sampler.start_with_preset:
-        with session.failures("enqueue a trial in"):
+    with session.failures("enqueue a trial in"):
+        if spec.sampler.start_with_preset:
             study.enqueue_trial(spec.preset_params(), user_attrs=question(Origin.PRESET, preset_label(spec.preset)))
+        if spec.sampler.start_with_neighbours:
+            for params in smaller_neighbours(spec):
+                study.enqueue_trial(params, user_attrs=question(Origin.ENQUEUED, NEIGHBOUR))
     record = StudyRecord(
         version=__version__, created=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), case=case,
         spec=spec.to_dict(), sampler={"name": spec.sampler.type, **asdict(spec.sampler)}, teacher_key=teacher.key,
@@ -139,3 +143,17 @@ def open_study(name: str, session: StorageSession, *, heartbeat: bool = False) -
             study_name=name, storage=session.storage, sampler=make_sampler(spec), pruner=make_pruner(spec)
         )
     return OpenStudy(study=study, spec=spec, record=record, session=session)
+
+
+def smaller_neighbours(spec: StudySpec) -> list[dict]:
+    """The preset's student with one layer fewer, and half as wide (on the space's step), where the
+    space holds them, at the preset's learning rate: the full-length headroom tables of both
+    corpora favoured students smaller and faster than the preset's (benchmarks/RESULTS.md,
+    "Headroom"), which random starts in a space of many architectures rarely draw."""
+    preset, space = spec.preset_params(), spec.search_space
+    fewer = {**preset, "num_layers": preset["num_layers"] - 1}
+    step = space["latent_dim"].step or 1
+    narrower = {**preset, "latent_dim": max(step, round(preset["latent_dim"] / 2 / step) * step)}
+    sizes = ("num_layers", "latent_dim")
+    inside = [params for params in (fewer, narrower) if all(space[n].low <= params[n] <= space[n].high for n in sizes)]
+    return [params for params in inside if params != preset]  # a width at the space's step may round back

@@ -5,7 +5,7 @@ import json
 import optuna
 
 from swiftdiff.study.sampling import make_sampler, trial_seed
-from swiftdiff.study.spec import parse_spec
+from swiftdiff.study.spec import parse_spec, spec_from_dict
 from tests.study.conftest import cli, load, write_spec
 
 
@@ -46,3 +46,18 @@ def test_the_first_trial_can_be_the_presets_own(micro_spec, home, tmp_path, caps
     assert waiting.state == optuna.trial.TrialState.WAITING
     assert waiting.system_attrs["fixed_params"] == {"lr": 1e-3, "num_layers": 1, "latent_dim": 16}
     assert waiting.user_attrs["proposed_by"] == "the micro preset's own"
+
+
+def test_the_presets_smaller_neighbours_follow_it(micro_spec, home, tmp_path, capsys, monkeypatch):
+    from swiftdiff.study import studies
+
+    url = f"sqlite:///{tmp_path / 'study.db'}"
+    spec = micro_spec(sampler={"n_startup_trials": 2, "start_with_preset": True, "start_with_neighbours": True})
+    micro = spec_from_dict(json.loads(spec.read_text()))
+    assert studies.smaller_neighbours(micro) == []  # 1 x 16: no layer fewer, and half as wide rounds back to 16
+    neighbour = {"lr": 1e-3, "num_layers": 2, "latent_dim": 32}
+    monkeypatch.setattr(studies, "smaller_neighbours", lambda given: [neighbour] if given.preset == "micro" else [])
+    assert cli(capsys, "create", "--spec", str(spec), "--no-build", "--storage", url, "--home", str(home))[0] == 0
+    preset, after = load(url).trials  # both waiting for the first workers, in this order
+    assert preset.user_attrs["proposed_by"] == "the micro preset's own"
+    assert after.system_attrs["fixed_params"] == neighbour and after.user_attrs["proposed_by"] == studies.NEIGHBOUR
