@@ -120,7 +120,7 @@ def prediction_grid(
     """Rows: the ground truth, then each sample of each model; in every row three observed poses
     (grey) then `future_frames` future poses at even steps to the horizon; every row seen from
     `view_deg` (None: facing the person, `facing_view`). One axes holds every row, each row one
-    collection of its poses' bones: a grid drawn in half the time of an axes a row."""
+    collection of its poses' bones: drawn and saved in two thirds the time of an axes a row."""
     observed_frames, future_frames_shown = _frames_shown(config, future_frames)
     view = facing_view(window, config) if view_deg is None else view_deg
     truth = project(joints(window), config.vertical_axis, view)  # (T, J + 1, 2)
