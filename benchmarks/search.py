@@ -17,7 +17,8 @@ Arms (the spec is studies/demo.yaml on the synthetic default, studies/mocap.yaml
     narrow     the shipped spec in the part of its space where the searching arms' students scored
                well on validation (NARROW): the GP's proposals no longer spent on its corners
     neighbours the shipped spec with the preset's two smaller neighbours after its own trial (one
-               layer fewer; half as wide: `sampler.start_with_neighbours`), then the spec's sampler
+               layer fewer; half as wide: `sampler.start_with_neighbours`, which studies/demo.yaml
+               now ships with), then the spec's sampler
     confirm    the shipped spec, then its CONFIRM_TOP best architectures by validation trained again
                with CONFIRM_SEEDS fresh seeds each; the winner is the architecture with the best mean
                validation balance, and its best-validated seed the student reported (a study of
