@@ -3,7 +3,7 @@ launch with the spec's workers, real stage-2 trials); each arm's winner is its b
 study's validation objective, reported with its test ADE-B and APD (K = 50) as ratios to the
 one-step teacher's, its balance on the test split (eq. 14 with Ratio_err on test pairs built as the
 validation pairs are, Ratio_acc from the test ADE-B at K = 50, Ratio_inf as the trial timed it: a
-student's time does not depend on the split) and the wall-clock minutes the study had run.
+student's time does not depend on the split) and the minutes its trials ran.
 
 Arms (the spec is studies/demo.yaml on the synthetic default, studies/mocap.yaml with --data):
     preset     the preset's own student alone, trained with 5 seeds (5 trials of the same
@@ -28,8 +28,9 @@ Arms (the spec is studies/demo.yaml on the synthetic default, studies/mocap.yaml
                                 [--data DIR --home DIR [--weak-validation]] [--db FILE] [--every-trial]
                                 [--equal-compute]
 
-Every study is charged in core-minutes: from its first trial's start to its last trial's end, times
-the host's cores (its workers use them all; the teacher is built before and is not charged).
+Every study is charged in core-minutes: the minutes in which any of its trials was running, times
+the host's cores (its workers use them all; the teacher is built before and is not charged, nor are
+the workers' start-ups between the rounds of a study launched more than once).
 --equal-compute gives the preset arm the searching arms' mean charge instead of its 5 seeds: the
 preset's student is trained in rounds of the spec's workers for as long as another round fits that
 charge (one round at least), and reported twice, as the mean of its seeds and as its best-validated
@@ -58,7 +59,7 @@ from optuna.trial import TrialState
 from scipy.stats import spearmanr
 
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
-from benchmarks.service import micro_setup, micro_study, swiftdiff, trial_span
+from benchmarks.service import micro_setup, micro_study, swiftdiff
 from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.objectives import balance, error_ratio, relative_change
 from swiftdiff.prediction import Predictor, evaluate, outputs_on_pairs
@@ -158,10 +159,21 @@ CORES = os.cpu_count() or 1
 FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
 
 
+def busy_minutes(trials: list) -> float:
+    """Minutes in which at least one of `trials` was running (the union of their runs)."""
+    seconds, end = 0.0, None
+    for trial in sorted(trials, key=lambda t: t.datetime_start):
+        start, stop = trial.datetime_start, trial.datetime_complete
+        if end is None or start > end:
+            seconds, end = seconds + (stop - start).total_seconds(), stop
+        elif stop > end:
+            seconds, end = seconds + (stop - end).total_seconds(), stop
+    return seconds / 60
+
+
 def core_minutes(study: optuna.Study) -> float:
-    """The study's charge: its finished trials' span in minutes times the host's cores."""
-    done = study.get_trials(states=FINISHED)
-    return trial_span(done) / 60 * CORES if done else 0.0
+    """The study's charge: the minutes its finished trials ran in, times the host's cores."""
+    return busy_minutes(study.get_trials(states=FINISHED)) * CORES
 
 
 def buy_preset_seeds(study: optuna.Study, launch: list[str], budget: float) -> None:
@@ -362,7 +374,7 @@ def seed_points(study: optuna.Study, arm: str, scores: TestScores) -> list[Point
     """The study's winner by validation, or for the preset arm every trial (each one seed of the
     same student)."""
     done = study.get_trials(states=(TrialState.COMPLETE,))
-    minutes = trial_span(study.get_trials(states=FINISHED)) / 60
+    minutes = busy_minutes(study.get_trials(states=FINISHED))
     if arm == "preset":
         chosen = done
     else:

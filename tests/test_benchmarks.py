@@ -14,6 +14,7 @@ import torch
 from optuna.trial import TrialState
 
 from benchmarks.search import CONFIRMATION
+from benchmarks.service import trial_span
 from swiftdiff.checkpoint import Checkpoint, save_checkpoint
 from swiftdiff.models import SwiftDiffConfig, build_denoiser
 
@@ -79,27 +80,32 @@ def assert_recorded(text: str) -> None:
     assert not wrong, f"times at or below zero: {wrong}"
 
 
-def test_search_goes_on_from_its_database(tmp_path):
+def test_search_goes_on_from_its_database_and_charges_the_preset_what_the_search_spent(tmp_path):
     """A second run on the same --db trains nothing: every study is complete, and is only scored
     (the second time with every trained student ranked too). The confirm arm trains its two best
-    architectures again, twice each, and reports one of them. Each run records its table."""
+    architectures again, twice each, and reports one of them. The preset arm runs last, in rounds
+    of the spec's two workers, while another round fits in the searching studies' mean charge (one
+    round at least), and reports its best-validated seed. Each run records its table."""
     database, results = tmp_path / "search.db", tmp_path / "RESULTS.md"
     command = [sys.executable, "-m", "benchmarks.search", "--smoke", "--home", str(tmp_path / "home"),
-               "--db", str(database), "--results", str(results), "--arms", "preset", "shipped", "confirm"]  # fmt: skip
-    tables = []
+               "--db", str(database), "--results", str(results), "--arms", "preset", "shipped", "confirm",
+               "--equal-compute"]  # fmt: skip
+    tables, storage = [], f"sqlite:///{database}"
     for extra in ([], ["--every-trial"]):
         done = subprocess.run([*command, *extra], capture_output=True, text=True, timeout=600)
         assert done.returncode == 0, done.stderr[-6000:]  # with the failed workers' log tails
         table, _, ranking = done.stdout[done.stdout.index("| arm") :].strip().partition("\n\n")
         tables.append(table)
-        storage = f"sqlite:///{database}"
         studies = {name: optuna.load_study(study_name=name, storage=storage).trials
                    for name in optuna.get_all_study_names(storage)}  # fmt: skip
         # two workers can both start a study's last slot: the later one ends at once as a failed surplus
         surplus = [t for trials in studies.values() for t in trials if "surplus" in t.user_attrs]
         assert all(t.state == TrialState.FAIL and not t.params for t in surplus)
         counts = {name: sum("surplus" not in t.user_attrs for t in trials) for name, trials in studies.items()}
-        assert counts == {"preset-0": 5, "shipped-0": 3, "confirm-0": 7}  # after both runs: the second trained nothing
+        if not extra:
+            first_counts = counts
+        assert counts == first_counts  # the second run trained nothing
+        assert counts["shipped-0"] == 3 and counts["confirm-0"] == 7
     # the same trials, scored the same
     assert tables[0] == tables[1]
     assert_recorded(results.read_text())
@@ -120,28 +126,28 @@ def test_search_goes_on_from_its_database(tmp_path):
     row = next(line for line in tables[0].splitlines() if line.startswith("| confirm |"))
     assert f"{winner['num_layers']} x {winner['latent_dim']}, lr {winner['lr']:.2g}" in row, row
 
+    # the charge: the minutes trials ran, times the cores: each launch's span (a launch's trials run
+    # back to back), the workers' start-up between launches left out
+    def charge(launches: list[list]) -> float:
+        return sum(trial_span(trials) for trials in launches) / 60 * (os.cpu_count() or 1)
 
-def test_equal_compute_buys_the_preset_as_many_seeds_as_the_search_spent(tmp_path):
-    """The preset arm runs last, in rounds of the spec's two workers, while another round fits in
-    what the searching study was charged (one round at least), and reports its best-validated seed."""
-    database = tmp_path / "search.db"
-    done = subprocess.run(
-        [sys.executable, "-m", "benchmarks.search", "--smoke", "--home", str(tmp_path / "home"), "--db", str(database),
-         "--no-record", "--arms", "preset", "shipped", "--equal-compute"],
-        capture_output=True, text=True, timeout=600,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stderr[-2000:]
-    storage = f"sqlite:///{database}"
-    charge = {}
-    for name in ("shipped-0", "preset-0"):
-        finished = optuna.load_study(study_name=name, storage=storage).get_trials(
-            states=(TrialState.COMPLETE, TrialState.PRUNED)
-        )
-        span = max(t.datetime_complete for t in finished) - min(t.datetime_start for t in finished)
-        charge[name] = (span.total_seconds() / 60 * (os.cpu_count() or 1), len(finished))
-    (preset_charge, seeds), (search_charge, _) = charge["preset-0"], charge["shipped-0"]
-    assert seeds % 2 == 0 and seeds >= 2
-    assert seeds == 2 or preset_charge <= search_charge * 1.05  # a round more only where it fitted
-    rows = [line for line in done.stdout.splitlines() if line.startswith("| preset")]
+    def finished(name: str) -> list:
+        study = optuna.load_study(study_name=name, storage=storage)
+        return sorted(study.get_trials(states=(TrialState.COMPLETE, TrialState.PRUNED)), key=lambda t: t.number)
+
+    confirming = [t.user_attrs.get("proposed_by") == CONFIRMATION for t in finished("confirm-0")]
+    budget = statistics.mean([
+        charge([finished("shipped-0")]),
+        charge([[t for t, again in zip(finished("confirm-0"), confirming, strict=True) if again is wanted]
+                for wanted in (False, True)]),
+    ])  # fmt: skip
+    preset = finished("preset-0")
+    rounds = [preset[begin : begin + 2] for begin in range(0, len(preset), 2)]  # the spec's two workers
+    assert len(preset) == counts["preset-0"] and all(len(trials) == 2 for trials in rounds)
+    for bought in range(1, len(rounds) + 1):  # a round more while the rounds so far say it fits
+        estimate = charge(rounds[:bought]) * (bought + 1) / bought
+        if abs(estimate - budget) > 0.01 * budget:  # clear of the milliseconds these spans and the union differ by
+            assert (estimate <= budget) == (bought < len(rounds)), (bought, estimate, budget)
+    rows = [line for line in tables[0].splitlines() if line.startswith("| preset")]
     assert [row.split(" | ")[0] for row in rows] == ["| preset", "| preset, best-validated seed"]
-    assert f"| {seeds} seeds of one student |" in rows[0] and "| core-minutes |" in done.stdout
+    assert f"| {len(preset)} seeds of one student |" in rows[0] and "| core-minutes |" in tables[0]

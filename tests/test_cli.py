@@ -1,19 +1,55 @@
-"""The CLI end to end, through subprocess, as a user runs it."""
+"""The CLI end to end, as a user runs it: in this process (a new interpreter costs two to three
+core-seconds of imports a command), and through the installed entry point where the process itself
+is what is tested."""
 
 import argparse
+import io
 import json
+import logging
 import re
 import subprocess
 import sys
+import warnings
+from contextlib import ExitStack, redirect_stderr, redirect_stdout
 from pathlib import Path
 
 import numpy as np
+import optuna
 import pytest
+import torch
 
 from swiftdiff.cli import PROG, build_parser, main
 
 
 def run(*args: str) -> subprocess.CompletedProcess:
+    """`swiftdiff-study ARGS` in this process: its exit code and what it printed, with everything a
+    new interpreter would print there too (argparse's exits, Python warnings, Optuna's log lines), so
+    a check for one line of error is as strict as it is on a terminal. The process-wide settings a
+    command may change (torch's thread count) are put back."""
+    out, err = io.StringIO(), io.StringIO()
+    threads = torch.get_num_threads()
+    with ExitStack() as stack:
+        caught = stack.enter_context(warnings.catch_warnings(record=True))
+        warnings.simplefilter("default")  # what an interpreter shows: each warning once a place
+        stack.enter_context(redirect_stdout(out))
+        stack.enter_context(redirect_stderr(err))
+        optuna.logging.get_verbosity()  # Optuna's handler made now, on the real stderr, not on ours
+        for handler in logging.getLogger("optuna").handlers:
+            if isinstance(handler, logging.StreamHandler):
+                stack.callback(handler.setStream, handler.stream)
+                handler.setStream(err)
+        try:
+            code = main(list(args))
+        except SystemExit as exit:
+            code = exit.code if isinstance(exit.code, int) else 0 if exit.code is None else 1
+        finally:
+            torch.set_num_threads(threads)
+    shown = "".join(warnings.formatwarning(w.message, w.category, w.filename, w.lineno) for w in caught)
+    return subprocess.CompletedProcess([PROG, *args], code, out.getvalue(), err.getvalue() + shown)
+
+
+def run_process(*args: str) -> subprocess.CompletedProcess:
+    """`python -m swiftdiff ARGS` in an interpreter of its own."""
     return subprocess.run([sys.executable, "-m", "swiftdiff", *args], capture_output=True, text=True, timeout=120)
 
 
@@ -30,7 +66,7 @@ COMMANDS = ("data", "teacher", "evaluate", "distill", "predict", "create", "work
 
 
 def test_help_lists_every_command_with_its_summary():
-    result = run("--help")
+    result = run_process("--help")  # the entry point itself, in an interpreter of its own
     assert result.returncode == 0 and result.stdout.startswith("usage: swiftdiff-study")
     section = result.stdout.split("commands:", 1)[1].splitlines()
     listed = [line.split()[0] for line in section if line.startswith("    ") and not line.startswith("     ")]

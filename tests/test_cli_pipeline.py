@@ -1,4 +1,4 @@
-"""teacher build / show / import, distill and evaluate end to end through subprocess."""
+"""teacher build / show / import, distill and evaluate end to end, as a user runs them."""
 
 import csv
 import re
@@ -10,7 +10,7 @@ from swiftdiff.checkpoint import load_checkpoint
 from swiftdiff.cli import main
 from swiftdiff.models import TransFusionDenoiser
 from swiftdiff.models.packed import packing_available
-from tests.test_cli import assert_user_error, run
+from tests.test_cli import assert_user_error, run, run_process
 
 pytestmark = pytest.mark.slow  # trains teachers and students through subprocesses
 
@@ -121,7 +121,8 @@ def test_bad_input(built, tmp_path):
     _root, data, common, _, _, _ = built
     broken = tmp_path / "broken.pt"
     broken.write_bytes(b"\x80\x04garbage")
-    assert_user_error(run("evaluate", "--checkpoint", str(broken), "--data", str(data)), "broken.pt")
+    # the entry point's own exit code and stderr, in an interpreter of its own; the rest in this one
+    assert_user_error(run_process("evaluate", "--checkpoint", str(broken), "--data", str(data)), "broken.pt")
     assert_user_error(
         run("distill", "--teacher", "ffff", "--out", str(tmp_path / "s.pt"), *common), "no cached teacher"
     )

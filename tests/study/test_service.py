@@ -1,4 +1,4 @@
-"""The study service end to end through subprocess on a temporary SQLite file: create, launch 2
+"""The study service end to end, as a user runs it, on a temporary SQLite file: create, launch 2
 workers, budget reached exactly, GP proposals, user attributes, artifacts, best, export, evaluate."""
 
 import json
