@@ -180,17 +180,18 @@ def median_ms(values: list[float]) -> str:
     return f"median {1e3 * statistics.median(values):.0f} ms, slowest {1e3 * max(values):.0f} ms"
 
 
-def two_hosts(root: Path, admin_url: str, workers: int, trials: int) -> list[list[str]]:
+def two_hosts(root: Path, admin_url: str, workers: int, trials: int, compare: bool = True) -> list[list[str]]:
     """Host A (the micro teacher's home) creates a study whose artifacts live in a bucket; host B,
     an empty home sharing nothing with A but the database and the bucket, launches `workers`
-    workers. Then the same workers on host A's disk alone, for comparison."""
+    workers. Then (`compare`) the same workers on host A's disk alone, for comparison."""
     from tests.servers import s3_server
 
     url, drop = postgresql_database(admin_url)
     rows = []
+    hosts = [("s3://swiftdiff/two-hosts", root / "host-b"), (None, root / "home")][: 2 if compare else 1]
     try:
         with s3_server(root / "seaweedfs", "swiftdiff") as server, patch.dict(os.environ, server.environment):
-            for artifacts, home in (("s3://swiftdiff/two-hosts", root / "host-b"), (None, root / "home")):
+            for artifacts, home in hosts:
                 rows += launched_study(root, url, artifacts, home, workers, trials)
                 print(*rows[-6 if artifacts else -4 :], sep="\n", flush=True)
     finally:
@@ -325,26 +326,27 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     print(describe(), flush=True)
     sections = {"overhead": overhead_rows, "two-hosts": two_host_rows}
-    for name, rows_of in sections.items():
-        if args.section not in ("all", name):
-            continue
-        table = markdown_table(["measure", "setting", "value"], rows_of(args))
-        print("\n" + table)
-        if not args.no_record:
-            title = {"overhead": "Service overhead", "two-hosts": "Two hosts through an object store"}[name]
-            append_results(title + (" (smoke)" if args.smoke else ""), table, path=args.results)
+    with tempfile.TemporaryDirectory() as folder:  # one micro teacher for both sections
+        root = Path(folder)
+        micro_setup(root)
+        for name, rows_of in sections.items():
+            if args.section not in ("all", name):
+                continue
+            table = markdown_table(["measure", "setting", "value"], rows_of(args, root))
+            print("\n" + table)
+            if not args.no_record:
+                title = {"overhead": "Service overhead", "two-hosts": "Two hosts through an object store"}[name]
+                append_results(title + (" (smoke)" if args.smoke else ""), table, path=args.results)
     return 0
 
 
-def two_host_rows(args: argparse.Namespace) -> list[list[str]]:
-    with tempfile.TemporaryDirectory() as folder:
-        root = Path(folder)
-        micro_setup(root)
-        workers, trials = (2, 4) if args.smoke else (16, 64)
-        return two_hosts(root, args.postgresql, workers, trials)
+def two_host_rows(args: argparse.Namespace, root: Path) -> list[list[str]]:
+    """`root`: where micro_setup put the data and host A's home."""
+    workers, trials = (2, 4) if args.smoke else (16, 64)
+    return two_hosts(root, args.postgresql, workers, trials, compare=not args.smoke)
 
 
-def overhead_rows(args: argparse.Namespace) -> list[list[str]]:
+def overhead_rows(args: argparse.Namespace, root: Path) -> list[list[str]]:
     rows = []
     sizes = (10,) if args.smoke else (10, 40, 100, 200, 300)
     for finished in sizes:
@@ -352,34 +354,31 @@ def overhead_rows(args: argparse.Namespace) -> list[list[str]]:
         rows.append(["GPSampler suggest", f"{finished} finished, {RUNNING} running", f"{seconds * 1e3:.0f} ms"])
         print(rows[-1], flush=True)
 
-    with tempfile.TemporaryDirectory() as folder:
-        root = Path(folder)
-        trials = 10 if args.smoke else 50
-        sqlite = round_trip(f"sqlite:///{root / 'rt.db'}", trials)
-        rows.append(["storage round trip per trial", "SQLite (WAL)", f"{sqlite * 1e3:.1f} ms"])
-        url, drop = postgresql_database(args.postgresql)
-        try:
-            rows.append(["storage round trip per trial", "PostgreSQL", f"{round_trip(url, trials) * 1e3:.1f} ms"])
-            clients = 4 if args.smoke else 16
-            median, slowest = concurrent_round_trip(url, clients, trials)
-            rows.append(["storage round trip per trial", f"PostgreSQL, {clients} workers at once on one study",
-                         f"{median * 1e3:.1f} ms (slowest worker {slowest * 1e3:.1f} ms)"])  # fmt: skip
-        finally:
-            drop()
-        print(rows[-3:], flush=True)
+    trials = 10 if args.smoke else 50
+    sqlite = round_trip(f"sqlite:///{root / 'rt.db'}", trials)
+    rows.append(["storage round trip per trial", "SQLite (WAL)", f"{sqlite * 1e3:.1f} ms"])
+    url, drop = postgresql_database(args.postgresql)
+    try:
+        rows.append(["storage round trip per trial", "PostgreSQL", f"{round_trip(url, trials) * 1e3:.1f} ms"])
+        clients = 2 if args.smoke else 16
+        median, slowest = concurrent_round_trip(url, clients, trials)
+        rows.append(["storage round trip per trial", f"PostgreSQL, {clients} workers at once on one study",
+                     f"{median * 1e3:.1f} ms (slowest worker {slowest * 1e3:.1f} ms)"])  # fmt: skip
+    finally:
+        drop()
+    print(rows[-3:], flush=True)
 
-        micro_setup(root)
-        for workers in (2,) if args.smoke else (1, 2, 4):
-            rate, wall = throughput(root, workers, trials=4 if args.smoke else 24)
-            rows.append(["trial throughput, trivial trials", f"{workers} worker(s)",
-                         f"{rate:.2f} trials/s ({wall:.0f} s wall with start-up)"])  # fmt: skip
-            print(rows[-1], flush=True)
-        if not args.smoke:
-            overhead = suggest_time(10, repeats=5) + round_trip(f"sqlite:///{root / 'rt2.db'}", 20)
-            trial = demo_trial_seconds(root)
-            rows.append(["service overhead per demo-size trial", f"{trial:.1f} s trial",
-                         f"{overhead * 1e3:.0f} ms ({100 * overhead / trial:.2f} %)"])  # fmt: skip
-            print(rows[-1], flush=True)
+    for workers in (2,) if args.smoke else (1, 2, 4):
+        rate, wall = throughput(root, workers, trials=4 if args.smoke else 24)
+        rows.append(["trial throughput, trivial trials", f"{workers} worker(s)",
+                     f"{rate:.2f} trials/s ({wall:.0f} s wall with start-up)"])  # fmt: skip
+        print(rows[-1], flush=True)
+    if not args.smoke:
+        overhead = suggest_time(10, repeats=5) + round_trip(f"sqlite:///{root / 'rt2.db'}", 20)
+        trial = demo_trial_seconds(root)
+        rows.append(["service overhead per demo-size trial", f"{trial:.1f} s trial",
+                     f"{overhead * 1e3:.0f} ms ({100 * overhead / trial:.2f} %)"])  # fmt: skip
+        print(rows[-1], flush=True)
     sizes = {"demo": "demo (tiny preset, 4x256 student: the demo's largest)",
              "paper": "paper H36M (9x512 teacher, 12x768 student, batch 256)"}  # fmt: skip
     for size, what in list(sizes.items())[: 1 if args.smoke else 2]:

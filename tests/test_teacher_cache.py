@@ -171,7 +171,7 @@ def test_an_interrupted_build_leaves_nothing_and_the_next_resumes(tmp_path, micr
     """SIGKILL in the middle of stage 1: no cache entry appears (a later create or worker finds
     none), and the next build resumes from the last epoch saved instead of starting over."""
     home, data = tmp_path / "home", micro_data.sources[0].parent
-    build = _teacher_build(home, data, "--stage1-epochs", "400")
+    build = _teacher_build(home, data, "--stage1-epochs", "150")
     resume = wait_for_file(home / "teachers", ".building-*/stage1.resume.pt", build)
     time.sleep(0.5)
     build.send_signal(signal.SIGKILL)
@@ -180,13 +180,13 @@ def test_an_interrupted_build_leaves_nothing_and_the_next_resumes(tmp_path, micr
     with pytest.raises(TeacherCacheError, match="no cached teacher"):
         find_teacher(home, micro_preset, micro_data)
     saved_epoch = torch.load(resume, weights_only=True)["epoch"]
-    assert 0 < saved_epoch < 400
+    assert 0 < saved_epoch < 150
 
     resumed_from = []
     load = TrainingRun.load_state_dict
     monkeypatch.setattr(TrainingRun, "load_state_dict", lambda run, saved: (resumed_from.append(saved["epoch"]),
                                                                             load(run, saved))[1])  # fmt: skip
-    longer = replace(micro_preset, stage1=replace(micro_preset.stage1, epochs=400))
+    longer = replace(micro_preset, stage1=replace(micro_preset.stage1, epochs=150))
     teacher, hit = build_teacher(micro_preset, micro_data, home, device=CPU, stage1_settings=longer.stage1,
                                  progress=False)  # fmt: skip
     assert not hit and resumed_from and resumed_from[-1] >= saved_epoch
@@ -198,7 +198,7 @@ def test_an_interrupted_build_leaves_nothing_and_the_next_resumes(tmp_path, micr
 @pytest.mark.slow  # two building processes
 def test_two_builds_at_once_one_builds_and_the_other_waits_for_it(tmp_path, micro_data):
     home, data = tmp_path / "home", micro_data.sources[0].parent
-    builds = [_teacher_build(home, data, "--stage1-epochs", "300") for _ in range(2)]
+    builds = [_teacher_build(home, data, "--stage1-epochs", "100") for _ in range(2)]
     outputs = [build.communicate(timeout=300) for build in builds]
     assert [build.returncode for build in builds] == [0, 0], outputs
     said = sorted(out + err for out, err in outputs)

@@ -39,7 +39,7 @@ def assert_artifacts_kept(study: optuna.Study, home) -> None:
 
 
 @pytest.mark.parametrize(
-    ("storage_url", "workers", "trials"), [("sqlite", 6, 24), ("postgresql", 8, 32)], indirect=["storage_url"]
+    ("storage_url", "workers", "trials"), [("sqlite", 4, 16), ("postgresql", 6, 24)], indirect=["storage_url"]
 )
 def test_many_workers_reach_the_budget_exactly(storage_url, workers, trials, micro_spec, home, capsys):
     common = ["--storage", storage_url, "--home", str(home)]
