@@ -61,7 +61,10 @@ def compute_all_metrics(pred: ArrayLike, gt: ArrayLike, gt_multi: ArrayLike) -> 
     apd = torch.pdist(pred.reshape(k, -1)).mean().item() if k > 1 else 0.0
 
     dist = torch.linalg.vector_norm(pred - gt, dim=-1)  # (K, T)
-    dist_multi = torch.linalg.vector_norm(pred[:, None] - gt_multi[None], dim=-1)  # (K, M, T)
+    # frame by frame, each prediction against each member: the differences one at a time, not as a
+    # (K, M, T, D) tensor (33 MB a window at K = 50, M = 17, T = 100: allocating it was most of the time)
+    by_frame = torch.cdist(pred.transpose(0, 1), gt_multi.transpose(0, 1), compute_mode="donot_use_mm_for_euclid_dist")
+    dist_multi = by_frame.permute(1, 2, 0)  # (K, M, T)
 
     metrics = {"APD": apd}
     for prefix, per_sample in (

@@ -54,6 +54,23 @@ def test_multimodal_members_are_averaged_after_the_reduction_over_samples():
     assert close(m["APD"], math.sqrt(1 + 16))
 
 
+def test_the_multimodal_distances_at_a_real_shape_match_a_loop_over_every_pair():
+    """K = 50 predictions, M = 17 members, T = 100 frames of 48 features (a synthetic test window's
+    shape), at a few metres from the origin as joint positions are."""
+    rng = np.random.default_rng(3)
+    pred = 3.0 + rng.normal(scale=0.2, size=(50, 100, 48))
+    gt_multi = 3.0 + rng.normal(scale=0.2, size=(17, 100, 48))
+    m = compute_all_metrics(pred, gt_multi[0], gt_multi)
+    ade = np.array([[np.mean([np.sqrt(np.sum((p[t] - g[t]) ** 2)) for t in range(100)]) for g in gt_multi]
+                    for p in pred])  # fmt: skip
+    fde = np.array([[np.sqrt(np.sum((p[-1] - g[-1]) ** 2)) for g in gt_multi] for p in pred])
+    for name, per_pair in (("MMADE", ade), ("MMFDE", fde)):
+        lower_median = np.sort(per_pair, axis=0)[(50 - 1) // 2]
+        assert math.isclose(m[f"{name}-B"], per_pair.min(axis=0).mean(), rel_tol=1e-12)
+        assert math.isclose(m[f"{name}-M"], lower_median.mean(), rel_tol=1e-12)
+        assert math.isclose(m[f"{name}-W"], per_pair.max(axis=0).mean(), rel_tol=1e-12)
+
+
 def test_single_sample_has_no_diversity_and_equal_reductions():
     m = compute_all_metrics(PRED[:1], GT, GT[None])
     assert m["APD"] == 0.0
