@@ -83,12 +83,13 @@ def assert_recorded(text: str) -> None:
 def test_search_goes_on_from_its_database_and_charges_the_preset_what_the_search_spent(tmp_path):
     """A second run on the same --db trains nothing: every study is complete, and is only scored
     (the second time with every trained student ranked too). The confirm arm trains its two best
-    architectures again, twice each, and reports one of them. The preset arm runs last, in rounds
-    of the spec's two workers, while another round fits in the searching studies' mean charge (one
-    round at least), and reports its best-validated seed. Each run records its table."""
+    architectures again, twice each, and reports one of them (its search is the shipped arm's). The
+    preset arm runs last, in rounds of the spec's two workers, while another round fits in what the
+    searching study was charged (one round at least), and reports its best-validated seed. Each run
+    records its table."""
     database, results = tmp_path / "search.db", tmp_path / "RESULTS.md"
     command = [sys.executable, "-m", "benchmarks.search", "--smoke", "--home", str(tmp_path / "home"),
-               "--db", str(database), "--results", str(results), "--arms", "preset", "shipped", "confirm",
+               "--db", str(database), "--results", str(results), "--arms", "preset", "confirm",
                "--equal-compute"]  # fmt: skip
     tables, storage = [], f"sqlite:///{database}"
     for extra in ([], ["--every-trial"]):
@@ -105,7 +106,7 @@ def test_search_goes_on_from_its_database_and_charges_the_preset_what_the_search
         if not extra:
             first_counts = counts
         assert counts == first_counts  # the second run trained nothing
-        assert counts["shipped-0"] == 3 and counts["confirm-0"] == 7
+        assert set(counts) == {"confirm-0", "preset-0"} and counts["confirm-0"] == 7
     # the same trials, scored the same
     assert tables[0] == tables[1]
     assert_recorded(results.read_text())
@@ -136,11 +137,8 @@ def test_search_goes_on_from_its_database_and_charges_the_preset_what_the_search
         return sorted(study.get_trials(states=(TrialState.COMPLETE, TrialState.PRUNED)), key=lambda t: t.number)
 
     confirming = [t.user_attrs.get("proposed_by") == CONFIRMATION for t in finished("confirm-0")]
-    budget = statistics.mean([
-        charge([finished("shipped-0")]),
-        charge([[t for t, again in zip(finished("confirm-0"), confirming, strict=True) if again is wanted]
-                for wanted in (False, True)]),
-    ])  # fmt: skip
+    budget = charge([[t for t, again in zip(finished("confirm-0"), confirming, strict=True) if again is wanted]
+                     for wanted in (False, True)])  # fmt: skip
     preset = finished("preset-0")
     rounds = [preset[begin : begin + 2] for begin in range(0, len(preset), 2)]  # the spec's two workers
     assert len(preset) == counts["preset-0"] and all(len(trials) == 2 for trials in rounds)
