@@ -41,11 +41,12 @@ class Bounds:
 
 FULL_BOUNDS = Bounds(ade_of_teacher=1.03, apd_of_teacher=0.8, ade_of_last_pose=0.90)
 # The schedule CI trains (a whole one: warm-up over its first 10 %, then cosine) and what it must
-# reach: measured 2026-12-22 at 1.063x the teacher's test ADE-B, 0.856x the last pose's and 0.885x
-# the teacher's APD (RESULTS.md, "The tiny chain"); the bounds leave room for another CPU's seeds,
-# and a stage 2 that stopped learning (near the last pose) misses them.
-SHORT_EPOCHS = 16
-SHORT_BOUNDS = Bounds(ade_of_teacher=1.12, apd_of_teacher=0.8, ade_of_last_pose=0.92)
+# reach: measured 2026-12-22 at 12 epochs at 1.095x the teacher's test ADE-B, 0.881x the last
+# pose's and 0.873x the teacher's APD (16 epochs: 1.063x, 0.856x, 0.885x; 8: 1.124x, 0.905x,
+# 0.821x; RESULTS.md, "The tiny chain"); the bounds leave room for another CPU's seeds, and a
+# stage 2 that stopped learning (at the last pose: 1.24x the teacher's ADE-B) misses them.
+SHORT_EPOCHS = 12
+SHORT_BOUNDS = Bounds(ade_of_teacher=1.15, apd_of_teacher=0.8, ade_of_last_pose=0.92)
 TEACHER_OF_LAST_POSE = 0.85  # the bundled one-step teacher's ADE-B at most this times the last pose's
 
 
