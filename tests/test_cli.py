@@ -28,20 +28,20 @@ def run(*args: str) -> subprocess.CompletedProcess:
     command may change (torch's thread count) are put back."""
     out, err = io.StringIO(), io.StringIO()
     threads = torch.get_num_threads()
+    optuna.logging.get_verbosity()  # Optuna's handler made now, on the real stderr, not on ours
     with ExitStack() as stack:
         caught = stack.enter_context(warnings.catch_warnings(record=True))
         warnings.simplefilter("default")  # what an interpreter shows: each warning once a place
         stack.enter_context(redirect_stdout(out))
         stack.enter_context(redirect_stderr(err))
-        optuna.logging.get_verbosity()  # Optuna's handler made now, on the real stderr, not on ours
         for handler in logging.getLogger("optuna").handlers:
             if isinstance(handler, logging.StreamHandler):
                 stack.callback(handler.setStream, handler.stream)
                 handler.setStream(err)
         try:
             code = main(list(args))
-        except SystemExit as exit:
-            code = exit.code if isinstance(exit.code, int) else 0 if exit.code is None else 1
+        except SystemExit as stopped:  # argparse's --help and usage errors
+            code = stopped.code if isinstance(stopped.code, int) else 0 if stopped.code is None else 1
         finally:
             torch.set_num_threads(threads)
     shown = "".join(warnings.formatwarning(w.message, w.category, w.filename, w.lineno) for w in caught)
