@@ -23,5 +23,8 @@ pruner: {type: SuccessiveHalvingPruner, min_resource: 48, reduction_factor: 2}
 validation: {pairs: 128, acc_samples: 10}
 timing: {samples: 50, runs: 10}
 budget: {trials: 8, parallel: 2}
-sampler: {n_startup_trials: 3, seed: 0, start_with_preset: true}
+# the preset's own student first, then its smaller neighbours (1 x 256, 2 x 128): on bandai1 the
+# 1 x 256 validated better than the preset in 3 of 3 full-length runs (0.53-0.71 against 0.75-0.91)
+# and won the first full-length neighbours study (benchmarks/RESULTS.md, "Neighbours on bandai1")
+sampler: {n_startup_trials: 3, seed: 0, start_with_preset: true, start_with_neighbours: true}
 heartbeat: {interval: 10, grace_period: 30, max_retry: 2}

@@ -31,7 +31,7 @@ def trained_student(folder: Path) -> Path:
 
 @pytest.mark.parametrize(
     ("name", "extra"),
-    [("latency", []), ("latency", ["--breakdown"]), ("service", []), ("realtime", []),
+    [("latency", ["--datasets", "h36m"]), ("latency", ["--breakdown"]), ("service", []), ("realtime", []),
      ("realtime", ["--student", "{student}"]), ("stage2", []), ("stage2", ["--timing", "--archs", "1x16", "2x16"]),
      ("validation", []), ("timing", []), ("int8", [])],
 )  # fmt: skip
