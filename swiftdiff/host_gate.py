@@ -24,6 +24,17 @@ class HostGate:
         self._intent = path.with_name(f"{path.name}.intent").open("a")
         self._depth = 0  # computing() nests within one process: only the outermost hold locks
 
+    def __enter__(self) -> "HostGate":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Let go of both lock files (a worker run in a longer-lived process, e.g. from the API)."""
+        self._gate.close()
+        self._intent.close()
+
     @contextmanager
     def timing(self) -> Iterator[None]:
         """Exclusive: no worker of the host computes while this is held."""

@@ -3,6 +3,7 @@ core-seconds of imports a command), and through the installed entry point where 
 is what is tested."""
 
 import argparse
+import gc
 import io
 import json
 import logging
@@ -29,9 +30,13 @@ def run(*args: str) -> subprocess.CompletedProcess:
     out, err = io.StringIO(), io.StringIO()
     threads = torch.get_num_threads()
     optuna.logging.get_verbosity()  # Optuna's handler made now, on the real stderr, not on ours
+    with warnings.catch_warnings():  # earlier tests' garbage is collected now, not inside the command
+        warnings.simplefilter("ignore", ResourceWarning)
+        gc.collect()
     with ExitStack() as stack:
         caught = stack.enter_context(warnings.catch_warnings(record=True))
-        warnings.simplefilter("default")  # what an interpreter shows: each warning once a place
+        warnings.simplefilter("default")  # what an interpreter shows: each warning once a place,
+        warnings.simplefilter("ignore", ResourceWarning)  # but no ResourceWarning (Python's default)
         stack.enter_context(redirect_stdout(out))
         stack.enter_context(redirect_stderr(err))
         for handler in logging.getLogger("optuna").handlers:

@@ -89,3 +89,15 @@ def test_compute_holds_nest_within_one_worker(tmp_path):
         time.sleep(0.3)
         assert not timed.is_set()  # the inner release did not open the gate
     assert timed.wait(10)
+
+
+def test_a_closed_gate_lets_go_of_its_lock_files(tmp_path):
+    """A worker run inside a longer-lived process (the API, a test) leaves no file open behind it,
+    and a timer that held the gate when it closed no longer holds it."""
+    with host_gate(tmp_path) as gate:
+        holding = gate.timing()
+        holding.__enter__()
+        assert timer_is_waiting(tmp_path)
+    assert not timer_is_waiting(tmp_path)
+    with host_gate(tmp_path).timing():  # another worker takes it at once
+        pass

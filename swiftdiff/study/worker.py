@@ -26,7 +26,7 @@ from swiftdiff.checkpoint import save_checkpoint
 from swiftdiff.distill import distill_student, student_run
 from swiftdiff.figures import save_figure
 from swiftdiff.figures.predictions import ModelFutures, prediction_grid, sample_futures
-from swiftdiff.host_gate import host_gate
+from swiftdiff.host_gate import HostGate, host_gate
 from swiftdiff.prediction import Predictor, check_precision
 from swiftdiff.presets import get_preset
 from swiftdiff.progress import log_line
@@ -63,7 +63,7 @@ def finished_trials(study: optuna.Study) -> int:
 
 class Objective:
     def __init__(self, opened: OpenStudy, teacher: CachedTeacher, home: Path, device: torch.device,
-                 stop: StopSignal, artifacts: ArtifactStore) -> None:  # fmt: skip
+                 stop: StopSignal, artifacts: ArtifactStore, gate: HostGate) -> None:  # fmt: skip
         self.study, self.spec, self.session = opened.study, opened.spec, opened.session
         self.teacher, self.home, self.device, self.stop = teacher, home, device, stop
         self.artifacts = artifacts
@@ -78,7 +78,7 @@ class Objective:
                 f"here, {recorded[:16]} in the study): every host needs the same files there"
             )
         teacher.check_data(self.data)
-        self.gate = host_gate(home)
+        self.gate = gate
         validation = teacher.study_validation(
             device, pairs=spec.validation.pairs, acc_samples=spec.validation.acc_samples, gate=self.gate
         )
@@ -364,8 +364,8 @@ def run_worker(
     teacher = study_teacher(opened.record, home, artifacts)
     poll = min(WAIT_POLL_S, spec.heartbeat.interval)  # the last trials finish elsewhere: notice soon
     ran = 0
-    with StopSignal() as stop, heartbeat_failures_in_one_line():
-        objective = Objective(opened, teacher, home, device, stop, store)
+    with StopSignal() as stop, heartbeat_failures_in_one_line(), host_gate(home) as gate:
+        objective = Objective(opened, teacher, home, device, stop, store, gate)
         # What the worker holds for its life (modules, teacher, data) leaves the collector's view: the
         # full collection after each trial, which hands a trial's freed accelerator memory back before
         # the next one allocates, then scans only what trials made (a fifth of a micro trial before).
