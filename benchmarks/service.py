@@ -255,17 +255,19 @@ def launched_study(
     return rows
 
 
-def peak_memory(size: str) -> float:
+def peak_memory(size: str, whole_epoch: bool = True) -> float:
     """Peak resident MB of a process that loads a stage-2 worker's models and data at `size` and
-    runs training steps: 'demo' = the tiny preset (bundled teacher), 'paper' = H36M sizes."""
-    code = f"from benchmarks.service import worker_footprint; worker_footprint({size!r})"
+    runs training steps: 'demo' = the tiny preset (bundled teacher), 'paper' = H36M sizes. The demo
+    size trains a whole epoch (the heap grows over it: two steps' peak is lower) unless `whole_epoch`
+    is false, as in the smoke, which only checks the script."""
+    code = f"from benchmarks.service import worker_footprint; worker_footprint({size!r}, {whole_epoch!r})"
     result = subprocess.run(
         [sys.executable, "-c", code], check=True, capture_output=True, text=True, cwd=Path(__file__).parent.parent
     )
     return float(result.stdout.split()[-1])
 
 
-def worker_footprint(size: str) -> None:
+def worker_footprint(size: str, whole_epoch: bool = True) -> None:
     """Prints its own peak resident MB when done."""
     import torch
 
@@ -284,7 +286,8 @@ def worker_footprint(size: str) -> None:
     if size == "demo":
         with tempfile.TemporaryDirectory() as home:
             teacher, _ = build_teacher(TINY, data, Path(home), device=cpu, progress=False)
-            run = student_run(TINY, num_layers=4, latent_dim=256, epochs=1)
+            steps = {} if whole_epoch else {"windows_per_epoch": 2 * TINY.stage2.batch_size}
+            run = student_run(TINY, num_layers=4, latent_dim=256, epochs=1, **steps)
             scorer = StudentScorer(teacher, cpu, timing=TimingSettings(samples=50, runs=2))
             distill_student(teacher, data, run, device=cpu, progress=False, scorer=scorer)
         print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
@@ -382,7 +385,8 @@ def overhead_rows(args: argparse.Namespace, root: Path) -> list[list[str]]:
     sizes = {"demo": "demo (tiny preset, 4x256 student: the demo's largest)",
              "paper": "paper H36M (9x512 teacher, 12x768 student, batch 256)"}  # fmt: skip
     for size, what in list(sizes.items())[: 1 if args.smoke else 2]:
-        rows.append(["peak resident memory of a worker", what, f"{peak_memory(size):.0f} MB"])
+        what += " (two training steps)" if args.smoke else ""
+        rows.append(["peak resident memory of a worker", what, f"{peak_memory(size, not args.smoke):.0f} MB"])
         print(rows[-1], flush=True)
 
     return rows

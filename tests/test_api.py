@@ -1,6 +1,9 @@
 """swiftdiff.load_predictor and `swiftdiff-study predict`: positions in, futures out, on the bundled
 tiny teachers and on small students of both datasets."""
 
+import io
+import shutil
+from contextlib import redirect_stderr
 from pathlib import Path
 
 import numpy as np
@@ -259,9 +262,15 @@ def test_onnx_export_refuses_what_it_cannot_export(tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def exported_graph(own_cache_folder) -> Path:
-    """The tiny one-step teacher's graph, exported where auto keeps it by default (once a process)."""
-    swiftdiff.load_predictor(ONE_STEP).runtime_for(1, 1)
-    (graph,) = (own_cache_folder / "swiftdiff" / "onnx").glob("*-32j-*.onnx")
+    """The tiny one-step teacher's graph, exported where auto keeps it by default (once a process);
+    the first build says what the wait is, in one line."""
+    said = io.StringIO()
+    with redirect_stderr(said):
+        swiftdiff.load_predictor(ONE_STEP).runtime_for(1, 1)
+    cache = own_cache_folder / "swiftdiff" / "onnx"
+    expected = f"notice: building this model's ONNX graph for 32 joints, once (tens of seconds; kept in {cache})"
+    assert said.getvalue().splitlines() == [expected]
+    (graph,) = cache.glob("*-32j-*.onnx")
     return graph
 
 
@@ -328,23 +337,23 @@ def test_a_graph_that_disagrees_with_torch_is_not_used(exported_graph, sequence,
 
 
 @pytest.mark.slow  # exports graphs
-def test_a_cache_that_cannot_be_written_or_is_damaged_still_predicts(tmp_path, capsys):
+def test_a_cache_that_cannot_be_written_or_is_damaged_still_predicts(exported_graph, tmp_path, capsys):
     blocked = tmp_path / "a file"
     blocked.write_text("not a folder")
     auto = swiftdiff.load_predictor(ONE_STEP, onnx_cache=blocked / "onnx")
     assert auto.runtime_for(1, 1) == "onnx" and blocked.read_text() == "not a folder"
     assert sorted(path.name for path in tmp_path.iterdir()) == ["a file"]
     cache = tmp_path / "onnx"
+    cache.mkdir()
+    graph = cache / exported_graph.name
+    shutil.copyfile(exported_graph, graph)
     capsys.readouterr()
     swiftdiff.load_predictor(ONE_STEP, onnx_cache=cache).runtime_for(1, 1)
-    (notice,) = capsys.readouterr().err.splitlines()  # the first build says what the wait is
-    assert notice == f"notice: building this model's ONNX graph for 32 joints, once (tens of seconds; kept in {cache})"
-    swiftdiff.load_predictor(ONE_STEP, onnx_cache=cache).runtime_for(1, 1)
     assert capsys.readouterr().err == ""  # found in the cache: nothing to say
-    (graph,) = cache.iterdir()
     graph.write_bytes(graph.read_bytes()[:1000])  # truncated: exported again
     assert swiftdiff.load_predictor(ONE_STEP, onnx_cache=cache).runtime_for(1, 1) == "onnx"
-    assert graph.stat().st_size > 1000
+    assert "notice: building this model's ONNX graph" in capsys.readouterr().err
+    assert graph.stat().st_size > 1000 and list(cache.iterdir()) == [graph]
 
 
 def test_every_way_of_predicting_takes_the_one_shared_step(sequence, tmp_path, monkeypatch):
