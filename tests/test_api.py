@@ -1,9 +1,7 @@
 """swiftdiff.load_predictor and `swiftdiff-study predict`: positions in, futures out, on the bundled
 tiny teachers and on small students of both datasets."""
 
-import io
 import shutil
-from contextlib import redirect_stderr
 from pathlib import Path
 
 import numpy as np
@@ -262,15 +260,9 @@ def test_onnx_export_refuses_what_it_cannot_export(tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def exported_graph(own_cache_folder) -> Path:
-    """The tiny one-step teacher's graph, exported where auto keeps it by default (once a process);
-    the first build says what the wait is, in one line."""
-    said = io.StringIO()
-    with redirect_stderr(said):
-        swiftdiff.load_predictor(ONE_STEP).runtime_for(1, 1)
-    cache = own_cache_folder / "swiftdiff" / "onnx"
-    expected = f"notice: building this model's ONNX graph for 32 joints, once (tens of seconds; kept in {cache})"
-    assert said.getvalue().splitlines() == [expected]
-    (graph,) = cache.glob("*-32j-*.onnx")
+    """The tiny one-step teacher's graph, exported where auto keeps it by default (once a process)."""
+    swiftdiff.load_predictor(ONE_STEP).runtime_for(1, 1)
+    (graph,) = (own_cache_folder / "swiftdiff" / "onnx").glob("*-32j-*.onnx")
     return graph
 
 
@@ -350,9 +342,10 @@ def test_a_cache_that_cannot_be_written_or_is_damaged_still_predicts(exported_gr
     capsys.readouterr()
     swiftdiff.load_predictor(ONE_STEP, onnx_cache=cache).runtime_for(1, 1)
     assert capsys.readouterr().err == ""  # found in the cache: nothing to say
-    graph.write_bytes(graph.read_bytes()[:1000])  # truncated: exported again
+    graph.write_bytes(graph.read_bytes()[:1000])  # truncated: exported again, saying what the wait is
     assert swiftdiff.load_predictor(ONE_STEP, onnx_cache=cache).runtime_for(1, 1) == "onnx"
-    assert "notice: building this model's ONNX graph" in capsys.readouterr().err
+    (notice,) = capsys.readouterr().err.splitlines()
+    assert notice == f"notice: building this model's ONNX graph for 32 joints, once (tens of seconds; kept in {cache})"
     assert graph.stat().st_size > 1000 and list(cache.iterdir()) == [graph]
 
 
