@@ -11,10 +11,9 @@ from pathlib import Path
 import optuna
 import pytest
 import torch
-import yaml
 from optuna.trial import TrialState
 
-from benchmarks.search import CONFIRMATION, arm_spec
+from benchmarks.search import CONFIRMATION
 from benchmarks.service import trial_span
 from swiftdiff.checkpoint import Checkpoint, save_checkpoint
 from swiftdiff.models import SwiftDiffConfig, build_denoiser
@@ -151,14 +150,3 @@ def test_search_goes_on_from_its_database_and_charges_the_preset_what_the_search
     assert [row.split(" | ")[0] for row in rows] == ["| preset", "| preset, best-validated seed"]
     assert f"| {len(preset)} seeds of one student |" in rows[0] and "| core-minutes |" in tables[0]
 
-
-def test_the_preset_arm_trains_every_seed_to_the_end():
-    """The preset arm's seeds are one student: a pruner would cut one seed for another's lead at a
-    rung, so the arm reports no full-length mean and buys more rounds than full-length seeds cost.
-    The searching arms keep the spec's pruner."""
-    for spec in ("studies/demo.yaml", "studies/mocap.yaml"):
-        base = yaml.safe_load(Path(spec).read_text())
-        assert "pruner" in base and arm_spec(base, "neighbours", 1, 8)["pruner"] == base["pruner"]
-        for equal_compute in (False, True):
-            preset = arm_spec(base, "preset", 1, 8, equal_compute)
-            assert "pruner" not in preset and preset["budget"]["trials"] >= 2

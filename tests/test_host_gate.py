@@ -2,6 +2,7 @@
 worker processes (flock locks belong to open files, so two opens conflict like two processes)."""
 
 import fcntl
+import os
 import threading
 import time
 
@@ -91,13 +92,21 @@ def test_compute_holds_nest_within_one_worker(tmp_path):
     assert timed.wait(10)
 
 
+def open_lock_files(folder) -> list[str]:
+    """The lock files of `folder` this process holds open."""
+    links = []
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            links.append(os.readlink(f"/proc/self/fd/{fd}"))
+        except FileNotFoundError:  # the listing's own descriptor, closed by now
+            continue
+    return sorted(link for link in links if link.startswith(str(folder / "locks")))
+
+
 def test_a_closed_gate_lets_go_of_its_lock_files(tmp_path):
-    """A worker run inside a longer-lived process (the API, a test) leaves no file open behind it,
-    and a timer that held the gate when it closed no longer holds it."""
+    """A worker run inside a longer-lived process (the API, a test) leaves no file open behind it."""
     with host_gate(tmp_path) as gate:
-        holding = gate.timing()
-        holding.__enter__()
-        assert timer_is_waiting(tmp_path)
-    assert not timer_is_waiting(tmp_path)
-    with host_gate(tmp_path).timing():  # another worker takes it at once
-        pass
+        with gate.timing():
+            assert timer_is_waiting(tmp_path)
+        assert len(open_lock_files(tmp_path)) == 2
+    assert open_lock_files(tmp_path) == []

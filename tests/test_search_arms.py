@@ -30,7 +30,10 @@ def test_the_preset_arm_proposes_nothing_of_its_own():
     assert spec["sampler"]["start_with_preset"] is False  # its five trials are enqueued by the benchmark
     assert spec["sampler"]["start_with_neighbours"] is False
     assert spec["search_space"] == BASE["search_space"] and spec.get("training") == BASE.get("training")
-    assert spec["pruner"] == BASE["pruner"]  # full-length trials, cut short as the shipped spec cuts them
+    # every seed to the end: a pruner would cut one seed of the one student for another's lead at a
+    # rung, and the arm would buy rounds at a cut seed's price with no full-length mean to report
+    assert "pruner" not in spec and "pruner" not in arm_spec(BASE, "preset", 0, 8, equal_compute=True)
+    assert arm_spec(BASE, "neighbours", 0, 8)["pruner"] == BASE["pruner"]
 
 
 def test_the_neighbours_arm_starts_with_the_presets_smaller_neighbours():
