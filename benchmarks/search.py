@@ -98,9 +98,9 @@ def arm_spec(base: dict, arm: str, seed: int, trials: int, equal_compute: bool =
     starts with PRESET_SEEDS, or with one round of its workers where its charge buys the rest)."""
     sampler = {**base["sampler"], "seed": seed}
     spec = {**base, "budget": {**base["budget"], "trials": trials}}
-    if arm == "preset":  # its trials are enqueued: the sampler proposes nothing, and no pruner
-        seeds = base["budget"]["parallel"] if equal_compute else PRESET_SEEDS  # cuts one seed for another
-        unpruned = {name: value for name, value in spec.items() if name != "pruner"}
+    if arm == "preset":  # its trials are enqueued: the sampler proposes nothing
+        seeds = base["budget"]["parallel"] if equal_compute else PRESET_SEEDS
+        unpruned = {name: value for name, value in spec.items() if name != "pruner"}  # seeds run to the end
         return {**unpruned, "budget": {**spec["budget"], "trials": seeds},
                 "sampler": {**sampler, "start_with_preset": False, "start_with_neighbours": False}}  # fmt: skip
     if arm == "no-preset":
