@@ -2,24 +2,27 @@
 trial write goes through its one `RDBStorage`.
 
 SQLite gets a busy timeout and write-ahead logging (so several workers on one file wait instead
-of failing with "database is locked"); server databases get pool pre-ping (so a connection the
-server dropped is replaced, not reused). Heartbeats and the retry of trials whose worker died come
-from Optuna, turned on for a worker's session once its study's spec is read. Database errors
-become `StorageError` with the URL's password masked.
+of failing with "database is locked") and an atomic claim of a waiting trial; server databases get
+pool pre-ping (so a connection the server dropped is replaced, not reused). Heartbeats and the
+retry of trials whose worker died come from Optuna, turned on for a worker's session once its
+study's spec is read. Database errors become `StorageError` with the URL's password masked.
 """
 
 import copy
+import datetime
 import os
 import sqlite3
 import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import optuna
 import sqlalchemy
+from optuna.storages._rdb import models
+from optuna.trial import TrialState
 from sqlalchemy.engine import make_url
 
 from swiftdiff.errors import SwiftDiffError
@@ -245,14 +248,43 @@ class RetryWithoutResults(optuna.storages.RetryHeartbeatStaleTrialCallback):
         super().__call__(study, question)
 
 
+class SQLiteStorage(optuna.storages.RDBStorage):
+    """Optuna's RDB storage on an SQLite file, where a worker's claim of a waiting (enqueued) trial
+    is one conditional UPDATE. Optuna reads the trial's state and then writes RUNNING, relying on
+    SELECT ... FOR UPDATE to keep a second worker out between the two; SQLite ignores FOR UPDATE,
+    and two workers then ran the same enqueued trial while the next one stayed waiting."""
+
+    def set_trial_state_values(self, trial_id: int, state: TrialState, values: Sequence[float] | None = None) -> bool:
+        if state != TrialState.RUNNING or values is not None:
+            return super().set_trial_state_values(trial_id, state, values)
+        trial_model = models.TrialModel
+        session = self.scoped_session()
+        try:
+            claimed = (
+                session.query(trial_model)
+                .filter(trial_model.trial_id == trial_id, trial_model.state == TrialState.WAITING)
+                .update({trial_model.state: TrialState.RUNNING}, synchronize_session=False)
+            )
+            if claimed:  # the UPDATE holds the file's write lock until the commit
+                trial_model.find_or_raise_by_id(trial_id, session).datetime_start = datetime.datetime.now()
+            session.commit()
+        except sqlalchemy.exc.SQLAlchemyError as error:
+            session.rollback()
+            raise optuna.exceptions.StorageInternalError(f"claiming trial {trial_id} failed") from error
+        if claimed:
+            return True
+        return super().set_trial_state_values(trial_id, state)  # False, or Optuna's error for a finished trial
+
+
 def _open_rdb(url: str, parsed: sqlalchemy.engine.URL) -> optuna.storages.RDBStorage:
+    kind = optuna.storages.RDBStorage
     if parsed.get_backend_name() == "sqlite":
         _prepare_sqlite(parsed)
-        engine_kwargs = {"connect_args": {"timeout": SQLITE_BUSY_TIMEOUT_S}}
+        kind, engine_kwargs = SQLiteStorage, {"connect_args": {"timeout": SQLITE_BUSY_TIMEOUT_S}}
     else:
         engine_kwargs = {"pool_pre_ping": True}
     try:
-        return optuna.storages.RDBStorage(url, engine_kwargs=engine_kwargs)
+        return kind(url, engine_kwargs=engine_kwargs)
     except (sqlalchemy.exc.SQLAlchemyError, ImportError, ValueError) as error:
         raise _storage_error(url, error) from None
 

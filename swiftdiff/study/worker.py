@@ -52,9 +52,8 @@ FINISHED = (TrialState.COMPLETE, TrialState.PRUNED)
 LIVE = (TrialState.RUNNING, TrialState.WAITING, *FINISHED)
 WAIT_POLL_S = 1.0
 # Another worker finished the trial first: it failed it while this one's heartbeat was late (and
-# runs its parameters again), or, on SQLite, both took the same enqueued trial from the queue
-# (SQLite has no SELECT ... FOR UPDATE, so Optuna's claim of a waiting trial is not atomic there).
-FAILED_ELSEWHERE = "another worker finished the trial first (a late heartbeat, or both took it from the queue)"
+# runs its parameters again).
+FAILED_ELSEWHERE = "another worker finished the trial first (this worker's heartbeat came late)"
 
 
 def finished_trials(study: optuna.Study) -> int:
@@ -232,8 +231,7 @@ class Objective:
 
     def told_elsewhere(self) -> bool:
         """Whether the trial this worker ran last was finished by another before its answer arrived:
-        its heartbeat came late (a starved host, the database away) and another worker failed it,
-        or another worker took the same enqueued trial (SQLite) and completed it first."""
+        its heartbeat came late (a starved host, the database away) and another worker failed it."""
         if self.answered is None:
             return False
         return self.session.storage.get_trial(self.answered._trial_id).state.is_finished()

@@ -374,7 +374,7 @@ def test_a_trial_failed_elsewhere_does_not_stop_the_worker(when, micro_spec, hom
             return run_trial(objective, trial)
         if when == "recording a term":
             raise optuna.exceptions.UpdateFinishedTrialError(f"Trial#{trial.number} has already finished")
-        if when == "completed elsewhere":  # both workers took it from the queue; the other one told first
+        if when == "completed elsewhere":  # claimed twice (a database without row locks); the other told first
             objective.study._storage.set_trial_state_values(trial._trial_id, TrialState.COMPLETE, [0.5])
             objective.session.set_user_attr(trial, "ratio_err", 0.1)  # what the worker records next
         values = run_trial(objective, trial)

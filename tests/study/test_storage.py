@@ -1,8 +1,12 @@
 """The storage boundary against SQLite, PostgreSQL and MariaDB, each in a database of its own."""
 
+import contextlib
+import threading
+
 import optuna
 import pytest
 import sqlalchemy
+from optuna.storages._rdb import models
 
 from swiftdiff.records import Origin, question
 from swiftdiff.study.artifacts import open_artifact_store
@@ -48,6 +52,51 @@ def test_reading_names_creates_nothing(storage_url):
         engine.dispose()
     optuna.create_study(storage=open_storage(storage_url), study_name="one")
     assert StorageSession(storage_url).study_names() == ["one"]
+
+
+@pytest.mark.parametrize("storage_url", BACKENDS, indirect=True)
+def test_an_enqueued_trial_is_claimed_by_one_worker(storage_url, monkeypatch):
+    """Workers asking at once for the one enqueued trial: one gets it, the others new trials. Each
+    worker is held after it reads the trial's state, so that without a claim the database makes
+    atomic (SQLite ignores the SELECT ... FOR UPDATE Optuna's claim relies on) every worker reads
+    WAITING before any writes RUNNING, and all of them would run the same trial."""
+    workers = 3
+    study = optuna.create_study(storage=open_storage(storage_url), study_name="queue")
+    study.enqueue_trial({"x": 0.5})
+    sessions = [StorageSession(storage_url) for _ in range(workers)]
+    studies = [optuna.load_study(study_name="queue", storage=session.storage) for session in sessions]
+    read_together = threading.Barrier(workers, timeout=2)  # a row lock keeps the others from reading
+    asking = threading.local()
+    find = models.TrialModel.find_or_raise_by_id
+
+    def held_after_reading(trial_id, session, for_update=False):
+        found = find(trial_id, session, for_update=for_update)
+        if getattr(asking, "now", False):
+            with contextlib.suppress(threading.BrokenBarrierError):
+                read_together.wait()
+        return found
+
+    monkeypatch.setattr(models.TrialModel, "find_or_raise_by_id", held_after_reading)
+    asked, errors = [], []
+
+    def ask(worker_study):
+        asking.now = True
+        try:
+            trial = worker_study.ask()
+            asked.append((trial.number, trial.suggest_float("x", 0.0, 1.0)))
+        except Exception as error:
+            errors.append(error)
+
+    threads = [threading.Thread(target=ask, args=(worker_study,)) for worker_study in studies]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=60)
+    assert not errors and len(asked) == workers
+    assert sorted(number for number, _ in asked) == list(range(workers))  # no number asked twice
+    assert [x for number, x in asked if number == 0] == [0.5]
+    states = [trial.state for trial in optuna.load_study(study_name="queue", storage=storage_url).trials]
+    assert states == [optuna.trial.TrialState.RUNNING] * workers
 
 
 def test_one_session_opens_one_storage_and_turns_heartbeats_on(storage_url, monkeypatch, micro_spec):
