@@ -19,6 +19,9 @@ Arms (the spec is studies/demo.yaml on the synthetic default, studies/mocap.yaml
     neighbours the shipped spec with the preset's two smaller neighbours after its own trial (one
                layer fewer; half as wide: `sampler.start_with_neighbours`, which studies/demo.yaml
                now ships with), then the spec's sampler
+    gp-pruned  the shipped spec with its GP shown the pruned trials at their last rung's value
+               (`sampler.consider_pruned_trials`): under successive halving the GP otherwise waits
+               for n_startup_trials completed trials, which a short study may never have
     confirm    the shipped spec, then its CONFIRM_TOP best architectures by validation trained again
                with CONFIRM_SEEDS fresh seeds each; the winner is the architecture with the best mean
                validation balance, and its best-validated seed the student reported (a study of
@@ -75,7 +78,7 @@ DEMO, MOCAP = Path("studies/demo.yaml"), Path("studies/mocap.yaml")
 CPU = torch.device("cpu")
 SAMPLES = 50
 DEFAULT_ARMS = ("preset", "shipped", "no-preset", "random", "tpe")
-ARMS = (*DEFAULT_ARMS, "before", "narrow", "neighbours", "confirm")
+ARMS = (*DEFAULT_ARMS, "before", "narrow", "neighbours", "gp-pruned", "confirm")
 # From the validation balance of the 64 trials of the eight searching studies (four arms, seeds 0
 # and 1) on the synthetic default (RESULTS.md, "The search's gain on the synthetic default, seeds 0
 # and 1"): 22 of the 23 that scored under 1.9 were 128 wide or more (the other a 3 x 96), all at lr
@@ -114,6 +117,8 @@ def arm_spec(base: dict, arm: str, seed: int, trials: int, equal_compute: bool =
         return {**spec, "search_space": space, "training": training, "sampler": before}
     if arm == "neighbours":
         sampler["start_with_neighbours"] = True
+    if arm == "gp-pruned":
+        sampler["consider_pruned_trials"] = True
     if arm == "narrow":
         return {**spec, "search_space": NARROW, "sampler": sampler}
     return {**spec, "sampler": sampler}

@@ -10,7 +10,7 @@ BASE = yaml.safe_load(DEMO.read_text())
 
 
 def test_every_arm_is_a_valid_spec_with_its_seed():
-    for arm in ("preset", "shipped", "no-preset", "random", "tpe", "before"):
+    for arm in ("preset", "shipped", "no-preset", "random", "tpe", "before", "gp-pruned"):
         spec = spec_from_dict(arm_spec(BASE, arm, seed=3, trials=12))
         assert spec.sampler.seed == 3
         assert spec.budget.trials == (PRESET_SEEDS if arm == "preset" else 12)
@@ -20,7 +20,7 @@ def test_the_searching_arms_differ_from_the_shipped_spec_in_their_one_setting():
     shipped = arm_spec(BASE, "shipped", 0, 8)
     assert shipped["sampler"]["start_with_preset"] is True and shipped["search_space"] == BASE["search_space"]
     changed = {"no-preset": {"start_with_preset": False}, "random": {"type": "RandomSampler"},
-               "tpe": {"type": "TPESampler"}}  # fmt: skip
+               "tpe": {"type": "TPESampler"}, "gp-pruned": {"consider_pruned_trials": True}}  # fmt: skip
     for arm, setting in changed.items():
         assert arm_spec(BASE, arm, 0, 8) == {**shipped, "sampler": {**shipped["sampler"], **setting}}
 

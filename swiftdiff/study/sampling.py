@@ -1,9 +1,10 @@
 """The study's sampler and pruner as Optuna objects, made from its spec: the GP (or the TPE and
-random baselines) seeded per trial, the realtime case's latency constraint, the pruner the spec
-names."""
+random baselines) seeded per trial, the GP shown pruned trials where the spec asks, the realtime
+case's latency constraint, the pruner the spec names."""
 
+import copy
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Container
 
 import numpy as np
 import optuna
@@ -52,6 +53,64 @@ class TrialSeededSampler(optuna.samplers.BaseSampler):
         self._sampler.reseed_rng()
 
 
+def _as_complete(trial: FrozenTrial) -> FrozenTrial:
+    shown = copy.copy(trial)
+    shown.state = TrialState.COMPLETE
+    shown.value = trial.intermediate_values[max(trial.intermediate_values)]
+    return shown
+
+
+class PrunedAsComplete:
+    """The study as a sampler that fits on completed trials only (Optuna's GPSampler) sees it
+    when pruned trials count: each pruned trial a completed one valued at its last rung, the
+    convention of Optuna's `CmaEsSampler(consider_pruned_trials=True)`. Under successive halving
+    most trials of a short study are pruned, and without them the GP never leaves its random
+    start (a bandai1 study of 8 trials: 6 pruned at epoch 48, 2 completed, n_startup_trials 3).
+    A rung's value is mostly above the full-length value the trial would have reached (its
+    training had epochs to go), so a pruned trial reads no better than it was."""
+
+    def __init__(self, study: optuna.Study) -> None:
+        self._study = study
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._study, name)
+
+    def _get_trials(
+        self, deepcopy: bool = True, states: Container[TrialState] | None = None, use_cache: bool = False
+    ) -> list[FrozenTrial]:
+        trials = self._study._get_trials(deepcopy=deepcopy, use_cache=use_cache)
+        shown = [_as_complete(t) if t.state == TrialState.PRUNED and t.intermediate_values else t for t in trials]
+        return shown if states is None else [trial for trial in shown if trial.state in states]
+
+    def get_trials(self, deepcopy: bool = True, states: Container[TrialState] | None = None) -> list[FrozenTrial]:
+        return self._get_trials(deepcopy=deepcopy, states=states)
+
+
+class ConsideringPrunedTrials(optuna.samplers.BaseSampler):
+    """`sampler` proposing from the study with its pruned trials counted (PrunedAsComplete)."""
+
+    def __init__(self, sampler: optuna.samplers.BaseSampler) -> None:
+        self._sampler = sampler
+
+    def infer_relative_search_space(self, study: optuna.Study, trial: FrozenTrial) -> dict:
+        return self._sampler.infer_relative_search_space(PrunedAsComplete(study), trial)
+
+    def sample_relative(self, study: optuna.Study, trial: FrozenTrial, search_space: dict) -> dict:
+        return self._sampler.sample_relative(PrunedAsComplete(study), trial, search_space)
+
+    def sample_independent(self, study: optuna.Study, trial: FrozenTrial, name: str, distribution) -> object:
+        return self._sampler.sample_independent(PrunedAsComplete(study), trial, name, distribution)
+
+    def before_trial(self, study: optuna.Study, trial: FrozenTrial) -> None:
+        self._sampler.before_trial(study, trial)
+
+    def after_trial(self, study: optuna.Study, trial: FrozenTrial, state: TrialState, values) -> None:
+        self._sampler.after_trial(study, trial, state, values)
+
+    def reseed_rng(self) -> None:
+        self._sampler.reseed_rng()
+
+
 def latency_constraint(budget_ms: float) -> Callable[[FrozenTrial], tuple[float]]:
     """The realtime case's constraint (<= 0: met): the trial's measured latency minus the budget.
     Every trial that completes has it: it is measured before training."""
@@ -66,7 +125,8 @@ def make_sampler(spec: StudySpec) -> optuna.samplers.BaseSampler:
     """Optuna's GPSampler (ARD Matern 5/2; log-EI, or for two objectives log-EHVI, each in its
     q-batch form over the running trials; for the realtime case log-EI plus the log probability
     of meeting the deadline), or for comparison TPE or random search with the same number of
-    startup trials; seeded per trial.
+    startup trials; seeded per trial. `consider_pruned_trials` shows the GP the pruned trials
+    (PrunedAsComplete); TPE always counts them, random search none.
 
     The constraint goes in as `constraints_func`, which Optuna 5 deprecates for
     `Trial.set_constraint`: the list it writes is what optuna-dashboard 0.21 shows, and the new
@@ -83,13 +143,13 @@ def make_sampler(spec: StudySpec) -> optuna.samplers.BaseSampler:
         )
     if sampler.type == "RandomSampler":
         return TrialSeededSampler(lambda seed: optuna.samplers.RandomSampler(seed=seed), sampler.seed)
-    return TrialSeededSampler(
-        lambda seed: _constrained(
-            optuna.samplers.GPSampler, constraints, seed=seed, n_startup_trials=startup,
-            deterministic_objective=sampler.deterministic_objective,
-        ),
-        sampler.seed,
-    )
+
+    def gp(seed: int) -> optuna.samplers.BaseSampler:
+        made = _constrained(optuna.samplers.GPSampler, constraints, seed=seed, n_startup_trials=startup,
+                            deterministic_objective=sampler.deterministic_objective)  # fmt: skip
+        return ConsideringPrunedTrials(made) if sampler.consider_pruned_trials else made
+
+    return TrialSeededSampler(gp, sampler.seed)
 
 
 def _constrained(sampler: type, constraints: Callable | None, **settings: object) -> optuna.samplers.BaseSampler:

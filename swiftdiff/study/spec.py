@@ -95,6 +95,7 @@ class SamplerSettings:
     n_startup_trials: int = 10
     seed: int = 0
     deterministic_objective: bool = False
+    consider_pruned_trials: bool = False  # the GP counts a pruned trial at its last rung's value
     start_with_preset: bool = False  # the first trial is the preset's own student and learning rate
     start_with_neighbours: bool = False  # then its smaller neighbours: one layer fewer, half as wide
 

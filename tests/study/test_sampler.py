@@ -3,8 +3,9 @@
 import json
 
 import optuna
+from optuna.trial import TrialState
 
-from swiftdiff.study.sampling import make_sampler, trial_seed
+from swiftdiff.study.sampling import PrunedAsComplete, make_sampler, trial_seed
 from swiftdiff.study.spec import parse_spec, spec_from_dict
 from tests.study.conftest import cli, load, write_spec
 
@@ -61,3 +62,35 @@ def test_the_presets_smaller_neighbours_follow_it(micro_spec, home, tmp_path, ca
     preset, after = load(url).trials  # both waiting for the first workers, in this order
     assert preset.user_attrs["proposed_by"] == "the micro preset's own"
     assert after.system_attrs["fixed_params"] == neighbour and after.user_attrs["proposed_by"] == studies.NEIGHBOUR
+
+
+def pruned_study(sampler: optuna.samplers.BaseSampler) -> optuna.Study:
+    """Three trials pruned at their rungs (none completed) and one pruned before its first rung."""
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    for lr, rungs in ((1e-3, {8: 0.9, 48: 0.7}), (3e-3, {8: 0.8}), (5e-3, {8: 1.2, 16: 1.1, 48: 1.0}), (7e-3, {})):
+        study.enqueue_trial({"lr": lr})
+        trial = study.ask({"lr": optuna.distributions.FloatDistribution(1e-4, 1e-2, log=True)})
+        for step, value in rungs.items():
+            trial.report(value, step)
+        study.tell(trial, state=optuna.trial.TrialState.PRUNED)
+    study.sampler = sampler
+    return study
+
+
+def test_the_gp_counts_pruned_trials_at_their_last_rung_where_the_spec_asks(tmp_path):
+    shown = PrunedAsComplete(pruned_study(optuna.samplers.RandomSampler()))
+    complete = shown.get_trials(states=(TrialState.COMPLETE,))
+    assert [(t.number, t.value, t.params["lr"]) for t in complete] == [(0, 0.7, 1e-3), (1, 0.8, 3e-3), (2, 1.0, 5e-3)]
+    assert {t.state for t in complete} == {TrialState.COMPLETE}
+    assert [t.number for t in shown.get_trials(states=(TrialState.PRUNED,))] == [3]  # cut before its first rung
+    assert not shown._study.get_trials(states=(TrialState.COMPLETE,))  # the study itself is left as it was
+
+    def proposed(consider: bool) -> dict:
+        spec = parse_spec(json.loads(write_spec(tmp_path / "spec.yaml", tmp_path).read_text())
+                          | {"sampler": {"n_startup_trials": 3, "consider_pruned_trials": consider}})  # fmt: skip
+        trial = pruned_study(make_sampler(spec)).ask()
+        trial.suggest_float("lr", 1e-4, 1e-2, log=True)
+        return trial.relative_params
+
+    assert "lr" in proposed(True)  # three pruned trials with rungs: the GP's start is over
+    assert proposed(False) == {}  # none completed: still the random start
