@@ -54,7 +54,7 @@ class StudyStatus:
     latency_table: list[LatencyRow]
     front: list[FrontTrial] | None = None  # two objectives
     best: BestSoFar | None = None  # one objective
-    versus_preset: "VersusPreset | None" = None
+    versus_preset: "VersusPreset | PresetCut | None" = None
     no_feasible: str | None = None  # a realtime study none of whose students met the deadline
 
 
@@ -192,27 +192,58 @@ class VersusPreset:
     preset_is_best: bool
 
 
-def versus_preset(study: optuna.Study) -> VersusPreset | None:
+@dataclass(frozen=True)
+class PresetCut:
+    """The preset's own student pruned: its value at the epoch it was cut at beside the best trial's
+    there and at the end (lower is better)."""
+
+    metric: str
+    preset_number: int
+    epoch: int
+    preset_value: float
+    best_number: int
+    best_at_epoch: float | None  # None: the best trial reported no value at that epoch
+    best_value: float
+
+
+def versus_preset(study: optuna.Study) -> VersusPreset | PresetCut | None:
     """The best trial beside the preset's own student (the trial `start_with_preset` enqueued) on the
     same terms: the value, the validation ADE-B, Time_s from the latency table and, in the realtime
-    case, the latency. None where the study trained no preset's student to the end (or it
-    diverged), or has no single best."""
-    if is_multi_objective(study):
+    case, the latency; where a pruner cut the preset's student, the two at the epoch it was cut.
+    None where the study has no preset's student with a value (or it diverged), or no single best."""
+    if is_multi_objective(study) or not has_completed(study):
         return None
     complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
     preset = [t for t in complete if (record := read_trial(t)).is_preset and record.trained]
-    if not preset:
-        return None
     best = best_trial(study)
+    metric = (study.metric_names or ["value"])[0]
+    if not preset:
+        cut = [t for t in study.get_trials(deepcopy=False, states=(TrialState.PRUNED,))
+               if read_trial(t).is_preset and t.intermediate_values]  # fmt: skip
+        if not cut:
+            return None
+        first = min(cut, key=lambda t: t.number)
+        epoch = max(first.intermediate_values)
+        return PresetCut(metric=metric, preset_number=first.number, epoch=epoch,
+                         preset_value=first.intermediate_values[epoch], best_number=best.number,
+                         best_at_epoch=best.intermediate_values.get(epoch), best_value=best.value)  # fmt: skip
     reference = min(preset, key=lambda t: t.number)
     return VersusPreset(
-        metric=(study.metric_names or ["value"])[0], best=Side.of(best, complete), preset=Side.of(reference, complete),
+        metric=metric, best=Side.of(best, complete), preset=Side.of(reference, complete),
         gain=reference.value - best.value, preset_is_best=best.number == reference.number,
     )  # fmt: skip
 
 
-def versus_preset_line(comparison: VersusPreset) -> str:
+def versus_preset_line(comparison: VersusPreset | PresetCut) -> str:
     """What the search earned, in one line (lower values are better in every case)."""
+    if isinstance(comparison, PresetCut):
+        there = (f"the best (trial {comparison.best_number}) had {comparison.best_at_epoch:.4g} there"
+                 if comparison.best_at_epoch is not None else f"the best (trial {comparison.best_number}) reported "
+                 "no value there")  # fmt: skip
+        return (f"the preset's own student (trial {comparison.preset_number}) was pruned at epoch {comparison.epoch} "
+                f"with {comparison.metric} {comparison.preset_value:.4g}; {there} and finished at "
+                f"{comparison.best_value:.4g} (a lead at epoch {comparison.epoch}: the preset's student was not "
+                "trained to the end)")  # fmt: skip
     best, preset, metric = comparison.best, comparison.preset, comparison.metric
     if comparison.preset_is_best:
         return (f"the preset's own student (trial {preset.number}) is the best: the search found nothing better "
@@ -308,7 +339,7 @@ class TrialSummary:
     terms: dict[str, object]  # TrialRecord.shown: its terms by name
     timing_note: str | None
     artifact_id: str | None
-    versus_preset: "VersusPreset | None"
+    versus_preset: "VersusPreset | PresetCut | None"
 
 
 def trial_summary(study: optuna.Study, trial: FrozenTrial) -> TrialSummary:

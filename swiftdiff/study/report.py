@@ -23,6 +23,7 @@ from swiftdiff.records import Origin, TrialRecord, read_trial
 from swiftdiff.study.artifacts import study_artifacts
 from swiftdiff.study.inputs import spec_data, study_teacher
 from swiftdiff.study.reading import (
+    VersusPreset,
     export_trial,
     has_completed,
     is_multi_objective,
@@ -171,7 +172,7 @@ def write_report(
         comparison = versus_preset(study)
         if comparison is not None:  # the search's winner beside the student it would have had without searching
             searched.append(f"{study.study_name}: {versus_preset_line(comparison)}")
-            if not comparison.preset_is_best:
+            if isinstance(comparison, VersusPreset) and not comparison.preset_is_best:  # a pruned preset has no student
                 preset = study.trials[comparison.preset.number]
                 rows[f"SwiftDiff, the preset's own (trial {preset.number}, {study.study_name})"] = preset
         for name, trial in rows.items():

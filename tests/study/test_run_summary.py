@@ -97,3 +97,21 @@ def test_a_preset_that_stays_best_is_said_plainly_and_repeats_give_the_seed_spre
     line = run_summary(_searched(0.40, 0.30, repeat=0.34), budget=3)[2]
     # the two trainings of lr 0.02 scored 0.30 and 0.34: sample sd sqrt(2 * 0.02^2 / 1) = 0.02828
     assert line.endswith("; seed spread: sd 0.0283 over 2 trainings of trial 1's parameters"), line
+
+
+def test_a_pruned_preset_is_set_beside_the_best_at_the_epoch_it_was_cut():
+    """The preset's own student cut at epoch 48 (0.91 there): the winner's value at 48 and at the end."""
+    study = optuna.create_study(study_name="svc")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        study.set_metric_names(["balance"])
+    preset = _trial(TrialState.PRUNED, 40, None, **attributes(origin=Origin.PRESET))
+    preset.intermediate_values = {8: 1.8, 48: 0.91}
+    study.add_trial(preset)
+    winner = _trial(TrialState.COMPLETE, 60, 0.249, **terms())
+    winner.intermediate_values = {8: 1.5, 48: 0.52, 80: 0.249}
+    study.add_trial(winner)
+    assert run_summary(study, budget=2)[2] == (
+        "  the preset's own student (trial 0) was pruned at epoch 48 with balance 0.91; the best (trial 1) had 0.52 "
+        "there and finished at 0.249 (a lead at epoch 48: the preset's student was not trained to the end)"
+    )
