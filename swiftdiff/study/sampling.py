@@ -3,6 +3,7 @@ random baselines) seeded per trial, the GP shown pruned trials where the spec as
 case's latency constraint, the pruner the spec names."""
 
 import copy
+import math
 import warnings
 from collections.abc import Callable, Container
 
@@ -53,10 +54,15 @@ class TrialSeededSampler(optuna.samplers.BaseSampler):
         self._sampler.reseed_rng()
 
 
-def _as_complete(trial: FrozenTrial) -> FrozenTrial:
+def _shown(trial: FrozenTrial) -> FrozenTrial:
+    """A pruned trial with a finite value at its last rung as a completed one of that value."""
+    if trial.state != TrialState.PRUNED or not trial.intermediate_values:
+        return trial
+    last = trial.intermediate_values[max(trial.intermediate_values)]
+    if not math.isfinite(last):
+        return trial
     shown = copy.copy(trial)
-    shown.state = TrialState.COMPLETE
-    shown.value = trial.intermediate_values[max(trial.intermediate_values)]
+    shown.state, shown.value = TrialState.COMPLETE, last
     return shown
 
 
@@ -79,7 +85,7 @@ class PrunedAsComplete:
         self, deepcopy: bool = True, states: Container[TrialState] | None = None, use_cache: bool = False
     ) -> list[FrozenTrial]:
         trials = self._study._get_trials(deepcopy=deepcopy, use_cache=use_cache)
-        shown = [_as_complete(t) if t.state == TrialState.PRUNED and t.intermediate_values else t for t in trials]
+        shown = [_shown(trial) for trial in trials]
         return shown if states is None else [trial for trial in shown if trial.state in states]
 
     def get_trials(self, deepcopy: bool = True, states: Container[TrialState] | None = None) -> list[FrozenTrial]:

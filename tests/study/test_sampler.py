@@ -65,9 +65,11 @@ def test_the_presets_smaller_neighbours_follow_it(micro_spec, home, tmp_path, ca
 
 
 def pruned_study(sampler: optuna.samplers.BaseSampler) -> optuna.Study:
-    """Three trials pruned at their rungs (none completed) and one pruned before its first rung."""
+    """Three trials pruned at their rungs (none completed), one pruned before its first rung and one
+    whose last rung was not finite."""
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
-    for lr, rungs in ((1e-3, {8: 0.9, 48: 0.7}), (3e-3, {8: 0.8}), (5e-3, {8: 1.2, 16: 1.1, 48: 1.0}), (7e-3, {})):
+    for lr, rungs in ((1e-3, {8: 0.9, 48: 0.7}), (3e-3, {8: 0.8}), (5e-3, {8: 1.2, 16: 1.1, 48: 1.0}), (7e-3, {}),
+                      (9e-3, {8: 2.0, 16: float("inf")})):
         study.enqueue_trial({"lr": lr})
         trial = study.ask({"lr": optuna.distributions.FloatDistribution(1e-4, 1e-2, log=True)})
         for step, value in rungs.items():
@@ -82,7 +84,7 @@ def test_the_gp_counts_pruned_trials_at_their_last_rung_where_the_spec_asks(tmp_
     complete = shown.get_trials(states=(TrialState.COMPLETE,))
     assert [(t.number, t.value, t.params["lr"]) for t in complete] == [(0, 0.7, 1e-3), (1, 0.8, 3e-3), (2, 1.0, 5e-3)]
     assert {t.state for t in complete} == {TrialState.COMPLETE}
-    assert [t.number for t in shown.get_trials(states=(TrialState.PRUNED,))] == [3]  # cut before its first rung
+    assert [t.number for t in shown.get_trials(states=(TrialState.PRUNED,))] == [3, 4]  # no rung, no finite rung
     assert not shown._study.get_trials(states=(TrialState.COMPLETE,))  # the study itself is left as it was
 
     def proposed(consider: bool) -> dict:
