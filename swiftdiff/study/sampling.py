@@ -92,29 +92,17 @@ class PrunedAsComplete:
         return self._get_trials(deepcopy=deepcopy, states=states)
 
 
-class ConsideringPrunedTrials(optuna.samplers.BaseSampler):
-    """`sampler` proposing from the study with its pruned trials counted (PrunedAsComplete)."""
-
-    def __init__(self, sampler: optuna.samplers.BaseSampler) -> None:
-        self._sampler = sampler
+class PrunedAwareGPSampler(optuna.samplers.GPSampler):
+    """Optuna's GPSampler proposing from the study with its pruned trials counted (PrunedAsComplete)."""
 
     def infer_relative_search_space(self, study: optuna.Study, trial: FrozenTrial) -> dict:
-        return self._sampler.infer_relative_search_space(PrunedAsComplete(study), trial)
+        return super().infer_relative_search_space(PrunedAsComplete(study), trial)
 
     def sample_relative(self, study: optuna.Study, trial: FrozenTrial, search_space: dict) -> dict:
-        return self._sampler.sample_relative(PrunedAsComplete(study), trial, search_space)
+        return super().sample_relative(PrunedAsComplete(study), trial, search_space)
 
     def sample_independent(self, study: optuna.Study, trial: FrozenTrial, name: str, distribution) -> object:
-        return self._sampler.sample_independent(PrunedAsComplete(study), trial, name, distribution)
-
-    def before_trial(self, study: optuna.Study, trial: FrozenTrial) -> None:
-        self._sampler.before_trial(study, trial)
-
-    def after_trial(self, study: optuna.Study, trial: FrozenTrial, state: TrialState, values) -> None:
-        self._sampler.after_trial(study, trial, state, values)
-
-    def reseed_rng(self) -> None:
-        self._sampler.reseed_rng()
+        return super().sample_independent(PrunedAsComplete(study), trial, name, distribution)
 
 
 def latency_constraint(budget_ms: float) -> Callable[[FrozenTrial], tuple[float]]:
@@ -149,13 +137,14 @@ def make_sampler(spec: StudySpec) -> optuna.samplers.BaseSampler:
         )
     if sampler.type == "RandomSampler":
         return TrialSeededSampler(lambda seed: optuna.samplers.RandomSampler(seed=seed), sampler.seed)
-
-    def gp(seed: int) -> optuna.samplers.BaseSampler:
-        made = _constrained(optuna.samplers.GPSampler, constraints, seed=seed, n_startup_trials=startup,
-                            deterministic_objective=sampler.deterministic_objective)  # fmt: skip
-        return ConsideringPrunedTrials(made) if sampler.consider_pruned_trials else made
-
-    return TrialSeededSampler(gp, sampler.seed)
+    gp = PrunedAwareGPSampler if sampler.consider_pruned_trials else optuna.samplers.GPSampler
+    return TrialSeededSampler(
+        lambda seed: _constrained(
+            gp, constraints, seed=seed, n_startup_trials=startup,
+            deterministic_objective=sampler.deterministic_objective,
+        ),
+        sampler.seed,
+    )
 
 
 def _constrained(sampler: type, constraints: Callable | None, **settings: object) -> optuna.samplers.BaseSampler:
