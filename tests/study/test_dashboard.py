@@ -9,6 +9,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import time
 import urllib.request
 from pathlib import Path
 
@@ -23,9 +24,22 @@ pytestmark = pytest.mark.slow  # starts servers and drives a browser
 CHROMIUM = "/usr/bin/chromium"
 
 
+# .ci/run installs Chromium while the tests run, and names the file the install writes its exit
+# status to when it ends.
+INSTALLING = "SWIFTDIFF_BROWSER_INSTALL_STATUS"
+
+
+def wait_for_the_install(status: Path, minutes: float = 10) -> None:
+    deadline = time.monotonic() + minutes * 60
+    while not status.exists() and time.monotonic() < deadline:
+        time.sleep(1)
+
+
 @pytest.fixture(scope="module")
 def browser():
     playwright_api = pytest.importorskip("playwright.sync_api")
+    if not Path(CHROMIUM).is_file() and os.environ.get(INSTALLING):
+        wait_for_the_install(Path(os.environ[INSTALLING]))
     if not Path(CHROMIUM).is_file():
         if os.environ.get("CI"):
             raise AssertionError(f"{CHROMIUM} is missing: .ci/run installs Debian's chromium package")
