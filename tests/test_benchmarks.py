@@ -33,7 +33,7 @@ def trained_student(folder: Path) -> Path:
     ("name", "extra"),
     [("latency", ["--datasets", "h36m"]), ("latency", ["--breakdown"]), ("service", []), ("realtime", []),
      ("realtime", ["--student", "{student}"]), ("stage2", []), ("stage2", ["--timing", "--archs", "1x16", "2x16"]),
-     ("validation", []), ("timing", []), ("int8", [])],
+     ("validation", []), ("timing", []), ("int8", []), ("fusion", [])],
 )  # fmt: skip
 def test_benchmark_smoke(name, extra, tmp_path):
     results = tmp_path / "RESULTS.md"

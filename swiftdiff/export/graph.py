@@ -77,16 +77,22 @@ def write_onnx_graph(predictor: Predictor, layout: JointLayout, out: Path) -> Pa
         "eps": {0: dims["batch"], 1: dims["samples"]},
         "inpaint_noise": {1: dims["batch"], 2: dims["samples"]},
     }
+    return write_onnx(graph, example, out, dynamic, outputs=["futures"])
+
+
+def write_onnx(module: nn.Module, example: tuple[torch.Tensor, ...], out: Path, dynamic: dict, *,
+               outputs: list[str]) -> Path:  # fmt: skip
+    """`module` exported at ONNX_OPSET by torch's dynamo exporter, its inputs named as `dynamic`
+    names them, written whole to `out`; the exporter's notes on its own internals kept quiet."""
     exporter_log = logging.getLogger("torch.onnx")
     level = exporter_log.level
     with written_whole(out) as partial, warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):
-        warnings.simplefilter("ignore")  # the exporter's notes on its own internals, here and in its log
+        warnings.simplefilter("ignore")  # here and in its log
         exporter_log.setLevel(logging.ERROR)
         try:
             torch.onnx.export(
-                graph, example, str(partial), input_names=["history", "eps", "inpaint_noise"],
-                output_names=["futures"], dynamic_shapes=dynamic, opset_version=ONNX_OPSET, dynamo=True,
-                external_data=False,
+                module, example, str(partial), input_names=list(dynamic), output_names=outputs,
+                dynamic_shapes=dynamic, opset_version=ONNX_OPSET, dynamo=True, external_data=False,
             )  # fmt: skip
         finally:
             exporter_log.setLevel(level)

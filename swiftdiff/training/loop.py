@@ -105,6 +105,23 @@ class Callback:
     def on_train_end(self, run: "TrainingRun") -> None: ...
 
 
+class EagerAdamW(torch.optim.AdamW):
+    """torch's AdamW without the hooks that keep TorchDynamo out of it: torch wraps an optimiser's
+    `step` and its param-group and state methods, and those wrappers import torch._dynamo on first
+    use, 1.2-1.6 s of CPU in every process that trains (a third of a study worker's start-up; this
+    project never compiles a training step). The same functions underneath, so the same updates and
+    state (tests/training/test_loop.py checks both against torch.optim.AdamW)."""
+
+    add_param_group = torch.optim.Optimizer.add_param_group.__wrapped__
+    zero_grad = torch.optim.Optimizer.zero_grad.__wrapped__
+    state_dict = torch.optim.Optimizer.state_dict.__wrapped__
+    load_state_dict = torch.optim.Optimizer.load_state_dict.__wrapped__
+
+    @torch.no_grad()
+    def step(self, closure: Callable[[], float] | None = None) -> float | None:
+        return torch.optim.AdamW.step.__wrapped__(self, closure)
+
+
 class TrainingRun:
     def __init__(
         self,
@@ -123,7 +140,7 @@ class TrainingRun:
         self.compute_loss = compute_loss
         self.callbacks = list(callbacks)
         self.total_steps = settings.epochs * settings.steps_per_epoch
-        self.optimizer = torch.optim.AdamW(model.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
+        self.optimizer = EagerAdamW(model.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
         warmup = max(1, round(settings.warmup_fraction * self.total_steps))
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(self.optimizer, warmup_cosine(self.total_steps, warmup))
         self.ema = EMA(model, ema_decay) if ema_decay is not None else None

@@ -1,11 +1,13 @@
 import math
+import subprocess
+import sys
 
 import pytest
 import torch
 from torch import nn
 
 from swiftdiff.presets import TrainSettings
-from swiftdiff.training.loop import Callback, DivergedError, TrainingRun, warmup_cosine
+from swiftdiff.training.loop import Callback, DivergedError, EagerAdamW, TrainingRun, warmup_cosine
 
 SETTINGS = TrainSettings(epochs=4, lr=0.1, batch_size=8, windows_per_epoch=32)
 
@@ -119,3 +121,48 @@ def test_settings_without_clipping_keep_their_recorded_form():
     # the cache keys hold TrainSettings.recorded(): a field added at its 'off' default changes no key
     assert "grad_clip" not in SETTINGS.recorded() and SETTINGS.recorded()["lr"] == 0.1
     assert TrainSettings(epochs=1, lr=0.1, grad_clip=1.0).recorded()["grad_clip"] == 1.0
+
+
+def test_the_optimizer_updates_and_saves_as_torchs_adamw():
+    """Weight decay, a schedule and a state saved in the middle and loaded into the other class:
+    the weights equal torch.optim.AdamW's exactly, step after step."""
+    weights = {}
+    for optimizer_class in (EagerAdamW, torch.optim.AdamW):
+        torch.manual_seed(0)
+        model = nn.Sequential(nn.Linear(3, 5), nn.GELU(), nn.Linear(5, 1))
+        start = [parameter.detach().clone() for parameter in model.parameters()]
+        optimizer = optimizer_class(model.parameters(), lr=0.05, weight_decay=0.1)
+        schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, warmup_cosine(12, 3))
+        generator = torch.Generator().manual_seed(1)
+        for step in range(12):
+            if step == 6:  # on through the other class, from the state this one saved
+                other = torch.optim.AdamW if optimizer_class is EagerAdamW else EagerAdamW
+                saved = optimizer.state_dict()
+                optimizer = other(model.parameters(), lr=0.05, weight_decay=0.1)
+                optimizer.load_state_dict(saved)
+                schedule = torch.optim.lr_scheduler.LambdaLR(optimizer, warmup_cosine(12, 3), last_epoch=step - 1)
+            x = torch.randn(8, 3, generator=generator)
+            optimizer.zero_grad(set_to_none=True)
+            model(x).pow(2).mean().backward()
+            optimizer.step()
+            schedule.step()
+        weights[optimizer_class] = [parameter.detach().clone() for parameter in model.parameters()]
+    assert all(torch.equal(ours, torch_s) for ours, torch_s in zip(*weights.values(), strict=True))
+    assert not any(torch.equal(trained, first) for trained, first in zip(weights[EagerAdamW], start, strict=True))
+
+
+def test_training_leaves_torch_dynamo_unimported():
+    """What EagerAdamW is for: a process that trains never pays for importing TorchDynamo."""
+    program = (
+        "import sys, torch\n"
+        "from torch import nn\n"
+        "from swiftdiff.presets import TrainSettings\n"
+        "from swiftdiff.training.loop import TrainingRun\n"
+        "settings = TrainSettings(epochs=2, lr=0.1, batch_size=4, windows_per_epoch=8, grad_clip=1.0)\n"
+        "run = TrainingRun(nn.Linear(3, 1), settings, lambda run: run.model(torch.randn(4, 3)).pow(2).mean(), seed=0)\n"
+        "run.fit()\n"
+        "run.state_dict()\n"
+        "print('torch._dynamo' in sys.modules)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == "False"
