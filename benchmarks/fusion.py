@@ -110,7 +110,9 @@ def network_flops(model: SwiftDiffDenoiser, example: tuple[torch.Tensor, ...]) -
 
 
 def interleaved(forms: dict[str, Network], example: tuple[torch.Tensor, ...], runs: int) -> dict[str, float]:
-    """Median seconds of each form, one call of each in turn per run, after warm-up calls."""
+    """Median seconds of each form, each in turn per run, after warm-up calls. Each timed call
+    follows an untimed one of its own form: ONNX Runtime's and OpenMP's threads spin for a while
+    after their work, and would otherwise take the cores from whichever form came next."""
     timings: dict[str, list[float]] = {name: [] for name in forms}
     with torch.inference_mode():
         for network in forms.values():
@@ -118,6 +120,7 @@ def interleaved(forms: dict[str, Network], example: tuple[torch.Tensor, ...], ru
                 network(*example)
         for _ in range(runs):
             for name, network in forms.items():
+                network(*example)
                 start = time.perf_counter()
                 network(*example)
                 timings[name].append(time.perf_counter() - start)
