@@ -80,8 +80,9 @@ def write_onnx_graph(predictor: Predictor, layout: JointLayout, out: Path) -> Pa
     return write_onnx(graph, example, out, dynamic, outputs=["futures"])
 
 
-def write_onnx(module: nn.Module, example: tuple[torch.Tensor, ...], out: Path, dynamic: dict, *,
-               outputs: list[str]) -> Path:  # fmt: skip
+def write_onnx(
+    module: nn.Module, example: tuple[torch.Tensor, ...], out: Path, dynamic: dict, *, outputs: list[str]
+) -> Path:
     """`module` exported at ONNX_OPSET by torch's dynamo exporter, its inputs named as `dynamic`
     names them, written whole to `out`; the exporter's notes on its own internals kept quiet."""
     exporter_log = logging.getLogger("torch.onnx")
