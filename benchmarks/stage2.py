@@ -19,14 +19,17 @@ the teacher `teacher build --preset tiny --data DIR --home HOME` cached.
 
 import argparse
 import itertools
+import multiprocessing
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, replace
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import torch
 from scipy.stats import spearmanr
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
 from swiftdiff.data import DEFAULT_VAL_FRACTION, preset_data
@@ -76,21 +79,37 @@ CONFIGS = {
     "tiny chain (80 epochs, batch 32)": Configuration(2, 256, 4e-2, 80, 32),
 }
 # The epochs at which a study's pruner could judge a trial (the tiny preset warms up for 8 of 80).
-RUNGS = (8, 16, 24, 32, 48)
+RUNGS = (8, 16, 24, 32, 48, 56, 64, 72)
 
 
 class RungEstimates(Callback):
-    """The estimated objective a pruner sees (StudentScorer.estimate), recorded at each rung epoch."""
+    """The estimated objective a pruner sees (StudentScorer.estimate), recorded at each rung epoch;
+    with `ema_decay`, also that of an exponential moving average of the weights (updated every step),
+    the candidate for ranking students early when their learning rates differ."""
 
-    def __init__(self, scorer: StudentScorer, timing: StudentTiming, rungs: tuple[int, ...]) -> None:
-        self.scorer, self.timing, self.rungs = scorer, timing, rungs
+    def __init__(self, scorer: StudentScorer, timing: StudentTiming, rungs: tuple[int, ...],
+                 ema_decay: float | None = None) -> None:  # fmt: skip
+        self.scorer, self.timing, self.rungs, self.ema_decay = scorer, timing, rungs, ema_decay
         self.values: dict[int, float] = {}
+        self.ema_values: dict[int, float] = {}
+        self.ema: AveragedModel | None = None
+
+    def on_train_start(self, run: TrainingRun) -> None:
+        if self.ema_decay is not None:
+            self.ema = AveragedModel(run.model, multi_avg_fn=get_ema_multi_avg_fn(self.ema_decay))
+
+    def on_step(self, run: TrainingRun) -> None:
+        if self.ema is not None:
+            self.ema.update_parameters(run.model)
 
     def on_epoch_end(self, run: TrainingRun) -> None:
         if run.state.epoch in self.rungs:
-            self.values[run.state.epoch] = self.scorer.estimate(
-                run.model, case="balance", weights=Weights(), timing=self.timing
-            )
+            self.values[run.state.epoch] = self._estimate(run.model)
+            if self.ema is not None:
+                self.ema_values[run.state.epoch] = self._estimate(self.ema.module)
+
+    def _estimate(self, model: torch.nn.Module) -> float:
+        return self.scorer.estimate(model, case="balance", weights=Weights(), timing=self.timing)
 
 
 SMOKE = {"micro": Configuration(1, 16, 1e-3, 1, 16), "micro, 2 layers": Configuration(2, 16, 1e-3, 1, 16)}
@@ -124,83 +143,149 @@ def grad_clip_arg(text: str) -> float | None:
     return None if text == "none" else float(text)
 
 
-def teacher_and_data(preset, args: argparse.Namespace, scratch: Path):
+def teacher_and_data(preset, args: argparse.Namespace, scratch: Path, *, build: bool = True):
+    """The teacher and data the configurations train against; `build=False` in the processes of
+    `--jobs`, which load the smoke's micro teacher the first process built."""
     if args.smoke:
-        write_synthetic(scratch / "data", "h36m", seconds=26, per_subject=1)
+        if build:
+            write_synthetic(scratch / "data", "h36m", seconds=26, per_subject=1)
         data = preset_data(preset, scratch / "data", home=scratch / "home")
-        return build_teacher(preset, data, scratch / "home", device=CPU, progress=False)[0], data
+        if build:
+            return build_teacher(preset, data, scratch / "home", device=CPU, progress=False)[0], data
+        return find_teacher(scratch / "home", preset, data), data
     data = preset_data(preset, args.data, args.val_fraction, home=args.home)
     if args.data is None:
         return CachedTeacher(next(BUNDLED_TEACHERS.glob("*/manifest.json")).parent), data
     return find_teacher(args.home, preset, data), data
 
 
-def measure(preset, args: argparse.Namespace, scratch: Path) -> tuple[list[list[str]], list[float], list[float], dict]:
-    """Table rows, the validation balance and test ADE-B ratio of every student that did not diverge,
-    and those students' estimated objective at each rung epoch they reached."""
-    teacher, data = teacher_and_data(preset, args, scratch)
+@dataclass
+class Student:
+    """One configuration's outcome: its table row, and where it did not diverge its validation
+    balance, test ADE-B ratio and estimated objective at each rung it reached."""
+
+    row: list[str]
+    remark: str = ""
+    value: float | None = None
+    ade_ratio: float | None = None
+    estimates: dict[int, float] = field(default_factory=dict)
+    ema_estimates: dict[int, float] = field(default_factory=dict)
+
+
+class Bench:
+    """Trains and scores configurations against one teacher, in this process."""
+
+    def __init__(self, preset, args: argparse.Namespace, scratch: Path, *, build: bool = True,
+                 reference: dict | None = None) -> None:  # fmt: skip
+        self.preset, self.ema_decay = preset, args.ema_decay
+        self.teacher, self.data = teacher_and_data(preset, args, scratch, build=build)
+        self.reference = reference or evaluate(
+            self.teacher.predictor(CPU), self.data, samples=preset.eval_samples, progress=False
+        )
+        self.scorer = StudentScorer(self.teacher, CPU)
+
+    def train(self, name: str, run: Configuration) -> Student:
+        rungs = tuple(epoch for epoch in RUNGS if epoch < run.epochs)
+        recorders: list[RungEstimates] = []
+
+        def recorder(timing: StudentTiming) -> list[Callback]:
+            recorders.append(RungEstimates(self.scorer, timing, rungs, self.ema_decay))
+            return recorders
+        settings = replace(self.preset.stage2, lr=run.lr, epochs=run.epochs, batch_size=run.batch,
+                           augment=run.augment, grad_clip=run.grad_clip)  # fmt: skip
+        begun = time.perf_counter()
+        try:
+            shape = StudentShape(num_layers=run.layers, latent_dim=run.width, dropout=run.dropout)
+            result = distill_student(
+                self.teacher, self.data, StudentRun(shape, settings), device=CPU, seed=run.seed, progress=False,
+                scorer=self.scorer, callbacks=recorder,
+            )  # fmt: skip
+        except DivergedError as error:
+            row = [name, f"{run.layers} x {run.width}", f"{time.perf_counter() - begun:.0f}", "diverged", "-",
+                   "-", "-", "-", "-", "-"]  # fmt: skip
+            return Student(row, f"({error})")
+        seconds = time.perf_counter() - begun
+        test = evaluate(result.predictor, self.data, samples=self.preset.eval_samples, progress=False)
+        terms = result.terms
+        value = balance(terms.ratio_err, terms.ratio_acc, terms.ratio_inf)
+        ade, apd = test["ADE-B"] / self.reference["ADE-B"], test["APD"] / self.reference["APD"]
+        row = [name, f"{run.layers} x {run.width}", f"{seconds:.0f}", f"{value:.3f}", f"{terms.ratio_err:.4f}",
+               f"{terms.ratio_acc:.4f}", f"{terms.ratio_inf:.3f}",
+               f"{terms.ade_b:.4f}", f"{ade:.3f}", f"{apd:.3f}"]  # fmt: skip
+        recorded = recorders[0]
+        estimates = ", ".join(f"epoch {epoch}: {value:.3f}" for epoch, value in recorded.values.items())
+        remark = f"(estimated at {estimates})" if estimates else ""
+        if value >= 100:  # exploded students are left out of the correlation
+            return Student(row, remark)
+        return Student(row, remark, value, ade, recorded.values, recorded.ema_values)
+
+
+_BENCH: Bench | None = None
+
+
+def _start_job(preset, args: argparse.Namespace, scratch: Path, reference: dict) -> None:
+    global _BENCH
+    torch.set_num_threads(args.threads)
+    _BENCH = Bench(preset, args, scratch, build=False, reference=reference)
+
+
+def _train_in_job(name: str, run: Configuration) -> Student:
+    return _BENCH.train(name, run)
+
+
+def measure(preset, args: argparse.Namespace, scratch: Path) -> list[Student]:
+    """Every configuration trained and scored, in the listed order; with `--jobs N`, N at a time
+    in their own processes (`--threads` each)."""
+    bench = Bench(preset, args, scratch)
     if args.smoke:
         configs = SMOKE
     elif args.grid:
         configs = grid(args, preset)
     else:
         configs = {name: CONFIGS[name] for name in args.configs} if args.configs else CONFIGS
-    reference = evaluate(teacher.predictor(CPU), data, samples=preset.eval_samples, progress=False)
-    scorer = StudentScorer(teacher, CPU)
-    still = (1 + scorer.last_pose_terms().ratio_acc) * teacher.acc_teacher
-    print(f"teacher {teacher.key}: test ADE-B {reference['ADE-B']:.4f} m, APD {reference['APD']:.4f} m; "
-          f"validation Acc_t {teacher.acc_teacher:.4f} m, holding the last pose {still:.4f} m", flush=True)
-    rows, balances, ade_ratios = [], [], []
-    at_rungs: dict[int, list[float]] = {}
-    for name, run in configs.items():
-        rungs = tuple(epoch for epoch in RUNGS if epoch < run.epochs)
-        recorders: list[RungEstimates] = []
+    still = (1 + bench.scorer.last_pose_terms().ratio_acc) * bench.teacher.acc_teacher
+    print(f"teacher {bench.teacher.key}: test ADE-B {bench.reference['ADE-B']:.4f} m, APD "
+          f"{bench.reference['APD']:.4f} m; validation Acc_t {bench.teacher.acc_teacher:.4f} m, holding the "
+          f"last pose {still:.4f} m", flush=True)  # fmt: skip
 
-        def recorder(timing: StudentTiming, rungs=rungs, recorders=recorders) -> list[Callback]:
-            recorders.append(RungEstimates(scorer, timing, rungs))
-            return recorders
-        settings = replace(preset.stage2, lr=run.lr, epochs=run.epochs, batch_size=run.batch, augment=run.augment,
-                           grad_clip=run.grad_clip)  # fmt: skip
-        begun = time.perf_counter()
-        try:
-            shape = StudentShape(num_layers=run.layers, latent_dim=run.width, dropout=run.dropout)
-            result = distill_student(
-                teacher, data, StudentRun(shape, settings), device=CPU, seed=run.seed, progress=False,
-                scorer=scorer, callbacks=recorder,
-            )  # fmt: skip
-        except DivergedError as error:
-            rows.append([name, f"{run.layers} x {run.width}", f"{time.perf_counter() - begun:.0f}", "diverged", "-",
-                         "-", "-", "-", "-", "-"])  # fmt: skip
-            print(" | ".join(rows[-1]), f"({error})", flush=True)
-            continue
-        seconds = time.perf_counter() - begun
-        test = evaluate(result.predictor, data, samples=preset.eval_samples, progress=False)
-        terms = result.terms
-        value = balance(terms.ratio_err, terms.ratio_acc, terms.ratio_inf)
-        ade, apd = test["ADE-B"] / reference["ADE-B"], test["APD"] / reference["APD"]
-        if value < 100:  # exploded students are left out of the correlation
-            balances.append(value)
-            ade_ratios.append(ade)
-            for epoch, estimate in recorders[0].values.items():
-                at_rungs.setdefault(epoch, []).append(estimate)
-        rows.append([name, f"{run.layers} x {run.width}", f"{seconds:.0f}", f"{value:.3f}", f"{terms.ratio_err:.4f}",
-                     f"{terms.ratio_acc:.4f}", f"{terms.ratio_inf:.3f}",
-                     f"{terms.ade_b:.4f}", f"{ade:.3f}", f"{apd:.3f}"])  # fmt: skip
-        estimates = ", ".join(f"epoch {epoch}: {value:.3f}" for epoch, value in recorders[0].values.items())
-        print(" | ".join(rows[-1]), f"(estimated at {estimates})" if estimates else "", flush=True)
-    return rows, balances, ade_ratios, at_rungs
+    def said(student: Student) -> Student:
+        print(" | ".join(student.row), student.remark, flush=True)
+        return student
+    if args.jobs == 1:
+        return [said(bench.train(name, run)) for name, run in configs.items()]
+    spawn = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(args.jobs, mp_context=spawn, initializer=_start_job,
+                             initargs=(preset, args, scratch, bench.reference)) as jobs:  # fmt: skip
+        futures = [jobs.submit(_train_in_job, name, run) for name, run in configs.items()]
+        for future in futures:
+            future.add_done_callback(lambda done: said(done.result()))
+        return [future.result() for future in futures]
 
 
-def rung_table(at_rungs: dict[int, list[float]], balances: list[float], ade_ratios: list[float]) -> str:
+def rung_table(students: list[Student]) -> str:
     """How each rung's estimate ranks the students against their full-length validation balance
-    and test ADE-B ratio (only rungs every student reached)."""
+    and test ADE-B ratio (only rungs every student reached), and with `--ema-decay` how the moving
+    average's estimate ranks them."""
+    finished = [student for student in students if student.value is not None]
+    balances = [student.value for student in finished]
+    ade_ratios = [student.ade_ratio for student in finished]
+    with_ema = any(student.ema_estimates for student in finished)
     rows = []
-    for epoch, estimates in sorted(at_rungs.items()):
-        if len(estimates) == len(balances) > 2:
-            rows.append([str(epoch), str(len(estimates)), f"{spearmanr(estimates, balances).statistic:.3f}",
-                         f"{spearmanr(estimates, ade_ratios).statistic:.3f}"])  # fmt: skip
+    for epoch in RUNGS:
+        if len(finished) < 3 or any(epoch not in student.estimates for student in finished):
+            continue
+        estimates = [student.estimates[epoch] for student in finished]
+        row = [str(epoch), str(len(finished)), f"{spearmanr(estimates, balances).statistic:.3f}",
+               f"{spearmanr(estimates, ade_ratios).statistic:.3f}"]  # fmt: skip
+        if with_ema:
+            averaged = [student.ema_estimates[epoch] for student in finished]
+            row += [f"{spearmanr(averaged, balances).statistic:.3f}",
+                    f"{spearmanr(averaged, ade_ratios).statistic:.3f}"]  # fmt: skip
+        rows.append(row)
     headers = ["rung epoch", "students", "Spearman with the final validation balance",
                "Spearman with the test ADE-B ratio"]  # fmt: skip
+    if with_ema:
+        headers += ["the moving average's, with the final validation balance", "with the test ADE-B ratio"]
     return markdown_table(headers, rows) if rows else ""
 
 
@@ -236,7 +321,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--dropout", type=float, nargs="+")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--epochs", type=int)
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=2, help="torch threads in each job")
+    parser.add_argument("--jobs", type=int, default=1, help="configurations trained at once, each in its own process")
+    parser.add_argument("--ema-decay", type=float,
+                        help="also estimate each rung from a moving average of the weights (decay a step)")  # fmt: skip
     parser.add_argument("--results", type=Path, default=RESULTS)
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args(argv)
@@ -257,12 +345,15 @@ def main(argv: list[str] | None = None) -> int:
             append_results("Latency table" + (" (smoke)" if args.smoke else ""), table, notes, args.results)
         return 0
     with tempfile.TemporaryDirectory() as scratch:
-        rows, balances, ade_ratios, at_rungs = measure(preset, args, Path(scratch))
+        students = measure(preset, args, Path(scratch))
+    rows = [student.row for student in students]
+    balances = [student.value for student in students if student.value is not None]
+    ade_ratios = [student.ade_ratio for student in students if student.value is not None]
     headers = ["configuration", "student", "seconds", "validation balance", "Ratio_err", "Ratio_acc", "Ratio_inf",
                "validation ADE-B (m)",
                "test ADE-B / teacher", "test APD / teacher"]  # fmt: skip
     table = markdown_table(headers, rows)
-    rungs = rung_table(at_rungs, balances, ade_ratios)
+    rungs = rung_table(students)
     if rungs:
         table += f"\n\nThe estimated objective a pruner sees at each rung epoch, against the full length:\n\n{rungs}"
     correlation = spearmanr(balances, ade_ratios).statistic if len(balances) > 2 else float("nan")
@@ -271,7 +362,7 @@ def main(argv: list[str] | None = None) -> int:
         dataset = args.data or ("a micro synthetic set" if args.smoke else "the synthetic default")
         notes = (f"{preset.name} preset on {dataset}, {'a micro teacher' if args.smoke else 'its one-step teacher'}, "
                  f"{preset.stage2.windows_per_epoch:,} windows an epoch, {args.threads} threads, "
-                 "one run after another; "
+                 f"{'one run after another' if args.jobs == 1 else f'{args.jobs} runs at a time'}; "
                  f"test split K = {preset.eval_samples}. `python -m benchmarks.stage2 "
                  f"{' '.join(argv if argv is not None else sys.argv[1:])}`. "
                  f"Spearman rank correlation of validation balance and test ADE-B ratio over the "

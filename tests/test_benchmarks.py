@@ -15,6 +15,7 @@ from optuna.trial import TrialState
 
 from benchmarks.search import CONFIRMATION
 from benchmarks.service import trial_span
+from benchmarks.stage2 import Student, rung_table
 from swiftdiff.checkpoint import Checkpoint, save_checkpoint
 from swiftdiff.models import SwiftDiffConfig, build_denoiser
 
@@ -32,7 +33,8 @@ def trained_student(folder: Path) -> Path:
 @pytest.mark.parametrize(
     ("name", "extra"),
     [("latency", ["--datasets", "h36m"]), ("latency", ["--breakdown"]), ("service", []), ("realtime", []),
-     ("realtime", ["--student", "{student}"]), ("stage2", []), ("stage2", ["--timing", "--archs", "1x16", "2x16"]),
+     ("realtime", ["--student", "{student}"]), ("stage2", ["--jobs", "2", "--ema-decay", "0.99"]),
+     ("stage2", ["--timing", "--archs", "1x16", "2x16"]),
      ("validation", []), ("timing", []), ("int8", []), ("fusion", [])],
 )  # fmt: skip
 def test_benchmark_smoke(name, extra, tmp_path):
@@ -78,6 +80,21 @@ def assert_recorded(text: str) -> None:
     wrong = [(header, value) for header, value in numbers
              if (TIMED.search(header) and value <= 0) or (DURATION.search(header) and value < 0)]  # fmt: skip
     assert not wrong, f"times at or below zero: {wrong}"
+
+
+def test_the_rung_table_ranks_each_rung_and_the_moving_average_against_the_full_length():
+    # epoch 8 ranks the four finished students backwards, epoch 48 in order, the moving average in
+    # order at both; epoch 16, which one student never reached, and the diverged student are left out
+    finished = [Student([], "", value, ade_ratio=value, estimates={8: 5.0 - value, 16: value, 48: value},
+                        ema_estimates={8: value, 16: value, 48: 10.0 * value})
+                for value in (1.0, 2.0, 3.0, 4.0)]  # fmt: skip
+    del finished[0].estimates[16]
+    table = rung_table([*finished, Student(["diverged"], "(loss nan)")])
+    cells = [cell for _, cell in table_cells(table)]
+    assert [cells[start : start + 6] for start in range(0, len(cells), 6)] == [
+        ["8", "4", "-1.000", "-1.000", "1.000", "1.000"],
+        ["48", "4", "1.000", "1.000", "1.000", "1.000"],
+    ], table
 
 
 def test_search_goes_on_from_its_database_and_charges_the_preset_what_the_search_spent(tmp_path):
