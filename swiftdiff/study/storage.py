@@ -115,10 +115,10 @@ class StorageSession:
         self.url = url
         self.parsed = _parse(url)
         self.masked = mask(url)
-        self._storage: optuna.storages.RDBStorage | None = None
+        self._storage: StudyStorage | None = None
 
     @property
-    def storage(self) -> optuna.storages.RDBStorage:
+    def storage(self) -> "StudyStorage":
         """The RDB storage, opened (and its tables created) once."""
         if self._storage is None:
             self._storage = _open_rdb(self.url, self.parsed)
@@ -248,15 +248,39 @@ class RetryWithoutResults(optuna.storages.RetryHeartbeatStaleTrialCallback):
         super().__call__(study, question)
 
 
-class SQLiteStorage(optuna.storages.RDBStorage):
-    """Optuna's RDB storage on an SQLite file, where a worker's claim of a waiting (enqueued) trial
+class StudyStorage(optuna.storages.RDBStorage):
+    """Optuna's RDB storage, remembering the last trial this process started (created, or claimed
+    from WAITING). The database going away inside `study.ask` (the sampler reading the trials) leaves
+    a trial RUNNING that no objective ever ran and no heartbeat ever reached: Optuna's stale check
+    passes over it, and only the process that started it can know it is cut off."""
+
+    started_trial_id: int | None = None
+
+    def create_new_trial(self, study_id: int, template_trial: optuna.trial.FrozenTrial | None = None) -> int:
+        trial_id = super().create_new_trial(study_id, template_trial)
+        if template_trial is None or template_trial.state == TrialState.RUNNING:  # not one enqueued
+            self.started_trial_id = trial_id
+        return trial_id
+
+    def set_trial_state_values(self, trial_id: int, state: TrialState, values: Sequence[float] | None = None) -> bool:
+        changed = self._set_state_values(trial_id, state, values)
+        if changed and state == TrialState.RUNNING:
+            self.started_trial_id = trial_id
+        return changed
+
+    def _set_state_values(self, trial_id: int, state: TrialState, values: Sequence[float] | None) -> bool:
+        return super().set_trial_state_values(trial_id, state, values)
+
+
+class SQLiteStorage(StudyStorage):
+    """The study storage on an SQLite file, where a worker's claim of a waiting (enqueued) trial
     is one conditional UPDATE. Optuna reads the trial's state and then writes RUNNING, relying on
     SELECT ... FOR UPDATE to keep a second worker out between the two; SQLite ignores FOR UPDATE,
     and two workers then ran the same enqueued trial while the next one stayed waiting."""
 
-    def set_trial_state_values(self, trial_id: int, state: TrialState, values: Sequence[float] | None = None) -> bool:
+    def _set_state_values(self, trial_id: int, state: TrialState, values: Sequence[float] | None) -> bool:
         if state != TrialState.RUNNING or values is not None:
-            return super().set_trial_state_values(trial_id, state, values)
+            return super()._set_state_values(trial_id, state, values)
         trial_model = models.TrialModel
         session = self.scoped_session()
         try:
@@ -273,11 +297,11 @@ class SQLiteStorage(optuna.storages.RDBStorage):
             raise optuna.exceptions.StorageInternalError(f"claiming trial {trial_id} failed") from error
         if claimed:
             return True
-        return super().set_trial_state_values(trial_id, state)  # False, or Optuna's error for a finished trial
+        return super()._set_state_values(trial_id, state, None)  # False, or Optuna's error for a finished trial
 
 
-def _open_rdb(url: str, parsed: sqlalchemy.engine.URL) -> optuna.storages.RDBStorage:
-    kind = optuna.storages.RDBStorage
+def _open_rdb(url: str, parsed: sqlalchemy.engine.URL) -> StudyStorage:
+    kind = StudyStorage
     if parsed.get_backend_name() == "sqlite":
         _prepare_sqlite(parsed)
         kind, engine_kwargs = SQLiteStorage, {"connect_args": {"timeout": SQLITE_BUSY_TIMEOUT_S}}

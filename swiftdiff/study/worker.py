@@ -237,21 +237,23 @@ class Objective:
         return self.session.storage.get_trial(self.answered._trial_id).state.is_finished()
 
     def fail_cut_off(self) -> None:
-        """After an outage, the trial this worker was running when the database went away, if still
-        RUNNING, is failed here and its parameters run again (as for a stale heartbeat). Optuna's
-        heartbeat check passes over a RUNNING trial whose first heartbeat never reached the
-        database: left alone, such a trial would hold its slot for ever and the study never end."""
-        if self.answered is None:
+        """After an outage, the trial this worker started last, if still RUNNING, is failed here and
+        its parameters run again (as for a stale heartbeat): the outage cut it off wherever it was,
+        in its training or inside `study.ask` before its objective ran. Optuna's heartbeat check
+        passes over a RUNNING trial whose first heartbeat never reached the database: left alone,
+        such a trial would hold its slot for ever and the study never end."""
+        storage = self.session.storage
+        trial_id, storage.started_trial_id = storage.started_trial_id, None
+        if trial_id is None:
             return
-        storage, number = self.session.storage, self.answered.number
-        trial_id, self.answered = self.answered._trial_id, None
         try:
-            if storage.get_trial(trial_id).state != TrialState.RUNNING:
+            cut = storage.get_trial(trial_id)
+            if cut.state != TrialState.RUNNING:
                 return
             storage.set_trial_state_values(trial_id, state=TrialState.FAIL)
         except optuna.exceptions.UpdateFinishedTrialError:  # another worker failed it first
             return
-        log_line(f"trial {number}: cut off by the outage; failed here, its parameters to run again")
+        log_line(f"trial {cut.number}: cut off by the outage; failed here, its parameters to run again")
         retry = storage.get_heartbeat_stale_trial_callback()
         if retry is not None:
             retry(self.study, storage.get_trial(trial_id))

@@ -45,19 +45,43 @@ def test_a_trial_cut_off_before_its_first_heartbeat_is_failed_and_run_again(tmp_
     study = optuna.create_study(storage=session.storage, study_name="cut")
     study.enqueue_trial({"x": 0.3})
     with pytest.warns(UserWarning, match="Heartbeat"):  # a trial asked outside optimize, as a cut-off one looks
-        trial = study.ask({"x": FloatDistribution(0, 1)})  # RUNNING, and no heartbeat ever recorded
+        study.ask({"x": FloatDistribution(0, 1)})  # RUNNING, and no heartbeat ever recorded
     time.sleep(1.5)  # past the grace period
     with pytest.warns(optuna.exceptions.ExperimentalWarning):
         optuna.storages.fail_stale_trials(study)
     assert [t.state for t in study.trials] == [TrialState.RUNNING]  # passed over: it would hold its slot for ever
-    worker = SimpleNamespace(answered=trial, session=session, study=study)
+    worker = SimpleNamespace(session=session, study=study)
     Objective.fail_cut_off(worker)
     cut, retry = study.trials
     assert cut.state == TrialState.FAIL and retry.state == TrialState.WAITING and retry.params == {"x": 0.3}
-    assert retry.system_attrs["failed_trial"] == 0 and worker.answered is None
+    assert retry.system_attrs["failed_trial"] == 0
     assert "trial 0: cut off by the outage; failed here" in capsys.readouterr().out
-    Objective.fail_cut_off(SimpleNamespace(answered=trial, session=session, study=study))  # failed already
-    assert len(study.trials) == 2 and not capsys.readouterr().out
+    Objective.fail_cut_off(worker)  # the retry it enqueued is not a trial it started: left for whoever claims it
+    assert [t.state for t in study.trials] == [TrialState.FAIL, TrialState.WAITING] and not capsys.readouterr().out
+
+
+class DatabaseGoneInAsk(optuna.samplers.RandomSampler):
+    """The database going away inside `study.ask`, after the trial is written RUNNING and before
+    `optimize` starts its heartbeat and objective (Optuna reads the trial back, then calls this)."""
+
+    def before_trial(self, study, trial):
+        raise optuna.exceptions.StorageInternalError("server closed the connection unexpectedly")
+
+
+def test_a_trial_cut_off_inside_ask_before_its_objective_runs_is_failed_and_run_again(tmp_path, capsys):
+    session = StorageSession(f"sqlite:///{tmp_path / 'db.sqlite'}")
+    session.enable_heartbeat(interval=1, grace_period=1, max_retry=2)
+    optuna.create_study(storage=session.storage, study_name="cut").enqueue_trial({"x": 0.3})
+    study = optuna.load_study(study_name="cut", storage=session.storage, sampler=DatabaseGoneInAsk())
+    ran = []
+    with pytest.raises(optuna.exceptions.StorageInternalError):
+        study.optimize(lambda trial: ran.append(trial) or 1.0, n_trials=1)
+    assert not ran and [t.state for t in study.trials] == [TrialState.RUNNING]  # no objective, no heartbeat
+    Objective.fail_cut_off(SimpleNamespace(session=session, study=study))
+    cut, retry = study.trials
+    assert cut.state == TrialState.FAIL and retry.state == TrialState.WAITING
+    assert retry.system_attrs["fixed_params"] == {"x": 0.3}  # never suggested: its parameters still to come
+    assert "trial 0: cut off by the outage; failed here" in capsys.readouterr().out
 
 
 def test_worker_plan_round_robin_and_thread_split():

@@ -4,8 +4,10 @@ started elsewhere continuing the same study."""
 
 import os
 import signal
+import subprocess
 import time
 from collections import Counter
+from pathlib import Path
 
 import optuna
 import pytest
@@ -28,6 +30,16 @@ def create(capsys, spec, common) -> None:
 def pid_of(trial: optuna.trial.FrozenTrial) -> int | None:
     worker = trial.user_attrs.get("worker")
     return int(worker.rsplit(":", 1)[1]) if worker else None
+
+
+def trial_states(study: optuna.Study) -> str:
+    return ", ".join(f"{trial.number} {trial.state.name}" for trial in study.trials)
+
+
+def log_tails(folder: Path, *more: Path, lines: int = 25) -> str:
+    """The last lines of every worker's log in `folder`, and of `more`."""
+    return "\n".join(f"--- {path.name}\n" + "\n".join(path.read_text().splitlines()[-lines:])
+                     for path in [*sorted(folder.glob("worker-*.log")), *more] if path.is_file())  # fmt: skip
 
 
 def assert_artifacts_kept(study: optuna.Study, home) -> None:
@@ -176,7 +188,13 @@ def test_the_database_restarting_mid_study_loses_nothing(own_postgresql, micro_s
     own_postgresql.stop()
     time.sleep(15)
     own_postgresql.start()
-    assert launcher.wait(timeout=300) == 0, (tmp_path / "launch.log").read_text()[-2000:]  # they waited
+    try:
+        code = launcher.wait(timeout=300)
+    except subprocess.TimeoutExpired:  # say what each worker was doing when it stopped moving
+        launcher.kill()
+        pytest.fail(f"launch still running 300 s after the restart; {trial_states(load(url))}\n"
+                    + log_tails(home / "logs" / "svc", tmp_path / "launch.log"))  # fmt: skip
+    assert code == 0, (tmp_path / "launch.log").read_text()[-2000:]  # they waited
     study = load(url)
     states = Counter(trial.state for trial in study.trials)
     assert states[COMPLETE] == 12 and states[RUNNING] == states[WAITING] == 0, states
