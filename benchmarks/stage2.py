@@ -213,8 +213,9 @@ class Bench:
                f"{terms.ratio_acc:.4f}", f"{terms.ratio_inf:.3f}",
                f"{terms.ade_b:.4f}", f"{ade:.3f}", f"{apd:.3f}"]  # fmt: skip
         recorded = recorders[0]
-        estimates = ", ".join(f"epoch {epoch}: {value:.3f}" for epoch, value in recorded.values.items())
-        remark = f"(estimated at {estimates})" if estimates else ""
+        listed = {"estimated at": recorded.values, "moving average at": recorded.ema_values}
+        remark = " ".join(f"({what} {', '.join(f'epoch {epoch}: {at:.3f}' for epoch, at in values.items())})"
+                          for what, values in listed.items() if values)  # fmt: skip
         if value >= 100:  # exploded students are left out of the correlation
             return Student(row, remark)
         return Student(row, remark, value, ade, recorded.values, recorded.ema_values)
