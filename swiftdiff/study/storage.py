@@ -250,9 +250,10 @@ class RetryWithoutResults(optuna.storages.RetryHeartbeatStaleTrialCallback):
 
 class StudyStorage(optuna.storages.RDBStorage):
     """Optuna's RDB storage, remembering the last trial this process started (created, or claimed
-    from WAITING). The database going away inside `study.ask` (the sampler reading the trials) leaves
-    a trial RUNNING that no objective ever ran and no heartbeat ever reached: Optuna's stale check
-    passes over it, and only the process that started it can know it is cut off."""
+    from WAITING). The database going away inside `study.ask` (as Optuna reads the new trial back,
+    or in the sampler's `before_trial`) leaves a trial RUNNING that no objective ever ran and no
+    heartbeat ever reached: Optuna's stale check passes over it, and only the process that started
+    it can know it is cut off."""
 
     started_trial_id: int | None = None
 
