@@ -8,6 +8,7 @@ from collections.abc import Callable
 import optuna
 import torch
 from optuna.trial import TrialState
+from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from swiftdiff.progress import log_line
 from swiftdiff.records import StudentTiming, read_trial
@@ -19,24 +20,35 @@ from swiftdiff.training.loop import Callback, TrainingRun
 
 class ReportObjective(Callback):
     """Reports the estimated objective every `every` epochs, says so in the worker's log, and lets
-    the pruner stop the trial (recording the epoch it stopped at)."""
+    the pruner stop the trial (recording the epoch it stopped at). With `average_decay`, the
+    estimate is that of an exponential moving average of the weights (this decay a step) rather
+    than of the weights themselves: mid-schedule, a higher learning rate leaves the weights noisier,
+    and their estimate ranks the students by learning rate instead of by where they end."""
 
     def __init__(
         self, trial: optuna.Trial, scorer: StudentScorer, spec: StudySpec, timing: StudentTiming, every: int,
-        record: Callable[..., None],
+        record: Callable[..., None], average_decay: float | None = None,
     ) -> None:  # fmt: skip
         self.trial, self.scorer, self.spec, self.timing, self.every = trial, scorer, spec, timing, every
-        self.record = record
+        self.record, self.average_decay = record, average_decay
         self.started, self.first_epoch = time.monotonic(), 0
+        self.average: AveragedModel | None = None
 
     def on_train_start(self, run: TrainingRun) -> None:
         self.started, self.first_epoch = time.monotonic(), run.state.epoch
+        if self.average_decay is not None:  # a resumed trial's average starts again where it resumes
+            self.average = AveragedModel(run.model, multi_avg_fn=get_ema_multi_avg_fn(self.average_decay))
+
+    def on_step(self, run: TrainingRun) -> None:
+        if self.average is not None:
+            self.average.update_parameters(run.model)
 
     def on_epoch_end(self, run: TrainingRun) -> None:
         epoch, epochs = run.state.epoch, run.settings.epochs
         if epoch % self.every:
             return
-        value = self.scorer.estimate(run.model, case=self.spec.case, weights=self.spec.weights, timing=self.timing)
+        judged = run.model if self.average is None else self.average.module
+        value = self.scorer.estimate(judged, case=self.spec.case, weights=self.spec.weights, timing=self.timing)
         self.trial.report(value, step=epoch)
         pruned = self.trial.should_prune()
         elapsed = time.monotonic() - self.started

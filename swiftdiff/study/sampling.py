@@ -158,5 +158,5 @@ def _constrained(sampler: type, constraints: Callable | None, **settings: object
 def make_pruner(spec: StudySpec) -> optuna.pruners.BasePruner:
     if spec.pruner is None:
         return optuna.pruners.NopPruner()
-    settings = dict(spec.pruner)  # checked when the spec was read (spec.check_pruner)
-    return getattr(optuna.pruners, settings.pop("type"))(**settings)
+    kind = getattr(optuna.pruners, str(spec.pruner["type"]))  # checked when the spec was read (spec.check_pruner)
+    return kind(**spec.pruner_settings)

@@ -157,6 +157,18 @@ class StudySpec:
         return self.budget.trials
 
     @property
+    def pruner_settings(self) -> dict[str, object]:
+        """The pruner's own settings: its optuna.pruners class's arguments, `type` and
+        `moving_average` (ours) left out."""
+        return {name: value for name, value in (self.pruner or {}).items() if name not in PRUNER_KEYS}
+
+    @property
+    def rung_average_decay(self) -> float | None:
+        """`pruner.moving_average`: the decay a step of the moving average of the weights whose
+        estimate the pruner judges at each rung; None: the weights themselves."""
+        return (self.pruner or {}).get("moving_average")
+
+    @property
     def max_failed(self) -> int:
         """Failed trials (training diverged or ran out of memory) after which the workers stop
         rather than search on: by default as many as the budget."""
@@ -284,6 +296,7 @@ def check_in_space(spec: StudySpec, params: dict[str, float], where: str) -> Non
 # best at the end of the tiny preset's). Past it, the rung is chosen on how it ranks students
 # against the full length (benchmarks/RESULTS.md, "Headroom": epoch 16 of 80 like chance, 48 well).
 RUNG_PRUNERS = ("SuccessiveHalvingPruner", "HyperbandPruner")
+PRUNER_KEYS = ("type", "moving_average")  # the pruner section's keys that are not its class's arguments
 
 
 def warmup_epochs(preset: str, training: Training) -> int:
@@ -298,7 +311,11 @@ def check_pruner(source: str, pruner: dict | None, preset: str, training: Traini
         return
     import optuna  # here, not above: the commands that read no pruner start without it
 
-    settings = {name: value for name, value in pruner.items() if name != "type"}
+    settings = {name: value for name, value in pruner.items() if name not in PRUNER_KEYS}
+    average = pruner.get("moving_average")
+    if average is not None and (isinstance(average, bool) or not isinstance(average, float) or not 0 < average < 1):
+        raise SpecError(f"{source}: pruner.moving_average: the decay a step of the weights' moving average, "
+                        f"a number between 0 and 1 (e.g. 0.998), got {average!r}")  # fmt: skip
     known = sorted(name for name, value in vars(optuna.pruners).items() if isinstance(value, type)
                    and issubclass(value, optuna.pruners.BasePruner) and name != "BasePruner")  # fmt: skip
     if pruner["type"] not in known:

@@ -287,7 +287,8 @@ class Objective:
                 hooks.append(ShareIdleCores(self.study, trial, self.host, self.threads))
             if self.spec.pruner is not None:
                 every = max(1, run.settings.epochs // 10)
-                hooks.append(ReportObjective(trial, self.scorer, self.spec, timing, every, self._record))
+                hooks.append(ReportObjective(trial, self.scorer, self.spec, timing, every, self._record,
+                                             self.spec.rung_average_decay))  # fmt: skip
             return hooks
 
         try:

@@ -79,6 +79,14 @@ SPEC_CASES = {
         {"pruner": {"type": "SuccessiveHalving"}},
         "pruner.type: 'SuccessiveHalving' is not an optuna.pruners class (choose from: HyperbandPruner,",
     ),
+    "a moving average that does not decay": (
+        {"pruner": {"type": "MedianPruner", "moving_average": 1.0}},
+        "pruner.moving_average: the decay a step of the weights' moving average, a number between 0 and 1 "
+        "(e.g. 0.998), got 1.0",
+    ),
+    "a moving average's decay in words": (
+        {"pruner": {"type": "MedianPruner", "moving_average": "slow"}}, "pruner.moving_average: ",
+    ),
     "a pruner setting it does not take": (
         {"pruner": {"type": "MedianPruner", "min_resource": 3}}, "pruner: MedianPruner: ",
     ),

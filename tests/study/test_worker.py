@@ -91,6 +91,31 @@ def test_worker_plan_round_robin_and_thread_split():
     assert worker_plan(3, ["cpu"], cores=2) == [("cpu", 1)] * 3
 
 
+class WeightIsTheEstimate:
+    def estimate(self, model, **_):
+        return model.weight.item()
+
+
+@pytest.mark.parametrize(("decay", "reported"), [(None, 3.0), (0.5, 2.25)])
+def test_the_pruner_judges_the_weights_moving_average_where_the_spec_asks(decay, reported):
+    # a one-weight student, 1, 2 and 3 after the epoch's three steps: the weights themselves report
+    # 3; their moving average at decay 0.5 starts at 1, goes halfway to 2, then halfway to 3: 2.25
+    study = optuna.create_study(pruner=optuna.pruners.NopPruner())
+    model = torch.nn.Linear(1, 1, bias=False)
+    run = SimpleNamespace(model=model, state=SimpleNamespace(epoch=0, epoch_loss=0.0),
+                          settings=SimpleNamespace(epochs=2))  # fmt: skip
+    spec = SimpleNamespace(case="mse", weights=None, objectives=("mse",))
+    report = callbacks.ReportObjective(study.ask(), WeightIsTheEstimate(), spec, None, 1, None, average_decay=decay)
+    report.on_train_start(run)
+    for weight in (1.0, 2.0, 3.0):
+        with torch.no_grad():
+            model.weight.fill_(weight)
+        report.on_step(run)
+    run.state.epoch = 1
+    report.on_epoch_end(run)
+    assert study.trials[0].intermediate_values == {1: reported} and model.weight.item() == 3.0
+
+
 def test_the_last_trial_running_on_a_host_takes_the_idle_cores(monkeypatch, capsys):
     monkeypatch.setattr(callbacks, "all_cores", lambda: 4)
     study = optuna.create_study()
@@ -173,7 +198,7 @@ def test_a_full_length_trial_reports_at_every_tenth_and_a_successive_halving_pru
     common = ["--storage", url, "--home", str(home)]
     spec = micro_spec(
         budget={"trials": 1, "parallel": 1}, training={"epochs": 10, "batch_size": 16, "windows_per_epoch": 32},
-        pruner={"type": "SuccessiveHalvingPruner", "min_resource": 2, "reduction_factor": 3},
+        pruner={"type": "SuccessiveHalvingPruner", "min_resource": 2, "reduction_factor": 3, "moving_average": 0.9},
     )  # fmt: skip
     assert cli(capsys, "create", "--spec", str(spec), "--no-build", "--quiet", *common)[0] == 0
     assert cli(capsys, "worker", "--study", "svc", *common)[0] == 0
