@@ -12,9 +12,12 @@ search_space:
   num_layers: {low: 6, high: 12}
   latent_dim: {low: 256, high: 768}
 training: {epochs: 4000, batch_size: 256, windows_per_epoch: 50000}
-# Successive halving at the tiny preset's fractions of the schedule: the first rung at 20 %, past
-# the 10 % warm-up, the next at 60 %; the trials that lead there run all 4,000 epochs.
-pruner: {type: SuccessiveHalvingPruner, min_resource: 800, reduction_factor: 3}
+# Successive halving at the fraction of the schedule that ranks students like the full length on
+# the tiny preset (epoch 56 of 80, judged by a moving average of the weights: Spearman 0.92-0.96 on
+# two corpora, against -0.33 to 0.54 for the weights' own estimate there and at 20 %; RESULTS.md,
+# "Stage-2 settings, 2026-12-24"); the best third of the trials runs all 4,000 epochs. Not yet
+# measured at this preset's size.
+pruner: {type: SuccessiveHalvingPruner, min_resource: 2800, reduction_factor: 3, moving_average: 0.998}
 validation: {pairs: 1024, acc_samples: 50}
 timing: {samples: 50, runs: 10}
 budget: {trials: 40, parallel: 5}

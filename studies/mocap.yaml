@@ -16,10 +16,13 @@ search_space:
   num_layers: {low: 1, high: 4}
   latent_dim: {low: 64, high: 384, step: 64}
 # training: none given: the tiny preset's whole stage 2 (80 epochs, batches of 32), cut short at
-# epoch 48 by successive halving when a trial is not among the best half there: on bandai1 the
-# estimate at epoch 24 ranks students against their full-length validation balance at -0.16, at
-# 48 at 0.77 (benchmarks/RESULTS.md, "Headroom on bandai1"; on the synthetic default 24 ranks at 0.61)
-pruner: {type: SuccessiveHalvingPruner, min_resource: 48, reduction_factor: 2}
+# epoch 56 by successive halving when a trial is not among the best half there, judged by a moving
+# average of its weights: on bandai1 the weights' own estimate ranks ten students (1 x 256 and
+# 2 x 128, lr 0.003-0.05) against their full-length validation balance at 0.03 at epoch 24, 0.16 at
+# 48, 0.54 at 56 (low learning rates lead mid-schedule and finish behind); the moving average at
+# 0.81 at 48 and 0.96 at 56 (0.50 and 0.92 on the synthetic default; benchmarks/RESULTS.md,
+# "Stage-2 settings, 2026-12-24")
+pruner: {type: SuccessiveHalvingPruner, min_resource: 56, reduction_factor: 2, moving_average: 0.998}
 validation: {pairs: 128, acc_samples: 10}
 timing: {samples: 50, runs: 10}
 budget: {trials: 8, parallel: 2}
