@@ -159,4 +159,20 @@ def make_pruner(spec: StudySpec) -> optuna.pruners.BasePruner:
     if spec.pruner is None:
         return optuna.pruners.NopPruner()
     kind = getattr(optuna.pruners, str(spec.pruner["type"]))  # checked when the spec was read (spec.check_pruner)
-    return kind(**spec.pruner_settings)
+    return _sparing_the_preset(kind)(**spec.pruner_settings)
+
+
+def _sparing_the_preset(kind: type[optuna.pruners.BasePruner]) -> type[optuna.pruners.BasePruner]:
+    """The spec's pruner class, except that it never cuts the preset's own trial: that trial is
+    the baseline every other is set beside (`versus_preset`, `best`, `report`). Successive halving
+    promotes the first trial to reach a rung, but the preset's is not always first there: a
+    smaller student started beside it on another worker gets there sooner, and on bandai1 one
+    outranked it at the rung and the preset's trial was cut. Its rung values are still recorded, so
+    the others are judged against it. A subclass, not a wrapper: the samplers recognise
+    HyperbandPruner by its class, to model each of its brackets apart."""
+
+    class SparingThePreset(kind):
+        def prune(self, study: optuna.Study, trial: FrozenTrial) -> bool:
+            return super().prune(study, trial) and not read_trial(trial).is_preset
+
+    return SparingThePreset

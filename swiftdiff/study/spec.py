@@ -294,7 +294,9 @@ def check_in_space(spec: StudySpec, params: dict[str, float], where: str) -> Non
 # Pruners that judge trials at rungs from `min_resource` epochs on: Optuna's default (`auto`, or 1)
 # judges them inside the warm-up, while the learning rate still rises and the loss spikes (74x its
 # best at the end of the tiny preset's). Past it, the rung is chosen on how it ranks students
-# against the full length (benchmarks/RESULTS.md, "Headroom": epoch 16 of 80 like chance, 48 well).
+# against the full length (benchmarks/RESULTS.md, "Headroom": architectures at one learning rate,
+# epoch 16 of 80 like chance, 48 well; "Stage-2 settings, 2026-12-24": across learning rates, 56
+# with `moving_average`).
 RUNG_PRUNERS = ("SuccessiveHalvingPruner", "HyperbandPruner")
 PRUNER_KEYS = ("type", "moving_average")  # the pruner section's keys that are not its class's arguments
 

@@ -5,7 +5,8 @@ import json
 import optuna
 from optuna.trial import TrialState
 
-from swiftdiff.study.sampling import PrunedAsComplete, make_sampler, trial_seed
+from swiftdiff.records import Origin, question
+from swiftdiff.study.sampling import PrunedAsComplete, make_pruner, make_sampler, trial_seed
 from swiftdiff.study.spec import parse_spec, spec_from_dict
 from tests.study.conftest import cli, load, write_spec
 
@@ -96,3 +97,26 @@ def test_the_gp_counts_pruned_trials_at_their_last_rung_where_the_spec_asks(tmp_
 
     assert "lr" in proposed(True)  # three pruned trials with rungs: the GP's start is over
     assert proposed(False) == {}  # none completed: still the random start
+
+
+def test_the_pruner_never_cuts_the_presets_own_trial_and_judges_the_others_against_it(tmp_path):
+    """Successive halving at epoch 3, the best half going on. A smaller student on another worker
+    reaches the rung first (0.5: promoted, the first there); the preset's trial comes second and
+    worse (0.9), where it would be cut, and goes on; a third trial between the two (0.7), judged
+    against both, is cut. Hyperband stays a HyperbandPruner, so the samplers still model each
+    bracket apart."""
+    raw = json.loads(write_spec(tmp_path / "spec.yaml", tmp_path).read_text())
+    pruner = {"type": "SuccessiveHalvingPruner", "min_resource": 3, "reduction_factor": 2}
+    study = optuna.create_study(pruner=make_pruner(parse_spec(raw | {"training": {"epochs": 20}, "pruner": pruner})))
+    study.enqueue_trial({"lr": 0.02}, user_attrs=question(Origin.PRESET, "the tiny preset's own"))
+    preset, smaller, third = study.ask(), study.ask(), study.ask()
+    assert preset.user_attrs["origin"] == Origin.PRESET.value and "origin" not in smaller.user_attrs
+    decisions = []
+    for trial, value in ((smaller, 0.5), (preset, 0.9), (third, 0.7)):
+        trial.report(value, step=3)
+        decisions.append(trial.should_prune())
+    assert decisions == [False, False, True]
+    assert study.trials[0].system_attrs["completed_rung_0"] == 0.9  # the preset's rung value, recorded
+    hyperband = {"type": "HyperbandPruner", "min_resource": 3, "max_resource": 20, "reduction_factor": 3}
+    made = make_pruner(parse_spec(raw | {"training": {"epochs": 20}, "pruner": hyperband}))
+    assert isinstance(made, optuna.pruners.HyperbandPruner)
