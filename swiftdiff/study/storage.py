@@ -257,11 +257,14 @@ class StudyStorage(optuna.storages.RDBStorage):
 
     started_trial_id: int | None = None
 
-    def create_new_trial(self, study_id: int, template_trial: optuna.trial.FrozenTrial | None = None) -> int:
-        trial_id = super().create_new_trial(study_id, template_trial)
+    def _create_new_trial(
+        self, study_id: int, template_trial: optuna.trial.FrozenTrial | None = None
+    ) -> optuna.trial.FrozenTrial:
+        # The private one: Optuna's cached storage, which `study.ask` goes through, calls it directly.
+        trial = super()._create_new_trial(study_id, template_trial)
         if template_trial is None or template_trial.state == TrialState.RUNNING:  # not one enqueued
-            self.started_trial_id = trial_id
-        return trial_id
+            self.started_trial_id = trial._trial_id
+        return trial
 
     def set_trial_state_values(self, trial_id: int, state: TrialState, values: Sequence[float] | None = None) -> bool:
         changed = self._set_state_values(trial_id, state, values)

@@ -68,10 +68,15 @@ class DatabaseGoneInAsk(optuna.samplers.RandomSampler):
         raise optuna.exceptions.StorageInternalError("server closed the connection unexpectedly")
 
 
-def test_a_trial_cut_off_inside_ask_before_its_objective_runs_is_failed_and_run_again(tmp_path, capsys):
+@pytest.mark.parametrize("enqueued", [True, False], ids=["claimed-from-waiting", "created"])
+def test_a_trial_cut_off_inside_ask_before_its_objective_runs_is_failed_and_run_again(enqueued, tmp_path, capsys):
+    """Both ways `study.ask` starts a trial: claiming an enqueued one, and creating one (Optuna's
+    cached storage creates it through the RDB storage's private `_create_new_trial`)."""
     session = StorageSession(f"sqlite:///{tmp_path / 'db.sqlite'}")
     session.enable_heartbeat(interval=1, grace_period=1, max_retry=2)
-    optuna.create_study(storage=session.storage, study_name="cut").enqueue_trial({"x": 0.3})
+    created = optuna.create_study(storage=session.storage, study_name="cut")
+    if enqueued:
+        created.enqueue_trial({"x": 0.3})
     study = optuna.load_study(study_name="cut", storage=session.storage, sampler=DatabaseGoneInAsk())
     ran = []
     with pytest.raises(optuna.exceptions.StorageInternalError):
@@ -80,7 +85,7 @@ def test_a_trial_cut_off_inside_ask_before_its_objective_runs_is_failed_and_run_
     Objective.fail_cut_off(SimpleNamespace(session=session, study=study))
     cut, retry = study.trials
     assert cut.state == TrialState.FAIL and retry.state == TrialState.WAITING
-    assert retry.system_attrs["fixed_params"] == {"x": 0.3}  # never suggested: its parameters still to come
+    assert retry.system_attrs.get("fixed_params") == ({"x": 0.3} if enqueued else None)  # never suggested
     assert "trial 0: cut off by the outage; failed here" in capsys.readouterr().out
 
 
