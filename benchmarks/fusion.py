@@ -8,12 +8,16 @@ interleaved so a drifting host slows every form alike:
   the products around them;
 - ONNX Runtime: the module exported alone, at ONNX Runtime's highest graph optimisation level;
 - ONNX Runtime, transformer optimizer: the same graph through `onnxruntime.transformers`'
-  optimizer first (its LayerNormalization, Gelu, BiasGelu and SkipLayerNormalization fusions).
+  optimizer first (its LayerNormalization, Gelu, BiasGelu and SkipLayerNormalization fusions);
+- fused kernels: the packed form with the work between its products in the C++ kernels built
+  here (swiftdiff/models/fused.py), what `predict` runs where they build;
+- where the CPU has bfloat16 products, the packed form and the fused kernels again with them, timed
+  interleaved with each other.
 
 Each row: the network's median time for K samples of one observation (batch K), its ratio to the
-packed form's, its floor (the module's floating-point operations over the square matrix product's
-rate, measured around the row) and the largest difference from the module's output, relative to
-the output's size.
+packed form's in the same precision, its floor (the module's floating-point operations over the
+square matrix product's rate in that precision, measured around the row's group) and the largest
+difference from the module's output, relative to the output's size.
 
     python -m benchmarks.fusion [--smoke] [--samples 1 10 50] [--runs 30]
 """
@@ -35,7 +39,8 @@ from swiftdiff.data import H36M_CONFIG
 from swiftdiff.dct import N_PRE
 from swiftdiff.export.graph import write_onnx
 from swiftdiff.models import SwiftDiffDenoiser
-from swiftdiff.models.packed import PackedSwiftDiff
+from swiftdiff.models.fused import FusedSwiftDiff, load_fused_kernels, why_not_fused
+from swiftdiff.models.packed import PackedSwiftDiff, packing_available
 
 Network = Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor]
 
@@ -142,38 +147,45 @@ def main(argv: list[str] | None = None) -> int:
     rates = Rates(torch.device("cpu"), 256 if args.smoke else 1024)
     print(describe(), flush=True)
     model = balance_student(args.smoke)
-    rows, notes = [], []
+    fused = load_fused_kernels()
+    precisions = ["float32", "bfloat16"] if packing_available("bfloat16") else ["float32"]
+    rows, notes = [], [] if fused else [f"No fused kernels: {why_not_fused()}."]
     with tempfile.TemporaryDirectory() as folder:
         generator = torch.Generator().manual_seed(0)
         exported = export_network(model, Path(folder) / "network.onnx")
-        optimized, fused = transformer_optimized(exported, Path(folder) / "optimized.onnx")
+        optimized, fusions = transformer_optimized(exported, Path(folder) / "optimized.onnx")
         notes.append("The transformer optimizer's fusions: "
-                     + (", ".join(f"{name} {count}" for name, count in fused.items()) or "none") + ".")  # fmt: skip
+                     + (", ".join(f"{name} {count}" for name, count in fusions.items()) or "none") + ".")  # fmt: skip
         for samples in args.samples:
             shape = (samples, N_PRE, model.input_feats)
             example = (torch.randn(shape, generator=generator), torch.zeros(samples),
                        torch.randn(shape, generator=generator))  # fmt: skip
             onednn = OneDnnGraph(model, example)
-            forms: dict[str, Network] = {
-                "packed": torch.jit.script(PackedSwiftDiff(model)),
-                "oneDNN Graph": onednn,
-                "ONNX Runtime": OnnxNetwork(exported),
-                "ONNX Runtime, transformer optimizer": OnnxNetwork(optimized),
-            }
+            notes.append(f"K = {samples}: oneDNN Graph ran {onednn.fused_groups} fused groups.")
             with torch.inference_mode():
                 expected = model(*example)
-                differences = {name: relative_difference(form(*example), expected) for name, form in forms.items()}
-            notes.append(f"K = {samples}: oneDNN Graph ran {onednn.fused_groups} fused groups.")
-            seconds, rate = rates.around("float32", lambda: interleaved(forms, example, runs))  # noqa: B023
-            floor = network_flops(model, example) / rate
-            for name, median in seconds.items():
-                rows.append([str(samples), name, f"{median * 1e3:.2f}", f"{median / seconds['packed']:.3f}",
-                             f"{floor * 1e3:.3g}", f"{median / floor:.2f}", f"{differences[name]:.1e}"])  # fmt: skip
-                print(" | ".join(rows[-1]), flush=True)
-    header = ["K", "form", "network (ms)", "/ packed", "floor (ms)", "time / floor", "largest difference / output"]
+            for precision in precisions:
+                packed = PackedSwiftDiff(model, precision=precision)
+                forms: dict[str, Network] = {"packed": torch.jit.script(packed)}
+                if precision == "float32":
+                    forms |= {"oneDNN Graph": onednn, "ONNX Runtime": OnnxNetwork(exported),
+                              "ONNX Runtime, transformer optimizer": OnnxNetwork(optimized)}  # fmt: skip
+                if fused:
+                    forms["fused kernels"] = torch.jit.script(FusedSwiftDiff(packed))
+                with torch.inference_mode():
+                    differences = {name: relative_difference(form(*example), expected) for name, form in forms.items()}
+                seconds, rate = rates.around(precision, lambda: interleaved(forms, example, runs))  # noqa: B023
+                floor = network_flops(model, example) / rate
+                for name, median in seconds.items():
+                    rows.append([str(samples), precision, name, f"{median * 1e3:.2f}",
+                                 f"{median / seconds['packed']:.3f}", f"{floor * 1e3:.3g}", f"{median / floor:.2f}",
+                                 f"{differences[name]:.1e}"])  # fmt: skip
+                    print(" | ".join(rows[-1]), flush=True)
+    header = ["K", "precision", "form", "network (ms)", "/ packed", "floor (ms)", "time / floor",
+              "largest difference / output"]  # fmt: skip
     table = markdown_table(header, rows)
-    notes.append(f"Matrix-multiply rate measured around each K's timings: {rates.summary()}; {runs} calls of each "
-                 f"form per K, interleaved.")  # fmt: skip
+    notes.append(f"Matrix-multiply rate measured around each group's timings: {rates.summary()}; {runs} calls of "
+                 f"each form per K, interleaved within its precision.")  # fmt: skip
     print("\n" + table + "\n\n" + "\n".join(notes))
     append_results("The balance student's network fused" + (" (smoke)" if args.smoke else ""), table,
                    "\n".join(notes), args.results)  # fmt: skip

@@ -22,6 +22,7 @@ from swiftdiff.errors import SwiftDiffError
 from swiftdiff.host_gate import OPEN, Gate
 from swiftdiff.metrics import MetricAverager
 from swiftdiff.models import SwiftDiffDenoiser
+from swiftdiff.models.fused import FusedSwiftDiff, load_fused_kernels
 from swiftdiff.models.packed import PackedSwiftDiff, packing_available
 from swiftdiff.progress import progress_bar
 
@@ -30,8 +31,9 @@ class Predictor:
     """A denoiser (in eval mode) with its sampler: S DDIM steps for a teacher, one step otherwise.
 
     With final=True (the weights will not change: a loaded checkpoint, a trained student) `predict`
-    runs the network in its fastest form on the CPU: a SwiftDiff MLP packed for oneDNN and scripted
-    (swiftdiff/models/packed.py), any other denoiser as a TorchScript trace frozen and optimised for
+    runs the network in its fastest form on the CPU: a SwiftDiff MLP packed for oneDNN, the work
+    between its products in fused kernels where they build here (swiftdiff/models/fused.py), and
+    scripted (swiftdiff/models/packed.py), any other denoiser as a TorchScript trace frozen and optimised for
     inference. Both equal the module's output within float rounding (benchmarks/RESULTS.md has the
     times). A model still in training must stay final=False: both forms hold its weights as
     constants.
@@ -69,7 +71,8 @@ class Predictor:
     def _inference_network(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> Callable[..., torch.Tensor]:
         on_cpu = self.device.type == "cpu"
         if self.final and on_cpu and isinstance(self.model, SwiftDiffDenoiser) and packing_available(self.precision):
-            return torch.jit.script(PackedSwiftDiff(self.model, precision=self.precision))
+            packed = PackedSwiftDiff(self.model, precision=self.precision)
+            return torch.jit.script(FusedSwiftDiff(packed) if load_fused_kernels() else packed)
         if self.final and on_cpu:
             return torch.jit.optimize_for_inference(torch.jit.trace(self.model.eval(), (x, t, cond), check_trace=False))
         return self.model

@@ -77,12 +77,17 @@ class PackedMixerBlock(nn.Module):
         return torch.sigmoid(functional.linear(squeezed, self.excite_weight)).unsqueeze(-1)  # (B, 21, 1)
 
     def forward(self, h: torch.Tensor) -> torch.Tensor:
-        batch = h.shape[0]
         z = functional.layer_norm(h, [self.dim], self.norm1_weight, self.norm1_bias, self.eps)
         y = torch.matmul(self.token1_weight, z).add_(self.token1_bias)  # mixes the 21 tokens
         y = torch.matmul(self.token2_weight, functional.gelu(y)).add_(self.token2_bias)
         h = torch.addcmul(h, y, self.gate(y))
-        z = functional.layer_norm(h, [self.dim], self.norm2_weight, self.norm2_bias, self.eps).reshape(-1, self.dim)
+        y = self.mix_channels(functional.layer_norm(h, [self.dim], self.norm2_weight, self.norm2_bias, self.eps))
+        return torch.addcmul(h, y, self.gate(y))
+
+    def mix_channels(self, z: torch.Tensor) -> torch.Tensor:
+        """(B, 21, D) normalised -> the channel MLP's output (B, 21, D), float32."""
+        batch = z.shape[0]
+        z = z.reshape(-1, self.dim)
         if self.low_precision:
             z = z.to(torch.bfloat16)
         if self.fuse_gelu:
@@ -91,8 +96,7 @@ class PackedMixerBlock(nn.Module):
             y = torch.ops.mkldnn._linear_pointwise(z, self.channel1_weight, self.channel1_bias, "none", [], "")
             y = functional.gelu(y)
         y = torch.ops.mkldnn._linear_pointwise(y, self.channel2_weight, self.channel2_bias, "none", [], "")
-        y = y.reshape(batch, -1, self.dim).float()
-        return torch.addcmul(h, y, self.gate(y))
+        return y.reshape(batch, -1, self.dim).float()
 
 
 class PackedSwiftDiff(nn.Module):
@@ -111,8 +115,15 @@ class PackedSwiftDiff(nn.Module):
         )
 
     def forward(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        token = functional.linear(cond.reshape(cond.shape[0], -1), self.cond_weight, self.cond_bias).unsqueeze(1)
-        h = torch.cat([token, functional.linear(x, self.joint_weight, self.joint_bias)], dim=1)  # (B, 21, D)
+        h = self.embed(x, cond)
         for block in self.blocks:
             h = block(h)
+        return self.project(h)
+
+    def embed(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        """The residual stream (B, 21, D): the condition's token, then the 20 coefficients'."""
+        token = functional.linear(cond.reshape(cond.shape[0], -1), self.cond_weight, self.cond_bias).unsqueeze(1)
+        return torch.cat([token, functional.linear(x, self.joint_weight, self.joint_bias)], dim=1)
+
+    def project(self, h: torch.Tensor) -> torch.Tensor:
         return functional.linear(h[:, 1:], self.out_weight, self.out_bias)
