@@ -1,9 +1,10 @@
 """A robot's control loop at 50 Hz: test sequences of the default synthetic dataset replayed in real
 time; at every tick the last t_his frames (DLow's 32 joints, world frame) go to the paper-size
 SwiftDiff-balance student (10 x 768, random weights: time does not depend on them), which predicts
-K = 10 futures in joint positions. Per runtime and precision: the packed torch path through
-`swiftdiff.load_predictor`'s `predict` (float32, and bfloat16 where the CPU has it) and the whole
-one-step ONNX graph in ONNX Runtime with 1 and 2 threads (where the onnx extra is installed). It
+K = 10 futures in joint positions. Per runtime and precision: the torch path (packed, its small
+operators fused where the kernels build) through `swiftdiff.load_predictor`'s `predict` (float32,
+and bfloat16 where the CPU has it) and the whole one-step ONNX graph in ONNX Runtime with 1 and 2
+threads (where the onnx extra is installed). It
 reports each tick's latency (p50, p99, max) and the share of ticks whose prediction took longer than
 the 20 ms between two ticks; the goal is no misses at p99 with the fastest accurate path.
 `--student` replays a trained student first (a checkpoint `swiftdiff-study export` wrote, e.g. the
@@ -31,6 +32,7 @@ from swiftdiff.errors import SwiftDiffError
 from swiftdiff.export.graph import export_onnx
 from swiftdiff.locations import DEFAULT_HOME
 from swiftdiff.models import SwiftDiffConfig, build_denoiser
+from swiftdiff.models.fused import load_fused_kernels
 from swiftdiff.models.packed import packing_available
 from swiftdiff.prediction import Predictor
 from swiftdiff.presets import H36M, TINY
@@ -129,9 +131,10 @@ def main(argv: list[str] | None = None) -> int:
         steps[f"{trained_size} student ({args.student.name}), predict"] = deployed_step(
             trained, args.samples, Path(folder.name) / "student"
         )
-    steps["torch packed, float32"] = torch_step(checkpoint, "float32", args.samples)
+    form = "torch fused" if load_fused_kernels() else "torch packed"  # what predict runs here
+    steps[f"{form}, float32"] = torch_step(checkpoint, "float32", args.samples)
     if packing_available("bfloat16"):
-        steps["torch packed, bfloat16"] = torch_step(checkpoint, "bfloat16", args.samples)
+        steps[f"{form}, bfloat16"] = torch_step(checkpoint, "bfloat16", args.samples)
     try:
         import onnxruntime  # noqa: F401
     except ImportError:
