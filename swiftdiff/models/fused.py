@@ -70,9 +70,8 @@ def load_fused_kernels() -> bool:
             return False
         try:
             path = library_path()
-            if not path.exists():
-                _build(path)
-            torch.ops.load_library(str(path))
+            if path.exists() or not _build(path):
+                torch.ops.load_library(str(path))
             _loaded = str(path)
         except Exception as error:  # no compiler, a failed build, a read-only cache: the packed form runs
             said = str(error).strip().splitlines() or [type(error).__name__]
@@ -85,10 +84,12 @@ def why_not_fused() -> str | None:
     return _unavailable
 
 
-def _build(path: Path) -> None:
+def _build(path: Path) -> bool:
     """Builds into a folder of its own and moves the library into place: processes that build at
-    once wait on one lock, and one killed mid-build leaves no half-written library behind."""
-    search = os.pathsep.join([_ninja_folder(), os.environ.get("PATH", "")])
+    once wait on one lock, and one killed mid-build leaves no half-written library behind. True
+    when this process built it (torch's build has loaded it then), False when another had."""
+    search = os.pathsep.join(folder for folder in [_ninja_folder(), *os.environ.get("PATH", "").split(os.pathsep)]
+                             if folder)  # fmt: skip
     missing = [tool for tool in ("ninja", "c++") if shutil.which(tool, path=search) is None]
     if missing:
         raise RuntimeError(f"{' and '.join(missing)} not found")
@@ -97,12 +98,13 @@ def _build(path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     with FileLock(str(path) + ".lock"), _path(search):
         if path.exists():  # another process built it while this one waited
-            return
+            return False
         with tempfile.TemporaryDirectory(dir=path.parent) as folder, warnings.catch_warnings():
             warnings.simplefilter("ignore")
             load(name=LIBRARY, sources=[str(SOURCE)], extra_cflags=build_flags(), build_directory=folder,
                  is_python_module=False, verbose=False)  # fmt: skip
             os.replace(Path(folder) / f"{LIBRARY}.so", path)
+    return True
 
 
 def _ninja_folder() -> str:
@@ -130,7 +132,8 @@ def _path(search: str) -> Iterator[None]:
 
 class FusedMixerBlock(nn.Module):
     """A packed block whose work between products runs in the fused kernels. It takes the residual
-    stream h and its normalised form z and returns the next block's z (h itself after the last)."""
+    stream h (updated in place) and its normalised form z and returns the next block's z (after
+    the last block: h)."""
 
     next_norm_weight: torch.Tensor | None
     next_norm_bias: torch.Tensor | None
@@ -150,8 +153,11 @@ class FusedMixerBlock(nn.Module):
         z = kernels.gated_residual_norm(h, y, block.squeeze_weight, block.excite_weight, block.norm2_weight,
                                         block.norm2_bias, block.eps)  # fmt: skip
         y = block.mix_channels(z)
-        return kernels.gated_residual_norm(h, y, block.squeeze_weight, block.excite_weight, self.next_norm_weight,
-                                           self.next_norm_bias, self.next_eps)  # fmt: skip
+        weight, bias = self.next_norm_weight, self.next_norm_bias
+        if weight is None or bias is None:  # the last block: nothing to normalise for
+            kernels.gated_residual_(h, y, block.squeeze_weight, block.excite_weight)
+            return h
+        return kernels.gated_residual_norm(h, y, block.squeeze_weight, block.excite_weight, weight, bias, self.next_eps)
 
 
 class FusedSwiftDiff(nn.Module):

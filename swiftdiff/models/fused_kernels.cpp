@@ -6,12 +6,12 @@
 #include <ATen/Parallel.h>
 #include <ATen/core/Tensor.h>
 #include <ATen/cpu/vec/vec.h>
+#include <ATen/MemoryOverlap.h>
 #include <ATen/ops/empty_like.h>
 #include <torch/library.h>
 
 #include <algorithm>
 #include <cmath>
-#include <optional>
 #include <vector>
 
 namespace {
@@ -121,16 +121,14 @@ at::Tensor mix_tokens(const at::Tensor& z, const at::Tensor& w1, const at::Tenso
   return y;
 }
 
-// h += y * gate(y), the squeeze-excitation gate of each token from every token's channel mean; then
-// the layer norm of h over its channels where a weight and bias are given (z), else h itself. h is
-// updated in place: the residual stream the next half-block adds to.
-at::Tensor gated_residual_norm(at::Tensor h, const at::Tensor& y, const at::Tensor& squeeze, const at::Tensor& excite,
-                               const std::optional<at::Tensor>& weight, const std::optional<at::Tensor>& bias,
-                               double eps) {
+// h += y * gate(y), in place, the squeeze-excitation gate of each token from every token's channel
+// mean; then, where z is given, z = the layer norm of h over its channels (weight w, bias b).
+void add_gated(at::Tensor& h, const at::Tensor& y, const at::Tensor& squeeze, const at::Tensor& excite,
+               const float* wp, const float* bp, float eps, float* zp) {
   check_stream(h, "h");
   check_stream(y, "y");
   TORCH_CHECK(h.sizes() == y.sizes(), "h and y differ in shape");
-  TORCH_CHECK(weight.has_value() == bias.has_value(), "a layer norm needs both its weight and its bias");
+  at::assert_no_partial_overlap(h, y);
   const int64_t batch = h.size(0), tokens = h.size(1), dim = h.size(2), rows = batch * tokens;
   const int64_t hidden = squeeze.size(0);
   const auto sq = float_matrix(squeeze, hidden, tokens, "squeeze"), ex = float_matrix(excite, tokens, hidden, "excite");
@@ -166,11 +164,6 @@ at::Tensor gated_residual_norm(at::Tensor h, const at::Tensor& y, const at::Tens
     for (int64_t t = 0; t < tokens; ++t) g[t] = 1.0f / (1.0f + std::exp(-logits[t]));
   }
 
-  const bool norm = weight.has_value();
-  const at::Tensor wc = norm ? float_matrix(*weight, dim, 1, "weight") : at::Tensor();
-  const at::Tensor bc = norm ? float_matrix(*bias, dim, 1, "bias") : at::Tensor();
-  at::Tensor z = norm ? at::empty_like(h) : h;
-  float* zp = z.data_ptr<float>();
   at::parallel_for(0, rows, 8, [&](int64_t begin, int64_t end) {
     for (int64_t r = begin; r < end; ++r) {
       float* hr = hp + r * dim;
@@ -185,7 +178,7 @@ at::Tensor gated_residual_norm(at::Tensor h, const at::Tensor& y, const at::Tens
       }
       float sum = horizontal_sum(acc);
       for (; d < dim; ++d) sum += (hr[d] += yr[d] * gate[r]);
-      if (!norm) continue;
+      if (zp == nullptr) continue;
       const float mean = sum / dim;  // the row is in the cache: a second pass for the variance
       Vec squares(0.0f);
       for (d = 0; d + Vec::size() <= dim; d += Vec::size()) {
@@ -194,8 +187,7 @@ at::Tensor gated_residual_norm(at::Tensor h, const at::Tensor& y, const at::Tens
       }
       float variance = horizontal_sum(squares);
       for (; d < dim; ++d) variance += (hr[d] - mean) * (hr[d] - mean);
-      const float rstd = 1.0f / std::sqrt(variance / dim + static_cast<float>(eps));
-      const float *wp = wc.data_ptr<float>(), *bp = bc.data_ptr<float>();
+      const float rstd = 1.0f / std::sqrt(variance / dim + eps);
       float* zr = zp + r * dim;
       for (d = 0; d + Vec::size() <= dim; d += Vec::size()) {
         const Vec normed = (Vec::loadu(hr + d) - Vec(mean)) * Vec(rstd);
@@ -204,7 +196,22 @@ at::Tensor gated_residual_norm(at::Tensor h, const at::Tensor& y, const at::Tens
       for (; d < dim; ++d) zr[d] = (hr[d] - mean) * rstd * wp[d] + bp[d];
     }
   });
+}
+
+// h += y * gate(y) in place, and the next product's input: the layer norm of the new h.
+at::Tensor gated_residual_norm(at::Tensor h, const at::Tensor& y, const at::Tensor& squeeze, const at::Tensor& excite,
+                               const at::Tensor& weight, const at::Tensor& bias, double eps) {
+  const int64_t dim = h.dim() == 3 ? h.size(2) : 0;
+  const auto wc = float_matrix(weight, dim, 1, "weight"), bc = float_matrix(bias, dim, 1, "bias");
+  at::Tensor z = at::empty_like(h);
+  add_gated(h, y, squeeze, excite, wc.data_ptr<float>(), bc.data_ptr<float>(), static_cast<float>(eps),
+            z.data_ptr<float>());
   return z;
+}
+
+// h += y * gate(y) in place, with no norm after it: the last block's.
+void gated_residual_(at::Tensor h, const at::Tensor& y, const at::Tensor& squeeze, const at::Tensor& excite) {
+  add_gated(h, y, squeeze, excite, nullptr, nullptr, 0.0f, nullptr);
 }
 
 }  // namespace
@@ -212,11 +219,13 @@ at::Tensor gated_residual_norm(at::Tensor h, const at::Tensor& y, const at::Tens
 TORCH_LIBRARY(swiftdiff_fused, m) {
   m.def("mix_tokens(Tensor z, Tensor w1, Tensor b1, Tensor w2, Tensor b2) -> Tensor");
   m.def(
-      "gated_residual_norm(Tensor(a!) h, Tensor y, Tensor squeeze, Tensor excite, Tensor? weight, Tensor? bias, "
+      "gated_residual_norm(Tensor(a!) h, Tensor y, Tensor squeeze, Tensor excite, Tensor weight, Tensor bias, "
       "float eps) -> Tensor");
+  m.def("gated_residual_(Tensor(a!) h, Tensor y, Tensor squeeze, Tensor excite) -> ()");
 }
 
 TORCH_LIBRARY_IMPL(swiftdiff_fused, CPU, m) {
   m.impl("mix_tokens", &mix_tokens);
   m.impl("gated_residual_norm", &gated_residual_norm);
+  m.impl("gated_residual_", &gated_residual_);
 }

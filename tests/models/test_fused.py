@@ -48,8 +48,22 @@ def test_the_gated_residual_and_its_norm_by_hand(kernels):
     torch.testing.assert_close(h, torch.tensor([[[1.0, 2.0, 3.0, 4.0], [0.0, 0.0, 0.0, 0.0]]]))  # in place
     scaled = [2 * (value - 2.5) / math.sqrt(1.25 + 1e-5) + 0.5 for value in (1, 2, 3, 4)]
     torch.testing.assert_close(z, torch.tensor([[scaled, [0.5] * 4]]))
-    same = kernels.gated_residual_norm(h, y, torch.zeros(1, 2), torch.ones(2, 1), None, None, 0.0)
-    assert same.data_ptr() == h.data_ptr() and h[0, 0, 0] == 2.0  # no norm: h again, one more half of y added
+    kernels.gated_residual_(h, y, torch.zeros(1, 2), torch.ones(2, 1))  # the last block's: no norm after it
+    torch.testing.assert_close(h[0, 0], torch.tensor([2.0, 4.0, 6.0, 8.0]))  # another half of y added
+
+
+def test_token_mixing_of_other_token_counts_and_widths_equals_torchs(kernels):
+    """The kernel's general form (any count up to 32; SwiftDiff's 21 is compiled apart), a width of
+    whole vectors plus a remainder, against the batched products the packed form runs."""
+    generator = torch.Generator().manual_seed(0)
+    for tokens, dim in [(5, 40), (21, 19), (32, 33)]:
+        z = torch.randn(3, tokens, dim, generator=generator)
+        w1, w2 = torch.randn(2, tokens, tokens, generator=generator) / tokens**0.5
+        b1, b2 = torch.randn(2, tokens, generator=generator)
+        expected = torch.matmul(w2, torch.nn.functional.gelu(torch.matmul(w1, z) + b1[:, None])) + b2[:, None]
+        torch.testing.assert_close(kernels.mix_tokens(z, w1, b1, w2, b2), expected, rtol=1e-5, atol=1e-5)
+    with pytest.raises(RuntimeError, match="z has 33 tokens; the kernel takes at most 32"):
+        kernels.mix_tokens(torch.zeros(1, 33, 4), torch.eye(33), torch.zeros(33), torch.eye(33), torch.zeros(33))
 
 
 def test_the_gate_follows_every_tokens_channel_mean(kernels):
@@ -57,7 +71,7 @@ def test_the_gate_follows_every_tokens_channel_mean(kernels):
     sigmoid(3) and sigmoid(-3) on the two tokens."""
     y = torch.tensor([[[2.0, 4.0], [1.0, 1.0]]])
     h = torch.zeros_like(y)
-    kernels.gated_residual_norm(h, y, torch.tensor([[1.0, 0.0]]), torch.tensor([[1.0], [-1.0]]), None, None, 0.0)
+    kernels.gated_residual_(h, y, torch.tensor([[1.0, 0.0]]), torch.tensor([[1.0], [-1.0]]))
     sigmoid = [1 / (1 + math.exp(-3)), 1 / (1 + math.exp(3))]
     torch.testing.assert_close(h, torch.tensor([[[2 * sigmoid[0], 4 * sigmoid[0]], [sigmoid[1], sigmoid[1]]]]))
 
@@ -65,8 +79,7 @@ def test_the_gate_follows_every_tokens_channel_mean(kernels):
 def test_a_stream_the_kernels_cannot_read_is_refused_in_words(kernels):
     h = torch.zeros(1, 2, 4)
     with pytest.raises(RuntimeError, match="y must be a contiguous float32"):
-        kernels.gated_residual_norm(h, torch.zeros(1, 4, 2).transpose(1, 2), torch.zeros(1, 2), torch.ones(2, 1),
-                                    None, None, 0.0)  # fmt: skip
+        kernels.gated_residual_(h, torch.zeros(1, 4, 2).transpose(1, 2), torch.zeros(1, 2), torch.ones(2, 1))
     with pytest.raises(RuntimeError, match="w1 must hold 2 x 2 float32 values"):
         kernels.mix_tokens(h, torch.eye(3), torch.zeros(2), torch.eye(2), torch.zeros(2))
 
@@ -81,7 +94,9 @@ def test_float32_fused_equals_the_module(kernels, layers, dim, batch):
         module_error = relative_error(model(x, t, cond), expected)
         network = FusedSwiftDiff(PackedSwiftDiff(model))
         assert relative_error(network(x, t, cond), expected) < max(4 * module_error, 1e-6)
-        assert torch.equal(torch.jit.script(network)(x, t, cond), network(x, t, cond))
+        scripted = torch.jit.script(network)
+        for _ in range(3):  # the profiling run, then the optimised graph
+            assert torch.equal(scripted(x, t, cond), network(x, t, cond))
 
 
 @pytest.mark.skipif(not packing_available("bfloat16"), reason="no bfloat16 products on this CPU")
@@ -130,3 +145,8 @@ def test_a_build_is_cached_under_a_key_of_its_source_torch_and_flags(monkeypatch
     assert here.parent == tmp_path and here.name.startswith("swiftdiff_fused-") and here.suffix == ".so"
     monkeypatch.setattr(torch, "__version__", "2.13.1")
     assert fused.library_path() != here
+    monkeypatch.undo()
+    monkeypatch.setenv("SWIFTDIFF_KERNELS", str(tmp_path))
+    other = "AVX2" if torch.backends.cpu.get_cpu_capability() != "AVX2" else "AVX512"
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: other)
+    assert fused.library_path() != here  # another CPU's vector flags
