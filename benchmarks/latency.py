@@ -108,19 +108,27 @@ def flops(predictor: Predictor, samples: int) -> int:
 
 @torch.inference_mode()
 def matmul_rate(device: torch.device, size: int = 1024, runs: int = 20, dtype: torch.dtype = torch.float32) -> float:
-    """Floating-point operations per second of a square matrix product, the best of `runs`."""
+    """Floating-point operations per second of a square matrix product, the best of `runs`; on the
+    CPU the better of torch's matmul and oneDNN's product with its weight packed, the one the
+    packed student runs: on an AMD EPYC with AVX-512, torch's float32 matmul (MKL) ran at 0.58x
+    oneDNN's, and a floor from it alone sat below what the student's products reach."""
     a = torch.randn(size, size, device=device, dtype=dtype)
     b = torch.randn(size, size, device=device, dtype=dtype)
+    products = [lambda: a @ b]
+    if device.type == "cpu" and packing_available("float32" if dtype == torch.float32 else "bfloat16"):
+        packed = torch.ops.mkldnn._reorder_linear_weight(b)
+        products.append(lambda: torch.ops.mkldnn._linear_pointwise(a, packed, None, "none", [], ""))
     synchronize = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
-    for _ in range(3):
-        a @ b
     best = float("inf")
-    for _ in range(runs):
-        synchronize()
-        start = time.perf_counter()
-        a @ b
-        synchronize()
-        best = min(best, time.perf_counter() - start)
+    for product in products:
+        for _ in range(3):
+            product()
+        for _ in range(runs):
+            synchronize()
+            start = time.perf_counter()
+            product()
+            synchronize()
+            best = min(best, time.perf_counter() - start)
     return 2 * size**3 / best
 
 
