@@ -149,7 +149,8 @@ def main(argv: list[str] | None = None) -> int:
     model = balance_student(args.smoke)
     fused = load_fused_kernels()
     precisions = ["float32", "bfloat16"] if packing_available("bfloat16") else ["float32"]
-    rows, notes = [], [] if fused else [f"No fused kernels: {why_not_fused()}."]
+    rows: list[list[str]] = []
+    notes = [] if fused else [f"No fused kernels: {why_not_fused()}."]
     with tempfile.TemporaryDirectory() as folder:
         generator = torch.Generator().manual_seed(0)
         exported = export_network(model, Path(folder) / "network.onnx")

@@ -4,9 +4,9 @@ SwiftDiff-balance student (10 x 768, random weights: time does not depend on the
 K = 10 futures in joint positions. Per runtime and precision: the torch path (packed, its small
 operators fused where the kernels build) through `swiftdiff.load_predictor`'s `predict` (float32,
 and bfloat16 where the CPU has it) and the whole one-step ONNX graph in ONNX Runtime with 1 and 2
-threads (where the onnx extra is installed). It
-reports each tick's latency (p50, p99, max) and the share of ticks whose prediction took longer than
-the 20 ms between two ticks; the goal is no misses at p99 with the fastest accurate path.
+threads (where the onnx extra is installed). It reports each tick's latency (p50, p99, max) and the
+share of ticks whose prediction took longer than the 20 ms between two ticks; the goal is no misses
+at p99 with the fastest accurate path.
 `--student` replays a trained student first (a checkpoint `swiftdiff-study export` wrote, e.g. the
 best of a realtime study), on the runtime its `predict` picks, as a deployment would run it.
 

@@ -31,12 +31,12 @@ class Predictor:
     """A denoiser (in eval mode) with its sampler: S DDIM steps for a teacher, one step otherwise.
 
     With final=True (the weights will not change: a loaded checkpoint, a trained student) `predict`
-    runs the network in its fastest form on the CPU: a SwiftDiff MLP packed for oneDNN, the work
-    between its products in fused kernels where they build here (swiftdiff/models/fused.py), and
-    scripted (swiftdiff/models/packed.py), any other denoiser as a TorchScript trace frozen and optimised for
-    inference. Both equal the module's output within float rounding (benchmarks/RESULTS.md has the
-    times). A model still in training must stay final=False: both forms hold its weights as
-    constants.
+    runs the network in its fastest form on the CPU: a SwiftDiff MLP packed for oneDNN
+    (swiftdiff/models/packed.py), the work between its products in fused kernels where they build
+    here (swiftdiff/models/fused.py), scripted; any other denoiser as a TorchScript trace frozen and
+    optimised for inference. Both equal the module's output within float rounding
+    (benchmarks/RESULTS.md has the times). A model still in training must stay final=False: both
+    forms hold its weights as constants.
 
     precision="bfloat16" runs the packed MLP's products in bfloat16: about 2e-3 of the output's size
     for 1.2-2.2x the speed on CPUs with AMX or AVX-512 BF16. Only there: TransFusion under autocast
