@@ -11,7 +11,14 @@ from swiftdiff.data import H36M_CONFIG
 from swiftdiff.models import fused
 from swiftdiff.models.fused import FusedSwiftDiff, load_fused_kernels, why_not_fused
 from swiftdiff.models.packed import PackedSwiftDiff, packing_available
-from tests.models.test_packed import inputs, predictor_pair, reference, relative_error, trained_like
+from tests.models.test_packed import (
+    assert_equals_the_module,
+    inputs,
+    predictor_pair,
+    reference,
+    relative_error,
+    trained_like,
+)
 
 pytestmark = [
     pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated:DeprecationWarning"),
@@ -87,16 +94,7 @@ def test_a_stream_the_kernels_cannot_read_is_refused_in_words(kernels):
 @pytest.mark.parametrize(("layers", "dim", "batch"), [(2, 32, 1), (1, 100, 3), (3, 128, 7), (10, 768, 10)])
 def test_float32_fused_equals_the_module(kernels, layers, dim, batch):
     """Widths that are and are not a multiple of the vector width; scripted as the predictor runs it."""
-    model = trained_like(layers, dim)
-    x, t, cond = inputs(batch)
-    expected = reference(model, x, t, cond)
-    with torch.inference_mode():
-        module_error = relative_error(model(x, t, cond), expected)
-        network = FusedSwiftDiff(PackedSwiftDiff(model))
-        assert relative_error(network(x, t, cond), expected) < max(4 * module_error, 1e-6)
-        scripted = torch.jit.script(network)
-        for _ in range(3):  # the profiling run, then the optimised graph
-            assert torch.equal(scripted(x, t, cond), network(x, t, cond))
+    assert_equals_the_module(lambda model: FusedSwiftDiff(PackedSwiftDiff(model)), layers, dim, batch)
 
 
 @pytest.mark.skipif(not packing_available("bfloat16"), reason="no bfloat16 products on this CPU")

@@ -51,16 +51,23 @@ def reference(model: SwiftDiffDenoiser, x, t, cond) -> torch.Tensor:
 @pytest.mark.parametrize("fuse_gelu", [True, False], ids=["gelu-fused", "gelu-after"])
 def test_float32_packing_equals_the_module(layers, dim, batch, fuse_gelu):
     """Both ways of running the first channel product's GELU (the CPU picks one, `gelu_fuses`)."""
+    assert_equals_the_module(lambda model: PackedSwiftDiff(model, fuse_gelu=fuse_gelu), layers, dim, batch)
+
+
+def assert_equals_the_module(inference_form, layers: int, dim: int, batch: int) -> None:
+    """`inference_form(model)` within 4x the module's own float32 error of the float64 module, and
+    its scripted form equal to it over three calls (the profiling run, then the optimised graph)."""
     model = trained_like(layers, dim)
     x, t, cond = inputs(batch)
     expected = reference(model, x, t, cond)
     with torch.inference_mode():
         module_error = relative_error(model(x, t, cond), expected)
-        packed = PackedSwiftDiff(model, fuse_gelu=fuse_gelu)
-        scripted = torch.jit.script(packed)
-        assert relative_error(packed(x, t, cond), expected) < max(4 * module_error, 1e-6)
-        assert torch.equal(scripted(x, t, cond), packed(x, t, cond))
-        assert packed(x, t, cond).shape == (batch, 20, 48)
+        network = inference_form(model)
+        assert network(x, t, cond).shape == (batch, 20, 48)
+        assert relative_error(network(x, t, cond), expected) < max(4 * module_error, 1e-6)
+        scripted = torch.jit.script(network)
+        for _ in range(3):
+            assert torch.equal(scripted(x, t, cond), network(x, t, cond))
 
 
 @pytest.mark.parametrize(("capability", "fuses"), [("AVX512", True), ("AVX2", False), ("DEFAULT", False)])
