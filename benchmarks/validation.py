@@ -1,173 +1,357 @@
-"""Which validation split ranks students as the test does: whole held-out subjects, or the tail of
-each training sequence. For each split the tiny preset's teacher is built (cached in --home), the
-same students are distilled against it as the search's trials are (stage 2, 25 epochs by default), scored on
-that split's validation set as the search scores them (balance, eq. 14) and evaluated on the test
-split (new people, K = 50). The Spearman rank correlation of the validation balance with the test
-ADE-B says which split the search can trust; holding the last pose on each validation set beside
-the teacher's Acc_t says whether that split can tell a model from standing still.
+"""Which validation split ranks students as the test does. One teacher and one set of students serve
+every split, so the splits differ in their validation windows alone: the training sequences lose the
+windows of every candidate (the import's validation subject; one more subject beside it; the tail
+of each sequence; a share of the clips of every subject left), the tiny preset's teacher is built
+on what is left, each student trains once on it for the preset's whole stage 2, and is then scored
+on each split's validation set as a trial is (balance, eq. 14: M pairs spread over every window,
+Acc_t with the study's K; Ratio_inf from one timing of its architecture, as the latency table
+gives it) and on the test split (new people: the test balance, its Ratio_err on as many test pairs
+drawn the same way, the test ADE-B and APD at K = 50), reported only. The Spearman correlation of
+each split's validation balance with the test balance, of their accuracy terms alone (the balance
+without Ratio_inf, which both share) and of the validation balance with the test ADE-B, over the
+same students, says which split the search can trust.
 
-    python -m benchmarks.validation --data DIR [--val-subjects NAME ...] [--home DIR] [--own-teachers]
-                                    [--splits subjects tail] [--threads N] [--smoke]
+    python -m benchmarks.validation --data DIR [--home DIR] [--students N] [--jobs N] [--log FILE]
+                                    [--smoke]
 
-DIR is a folder `data import` wrote (its manifest names the validation subjects) or any H36M
-layout with --val-subjects naming training subjects. By default the one-step teacher is built
-once, on the subject split, and the tail split gets its own validation set (pairs, F_t, Acc_t)
-of that same teacher: stages 0 and 1 then saw the tails the tail split validates on, which can
-only flatter the tail split; its students still train without the tails. --own-teachers builds
-each split's teacher from scratch instead (stages 0 and 1 twice). `--splits tail` alone still
-builds (or finds cached) the subject split's teacher first, so two processes of one thread each,
-`--splits subjects` and `--splits tail` on one home, measure the two splits side by side.
+DIR is a folder `data import` wrote with at least four training subjects. Each student's scores
+are appended to --log as it finishes (default: validation-students.jsonl in --home), and a rerun
+with the same log trains only the students missing from it.
 """
 
 import argparse
-import shutil
+import hashlib
+import json
+import math
+import multiprocessing
 import sys
 import tempfile
 import time
-from dataclasses import asdict, replace
+from collections import defaultdict
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
-from scipy.stats import spearmanr
+from scipy.stats import qmc, spearmanr
 
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
-from swiftdiff.checkpoint import save_torch_file
 from swiftdiff.data import preset_data
+from swiftdiff.data.importer import _by_name_hash
+from swiftdiff.data.motion import MotionData, MotionSequence, hold_out_validation
 from swiftdiff.data.synthetic import write_synthetic
 from swiftdiff.distill import distill_student, student_run
 from swiftdiff.errors import SwiftDiffError
-from swiftdiff.objectives import balance
-from swiftdiff.prediction import evaluate, last_pose_metrics
+from swiftdiff.objectives import Weights, balance, error_ratio, relative_change
+from swiftdiff.prediction import evaluate, outputs_on_pairs
 from swiftdiff.presets import MICRO, TINY
 from swiftdiff.scoring import StudentScorer
-from swiftdiff.teachers.build import build_teacher, validation_set
-from swiftdiff.teachers.entry import MANIFEST, ONE_STEP, VALIDATION, CachedTeacher, teacher_folder
+from swiftdiff.teachers.build import build_teacher
 from swiftdiff.teachers.keys import content_key
+from swiftdiff.teachers.validation import make_validation_set
 
 CPU = torch.device("cpu")
-# (layers, width, lr): the demo's search space, corners and middle, the preset's student first
-STUDENTS = (
-    (2, 256, 2e-2), (1, 64, 3e-3), (1, 256, 1.5e-2), (4, 256, 5e-3),
-    (3, 128, 1e-2), (2, 128, 2.5e-2), (4, 64, 4e-2), (1, 128, 5e-2),
-)  # fmt: skip
-EPOCHS = 25
-SMOKE_STUDENTS = ((1, 16, 1e-3), (2, 16, 1e-3), (1, 32, 3e-3))
-SPLITS = ("subjects", "tail")
+WEIGHTS = Weights(a=15.0, b=15.0, c=1.0)  # studies/mocap.yaml's
+SPACE = {"lr": (3e-3, 5e-2), "num_layers": (1, 4), "latent_dim": (64, 384, 64)}  # studies/mocap.yaml's
+PAIRS, ACC_SAMPLES, TEST_SAMPLES = 128, 10, 50  # studies/mocap.yaml's validation, the test's K
+TAIL_FRACTION, CLIP_SHARE = 0.1, 0.15
+STUDENTS = 20
+SPLITS = ("one subject", "two subjects", "tails", "clips of every subject")
 
 
-def revalidated(teacher: CachedTeacher, preset, data, home: Path) -> CachedTeacher:
-    """`teacher`'s one-step model as a cached entry for another validation split of its data: the
-    weights as they are, the validation set and Acc_t of that split."""
-    key = content_key("revalidated", teacher.key, data.fingerprint)
-    folder = teacher_folder(home) / key
-    if not (folder / MANIFEST).exists():
-        work = folder.with_name(f".building-{key}")
-        shutil.rmtree(work, ignore_errors=True)
-        work.mkdir(parents=True)
-        shutil.copyfile(teacher.folder / ONE_STEP, work / ONE_STEP)
-        validation, acc = validation_set(teacher.predictor(CPU), data, pairs=preset.validation_pairs,
-                                         acc_samples=preset.acc_samples, seed=0)  # fmt: skip
-        save_torch_file(work / VALIDATION, asdict(validation))
-        manifest = teacher.manifest
-        replace(
-            manifest, key=key, data_fingerprint=data.fingerprint, acc_teacher=acc, revalidated=teacher.key,
-            validation={**manifest.validation, "windows": len(validation.windows)},
-            last_pose_val=float(last_pose_metrics(data, "val")["ADE-B"]),
-        ).write(work)  # fmt: skip
-        work.rename(folder)
-    return CachedTeacher(folder)
+@dataclass(frozen=True)
+class Splits:
+    train: list[MotionSequence]
+    validation: dict[str, list[MotionSequence]]  # split name -> its validation sequences
+    described: dict[str, str]  # split name -> what it holds out, in words
 
 
-def measure_split(
-    preset, data, teacher: CachedTeacher, built: str, students, epochs: int
-) -> tuple[list[list[str]], float, str]:
-    """Rows for one validation split, the Spearman correlation over the students that trained, and
-    the split's line on holding the last pose."""
-    still = last_pose_metrics(data, "val")["ADE-B"]
-    line = (f"{data.validation}: {len(data.windows('val'))} validation windows, last pose ADE {still:.4f} m "
-            f"against the teacher's Acc_t {teacher.acc_teacher:.4f} m; {built}")  # fmt: skip
-    print(line, flush=True)
-    rows, values, tests = [], [], []
-    for layers, width, lr in students:
-        run = student_run(preset, num_layers=layers, latent_dim=width, lr=lr, epochs=epochs)
-        begun = time.perf_counter()
-        try:
-            result = distill_student(teacher, data, run, device=CPU, progress=False, scorer=StudentScorer(teacher, CPU))
-        except SwiftDiffError as error:  # a diverged student: no value to rank
-            rows.append([data.validation, f"{layers} x {width}", f"{lr:g}", "-", "-", "-", str(error)[:60]])
-            continue
-        terms = result.terms
-        value = balance(terms.ratio_err, terms.ratio_acc, terms.ratio_inf)
-        test = evaluate(result.predictor, data, samples=preset.eval_samples, progress=False)["ADE-B"]
-        values.append(value)
-        tests.append(test)
-        rows.append([data.validation, f"{layers} x {width}", f"{lr:g}", f"{time.perf_counter() - begun:.0f}",
-                     f"{value:.3f}", f"{terms.ratio_acc:.4f}", f"{test:.4f}"])  # fmt: skip
-        print(" | ".join(rows[-1]), flush=True)
-    correlation = spearmanr(values, tests).statistic if len(values) > 2 else float("nan")
-    return rows, float(correlation), line
+def held_out_clips(sequences: list[MotionSequence], share: float) -> list[MotionSequence]:
+    """`share` of every subject's sequences (at least one, never all), picked by a hash of their
+    names: the same clips whatever order the files were found in, spread over every subject."""
+    by_subject: dict[str, list[MotionSequence]] = defaultdict(list)
+    for sequence in sequences:
+        by_subject[sequence.group].append(sequence)
+    held = []
+    for clips in by_subject.values():
+        ordered = sorted(clips, key=lambda s: hashlib.sha256(s.name.encode()).hexdigest())
+        held += ordered[: min(max(1, round(share * len(clips))), len(clips) - 1)]  # one left to train on
+    return held
+
+
+def candidate_splits(data: MotionData, first: tuple[str, ...]) -> Splits:
+    """The training sequences carved in turn: the subjects `first` whole, the next training subject
+    by name hash whole, each remaining sequence's tail (`hold_out_validation`), then a share of the
+    clips of every subject left; what remains trains the teacher and every student."""
+    training = data.sequences("train") + data.sequences("val")
+    subjects = list(dict.fromkeys(sequence.group for sequence in training))
+    second = next((s for s in _by_name_hash(subjects) if s not in first), None)
+    if second is None or len(subjects) - len(first) < 3:
+        needed = len(first) + 3
+        raise SwiftDiffError(f"the data has {len(subjects)} training subjects; the splits need at least {needed}")
+    one = [s for s in training if s.group in first]
+    other = [s for s in training if s.group == second]
+    rest = [s for s in training if s.group not in first and s.group != second]
+    rest, tails = hold_out_validation(rest, data.config, TAIL_FRACTION)
+    clips = held_out_clips(rest, CLIP_SHARE)
+    held = {id(s) for s in clips}
+    train = [s for s in rest if id(s) not in held]
+    return Splits(
+        train=train,
+        validation=dict(zip(SPLITS, (one, one + other, tails, clips), strict=True)),
+        described={
+            SPLITS[0]: f"subjects {', '.join(first)} whole",
+            SPLITS[1]: f"subjects {', '.join(first)} and {second} whole",
+            SPLITS[2]: tails_described(tails, rest),
+            SPLITS[3]: f"{CLIP_SHARE:g} of every other subject's clips ({len(clips)}), picked by name hash",
+        },
+    )  # fmt: skip
+
+
+def tails_described(tails: list[MotionSequence], kept: list[MotionSequence]) -> str:
+    """What `hold_out_validation` took, in words: tails cut off sequences still training, and the
+    recordings too short for that held out whole (by subject)."""
+    training = {sequence.name for sequence in kept}
+    whole = [sequence for sequence in tails if sequence.name not in training]
+    subjects = ", ".join(sorted({sequence.group for sequence in whole}))
+    return (f"the last {TAIL_FRACTION:g} of {len(tails) - len(whole)} sequences long enough, and of the other "
+            f"recordings {len(whole)} whole" + (f" (subjects {subjects})" if whole else ""))
+
+
+def training_data(data: MotionData, splits: Splits) -> MotionData:
+    """The data the teacher and the students train on: the carved training sequences, the first
+    split's validation (the teacher's own Acc_t), the test as it was; a fingerprint of its own."""
+    fingerprint = content_key("validation splits", data.fingerprint, TAIL_FRACTION, CLIP_SHARE,
+                              sorted(s.name for s in splits.train))  # fmt: skip
+    return MotionData(
+        data.config, {"train": splits.train, "val": splits.validation[SPLITS[0]], "test": data.sequences("test")},
+        data.sources, fingerprint, data.skipped, validation=splits.described[SPLITS[0]],
+    )  # fmt: skip
+
+
+def windows_of(data: MotionData, sequences: list[MotionSequence]) -> np.ndarray:
+    """Every window of `sequences`, cut as a split's are."""
+    return MotionData(data.config, {"train": [], "val": sequences, "test": []}, data.sources, "").windows("val")
+
+
+def students(count: int) -> list[tuple[int, int, float]]:
+    """The preset's student first, then `count - 1` points of a scrambled Sobol sequence over the
+    mocap spec's space (layers, width, log lr)."""
+    points = qmc.Sobol(d=3, scramble=True, seed=0).random_base2(math.ceil(math.log2(max(count, 2))))
+    (lr_low, lr_high), (layers_low, layers_high), (width_low, width_high, step) = SPACE.values()
+    chosen = [(2, 256, 2e-2)]
+    for u_lr, u_layers, u_width in points[: count - 1]:
+        lr = float(np.exp(np.log(lr_low) + u_lr * (np.log(lr_high) - np.log(lr_low))))
+        layers = layers_low + min(int(u_layers * (layers_high - layers_low + 1)), layers_high - layers_low)
+        widths = (width_high - width_low) // step + 1
+        chosen.append((layers, width_low + step * min(int(u_width * widths), widths - 1), float(f"{lr:.3g}")))
+    return chosen
+
+
+@dataclass
+class Scored:
+    """One trained student on every split and on the test split (ratios to the teacher's)."""
+
+    student: str
+    lr: float
+    minutes: float
+    ratio_inf: float
+    validation: dict[str, float]  # split -> validation balance
+    accuracy: dict[str, float]  # split -> a Ratio_err + b Ratio_acc: the balance without Ratio_inf
+    test_balance: float
+    test_accuracy: float
+    ade_b: float
+    apd: float
+
+
+@dataclass
+class Bench:
+    """What every student is trained and scored with; made once, handed to each job."""
+
+    preset: object
+    data: MotionData
+    teacher_folder: Path
+    validation_sets: dict  # split -> ValidationSet
+    test_pairs: object  # a ValidationSet on the test windows
+    teacher_test: dict[str, float]  # the one-step teacher's test ADE-B and APD
+    timings: dict  # (layers, width) -> StudentTiming
+    epochs: int | None
+
+
+_bench: Bench | None = None
+
+
+def _start_job(bench: Bench) -> None:
+    global _bench
+    torch.set_num_threads(1)
+    _bench = bench
+
+
+def train_and_score(bench: Bench, layers: int, width: int, lr: float) -> Scored | str:
+    """The student trained once on the carved data and scored on every split, or why it could not be."""
+    from swiftdiff.teachers.entry import CachedTeacher
+
+    teacher = CachedTeacher(bench.teacher_folder)
+    schedule = {"lr": lr} | ({"epochs": bench.epochs} if bench.epochs else {})
+    run = student_run(bench.preset, num_layers=layers, latent_dim=width, **schedule)
+    scorers = {split: StudentScorer(teacher, CPU, validation=v) for split, v in bench.validation_sets.items()}
+    begun = time.perf_counter()
+    timing = bench.timings[(layers, width)]
+    try:
+        result = distill_student(teacher, bench.data, run, device=CPU, progress=False, scorer=scorers[SPLITS[0]],
+                                 timing=timing)  # fmt: skip
+    except SwiftDiffError as error:  # a diverged student: no value to rank
+        return f"{layers} x {width}, lr {lr:g}: {error}"
+    predictor, ratio_inf = result.predictor, result.terms.ratio_inf
+    validation, accuracy = {}, {}
+    for split, scorer in scorers.items():
+        gap, acc = scorer.terms(predictor)
+        accuracy[split] = balance(gap.ratio_err, acc.ratio_acc, 0.0, WEIGHTS)
+        validation[split] = accuracy[split] + WEIGHTS.c * ratio_inf
+    pairs = bench.test_pairs
+    test = evaluate(predictor, bench.data, samples=TEST_SAMPLES, progress=False)
+    f_student = outputs_on_pairs(predictor, pairs.x_obs, pairs.eps, pairs.inpaint_noise)
+    test_err = error_ratio(pairs.teacher_outputs, f_student)
+    test_accuracy = balance(test_err, relative_change(test["ADE-B"], bench.teacher_test["ADE-B"]), 0.0, WEIGHTS)
+    return Scored(
+        f"{layers} x {width}", lr, (time.perf_counter() - begun) / 60, ratio_inf, validation, accuracy,
+        test_accuracy + WEIGHTS.c * ratio_inf, test_accuracy,
+        test["ADE-B"] / bench.teacher_test["ADE-B"], test["APD"] / bench.teacher_test["APD"],
+    )  # fmt: skip
+
+
+def _train_in_job(layers: int, width: int, lr: float) -> Scored | str:
+    return train_and_score(_bench, layers, width, lr)
+
+
+def prepare(
+    preset, path: Path, home: Path, epochs: int | None, val_subjects: tuple[str, ...] | None = None
+) -> tuple[Bench, dict[str, str]]:
+    """The carved data, its teacher (built, or found in `home`), every split's validation set, the
+    test pairs and the latency table: what the students are scored with, and a line on each split."""
+    data = preset_data(preset, path, val_subjects=val_subjects, home=home)
+    if not data.validation.startswith("whole subjects"):
+        raise SwiftDiffError(f"{path}: its import held out no validation subject; the splits start from one")
+    splits = candidate_splits(data, tuple(dict.fromkeys(s.group for s in data.sequences("val"))))
+    carved = training_data(data, splits)
+    teacher, hit = build_teacher(preset, carved, home, device=CPU, progress=False)
+    print(f"teacher {teacher.key[:16]} ({'cached' if hit else 'built'}), Acc_t {teacher.acc_teacher:.4f} m", flush=True)
+    one_step = teacher.predictor(CPU)
+    sets, lines = {}, {}
+    for split, sequences in splits.validation.items():
+        windows = torch.from_numpy(windows_of(data, sequences))
+        sets[split] = make_validation_set(one_step, windows, pairs=PAIRS, acc_samples=ACC_SAMPLES, seed=0)
+        t_his = data.config.t_his
+        still = torch.linalg.vector_norm(windows[:, t_his:] - windows[:, t_his - 1 : t_his], dim=-1).mean().item()
+        lines[split] = (f"{split} ({splits.described[split]}): {len(windows)} windows, holding the last pose "
+                        f"{still:.4f} m against the teacher's Acc_t {sets[split].acc_teacher:.4f} m")  # fmt: skip
+        print(lines[split], flush=True)
+    test_windows = torch.from_numpy(data.windows("test"))
+    test_pairs = make_validation_set(one_step, test_windows, pairs=PAIRS, acc_samples=1, seed=0)
+    teacher_test = evaluate(one_step, carved, samples=TEST_SAMPLES, progress=False)
+    return Bench(preset, carved, teacher.folder, sets, test_pairs, teacher_test, {}, epochs), lines
+
+
+def time_architectures(bench: Bench, architectures: set[tuple[int, int]]) -> None:
+    """Each architecture timed once against the teacher, on both threads, before any training."""
+    from swiftdiff.teachers.entry import CachedTeacher
+
+    scorer = StudentScorer(CachedTeacher(bench.teacher_folder), CPU, validation=bench.validation_sets[SPLITS[0]])
+    for layers, width in sorted(architectures - set(bench.timings)):
+        bench.timings[(layers, width)] = scorer.time(scorer.untrained(layers, width))
+
+
+def read_log(path: Path) -> dict[tuple[str, float], Scored]:
+    if not path.is_file():
+        return {}
+    scored = [Scored(**json.loads(line)) for line in path.read_text().splitlines() if line.strip()]
+    return {(s.student, s.lr): s for s in scored}
+
+
+def spearman(first: list[float], second: list[float]) -> str:
+    value = spearmanr(first, second).statistic if len(first) > 2 else float("nan")
+    return "-" if not np.isfinite(value) else f"{value:.3f}"
+
+
+def tables(scored: list[Scored], windows: dict[str, int]) -> tuple[str, str]:
+    """The students' table and the splits' Spearman table."""
+    headers = ["student", "lr", "minutes", "Ratio_inf", *(f"validation balance: {s}" for s in SPLITS),
+               "test balance", "test ADE-B / teacher", "test APD / teacher"]  # fmt: skip
+    rows = [[s.student, f"{s.lr:.3g}", f"{s.minutes:.1f}", f"{s.ratio_inf:+.3f}",
+             *(f"{s.validation[split]:.3f}" for split in SPLITS),
+             f"{s.test_balance:.3f}", f"{s.ade_b:.3f}", f"{s.apd:.3f}"] for s in scored]  # fmt: skip
+    ranks = []
+    for split in SPLITS:
+        values = [s.validation[split] for s in scored]
+        ranks.append([split, str(windows[split]), spearman(values, [s.test_balance for s in scored]),
+                      spearman([s.accuracy[split] for s in scored], [s.test_accuracy for s in scored]),
+                      spearman(values, [s.ade_b for s in scored])])  # fmt: skip
+    rank_headers = ["validation split", "windows", "Spearman: balance with the test balance",
+                    "Spearman: accuracy terms with the test's", "Spearman: balance with the test ADE-B"]  # fmt: skip
+    return markdown_table(headers, rows), markdown_table(rank_headers, ranks)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--data", type=Path, help="the dataset folder (required unless --smoke)")
-    parser.add_argument("--val-subjects", nargs="+", metavar="NAME", help="default: those the import chose")
-    parser.add_argument("--home", type=Path, help="where the teachers are cached (default: a temporary folder)")
-    parser.add_argument("--epochs", type=int, default=EPOCHS, help=f"stage-2 epochs a student (default: {EPOCHS})")
-    parser.add_argument("--own-teachers", action="store_true", help="build each split's teacher (stages 0-1 twice)")
-    parser.add_argument("--splits", nargs="+", choices=SPLITS, default=list(SPLITS),
-                        help="which validation splits to measure (default: both)")
-    parser.add_argument("--threads", type=int, default=2, help="torch threads (default: 2)")
+    parser.add_argument("--data", type=Path, help="the folder `data import` wrote (required unless --smoke)")
+    parser.add_argument("--home", type=Path, help="where the teacher is cached (default: a temporary folder)")
+    parser.add_argument("--students", type=int, default=STUDENTS, help=f"students trained (default: {STUDENTS})")
+    parser.add_argument("--jobs", type=int, default=2, help="students trained at once, one thread each (default: 2)")
+    parser.add_argument("--log", type=Path, help="each student's scores, one JSON line each (default: in --home)")
     parser.add_argument("--smoke", action="store_true", help="the micro preset on a small synthetic dataset")
     parser.add_argument("--results", type=Path, default=RESULTS)
     parser.add_argument("--no-record", action="store_true")
     args = parser.parse_args(argv)
     if not args.smoke and args.data is None:
         parser.error("--data is required (or --smoke)")
-    torch.set_num_threads(args.threads)
+    torch.set_num_threads(2)
     print(describe(), flush=True)
     started = time.perf_counter()
-    preset, students, epochs = (MICRO, SMOKE_STUDENTS, 1) if args.smoke else (TINY, STUDENTS, args.epochs)
     with tempfile.TemporaryDirectory() as scratch:
         home = args.home or Path(scratch) / "home"
-        path, subjects = args.data, tuple(args.val_subjects) if args.val_subjects else None
+        path, preset, epochs, subjects = args.data, TINY, None, None
         if args.smoke:
-            path, subjects = Path(scratch) / "data", ("S8",)
-            write_synthetic(path, "h36m", seconds=26, per_subject=1)
-        rows, lines, correlations, first = [], [], [], None
-        for split, split_subjects in zip(SPLITS, (subjects, ()), strict=True):  # whole subjects, then sequence tails
-            if split not in args.splits and first is not None:
-                continue
-            data = preset_data(preset, path, val_subjects=split_subjects, home=home)
-            if split_subjects is None and not data.validation.startswith("whole subjects"):
-                parser.error(f"{path}: its import chose no validation subject; name some with --val-subjects")
-            begun = time.perf_counter()
-            if first is None or args.own_teachers:
-                teacher, hit = build_teacher(preset, data, home, device=CPU, progress=False)
-                built = f"teacher {teacher.key[:8]} ({'cached' if hit else 'built'})"
-                first = first or teacher
-            else:
-                teacher = revalidated(first, preset, data, home)
-                built = f"teacher {first.key[:8]}'s one-step model, validated on this split"
-            if split not in args.splits:  # only its teacher was wanted, for the tail split
-                continue
-            built += f", {time.perf_counter() - begun:.0f} s"
-            split_rows, correlation, line = measure_split(preset, data, teacher, built, students, epochs)
-            rows += split_rows
-            lines.append(line)
-            correlations.append(f"{data.validation}: {correlation:.3f}")
-    headers = ["validation", "student", "lr", "seconds", "validation balance", "Ratio_acc", "test ADE-B (m)"]
-    table = markdown_table(headers, rows)
-    print("\n" + table + "\nSpearman, validation balance vs test ADE-B: " + "; ".join(correlations))
+            path, preset, epochs, subjects = Path(scratch) / "data", MICRO, 1, ("S8",)
+            write_synthetic(path, "h36m", seconds=26, per_subject=2)
+        bench, lines = prepare(preset, path, home, epochs, subjects)
+        chosen = students(3 if args.smoke else args.students)
+        log = args.log or home / f"validation-students-{bench.teacher_folder.name[:16]}.jsonl"
+        done = read_log(log)
+        todo = [student for student in chosen if (f"{student[0]} x {student[1]}", student[2]) not in done]
+        time_architectures(bench, {(layers, width) for layers, width, _ in todo})
+        failed = []
+        spawn = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(args.jobs, mp_context=spawn, initializer=_start_job, initargs=(bench,)) as jobs:
+            futures = [jobs.submit(_train_in_job, *student) for student in todo]
+            for future in as_completed(futures):
+                result = future.result()
+                if isinstance(result, str):
+                    failed.append(result)
+                    print(f"diverged: {result}", flush=True)
+                    continue
+                with log.open("a") as out:
+                    out.write(json.dumps(result.__dict__) + "\n")
+                done[(result.student, result.lr)] = result
+                print(f"{result.student}, lr {result.lr:.3g}: {result.minutes:.1f} min, validation "
+                      + ", ".join(f"{result.validation[s]:.3f}" for s in SPLITS)
+                      + f"; test {result.test_balance:.3f}, ADE-B {result.ade_b:.3f}x", flush=True)  # fmt: skip
+        scored = [done[key] for student in chosen if (key := (f"{student[0]} x {student[1]}", student[2])) in done]
+    students_table, splits_table = tables(scored, {split: len(v.windows) for split, v in bench.validation_sets.items()})
+    print("\n" + students_table + "\n\n" + splits_table)
     if not args.no_record:
-        start = (" --own-teachers" if args.own_teachers else "") + (f" --epochs {epochs}" if epochs != EPOCHS else "")
-        start += f" --splits {' '.join(args.splits)}" if len(args.splits) < len(SPLITS) else ""
-        notes = (f"`python -m benchmarks.validation --data {path if not args.smoke else 'SYNTHETIC'}{start}`; "
-                 f"{preset.name} preset, {epochs} stage-2 epochs a student, test split K = {preset.eval_samples}. "
-                 + " ".join(f"{line}." for line in lines)
-                 + f" Spearman rank correlation of the validation balance and the test ADE-B: "
-                 f"{'; '.join(correlations)}. {time.perf_counter() - started:.0f} s in all.")  # fmt: skip
-        append_results("Validation splits" + (" (smoke)" if args.smoke else ""), table, notes, args.results)
+        data_arg = "SYNTHETIC" if args.smoke else path
+        command = f"python -m benchmarks.validation --data {data_arg} --students {len(chosen)}"
+        notes = (f"`{command}`; {preset.name} preset, the teacher and every student trained on the data left once "
+                 f"every split is held out ({len(bench.data.windows('train'))} training windows), each student "
+                 f"once, for the preset's whole stage 2{' (1 epoch)' if epochs else ''}, {args.jobs} at a time, one "
+                 f"thread each; validation {PAIRS} pairs, Acc_t K = {ACC_SAMPLES}; test K = {TEST_SAMPLES}, Ratio_err "
+                 f"on {PAIRS} test pairs; Ratio_inf from one timing of each architecture on 2 threads before any "
+                 f"training. " + " ".join(f"{line}." for line in lines.values())
+                 + (f" Diverged: {'; '.join(failed)}." if failed else "")
+                 + f" {len(scored)} students; {time.perf_counter() - started:.0f} s in all (this run).")  # fmt: skip
+        append_results("Validation splits" + (" (smoke)" if args.smoke else ""), students_table + "\n\n" + splits_table,
+                       notes, args.results)  # fmt: skip
     return 0
 
 
