@@ -20,6 +20,7 @@ the teacher `teacher build --preset tiny --data DIR --home HOME` cached.
 import argparse
 import itertools
 import multiprocessing
+import statistics
 import sys
 import tempfile
 import time
@@ -170,6 +171,8 @@ class Student:
     ade_ratio: float | None = None
     estimates: dict[int, float] = field(default_factory=dict)
     ema_estimates: dict[int, float] = field(default_factory=dict)
+    configuration: str = ""  # what it trained, the training seed left out
+    seed: int = 0
 
 
 class Bench:
@@ -218,7 +221,8 @@ class Bench:
                           for what, values in listed.items() if values)  # fmt: skip
         if value >= 100:  # exploded students are left out of the correlation
             return Student(row, remark)
-        return Student(row, remark, value, ade, recorded.values, recorded.ema_values)
+        unseeded = replace(run, seed=0)
+        return Student(row, remark, value, ade, recorded.values, recorded.ema_values, repr(unseeded), run.seed)
 
 
 _BENCH: Bench | None = None
@@ -290,6 +294,37 @@ def rung_table(students: list[Student]) -> str:
     return markdown_table(headers, rows) if rows else ""
 
 
+def common_random_numbers(students: list[Student]) -> str:
+    """How much quieter a comparison of two configurations is when both train with one seed (common
+    random numbers, `training.seed` in a spec) than with a seed each (a study's default): over every
+    pair of configurations trained with the same two or more seeds, the variance over the seeds of
+    their difference, against the sum of their own variances (what independent seeds give); for the
+    validation balance and the test ADE-B ratio."""
+    by_configuration: dict[str, dict[int, Student]] = {}
+    for student in students:
+        if student.value is not None:
+            by_configuration.setdefault(student.configuration, {})[student.seed] = student
+    rows = []
+    for measure, read in (("validation balance", lambda s: s.value), ("test ADE-B ratio", lambda s: s.ade_ratio)):
+        paired = independent = 0.0
+        pairs, seeds = 0, set()
+        for first, second in itertools.combinations(by_configuration.values(), 2):
+            common = sorted(set(first) & set(second))
+            if len(common) < 2:
+                continue
+            a, b = [read(first[seed]) for seed in common], [read(second[seed]) for seed in common]
+            paired += statistics.variance([x - y for x, y in zip(a, b, strict=True)])
+            independent += statistics.variance(a) + statistics.variance(b)
+            pairs += 1
+            seeds |= set(common)
+        if pairs and independent > 0:
+            rows.append([measure, str(pairs), str(len(seeds)), f"{paired / pairs:.4g}", f"{independent / pairs:.4g}",
+                         f"{paired / independent:.3f}"])  # fmt: skip
+    headers = ["measure", "pairs of configurations", "seeds", "variance of a difference, one seed for both",
+               "with a seed each", "ratio"]  # fmt: skip
+    return markdown_table(headers, rows) if rows else ""
+
+
 def timing_table(preset, args: argparse.Namespace, scratch: Path) -> str:
     """Each architecture's timing as the latency table records it, taken twice (the second shows the drift)."""
     teacher, _ = teacher_and_data(preset, args, scratch)
@@ -357,6 +392,9 @@ def main(argv: list[str] | None = None) -> int:
     rungs = rung_table(students)
     if rungs:
         table += f"\n\nThe estimated objective a pruner sees at each rung epoch, against the full length:\n\n{rungs}"
+    common = common_random_numbers(students)
+    if common:
+        table += f"\n\nCommon random numbers, two configurations compared with one seed or a seed each:\n\n{common}"
     correlation = spearmanr(balances, ade_ratios).statistic if len(balances) > 2 else float("nan")
     print("\n" + table + f"\nSpearman rank correlation, validation balance vs test ADE-B ratio: {correlation:.3f}")
     if not args.no_record:

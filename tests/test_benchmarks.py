@@ -15,7 +15,7 @@ from optuna.trial import TrialState
 
 from benchmarks.search import CONFIRMATION
 from benchmarks.service import trial_span
-from benchmarks.stage2 import Student, rung_table
+from benchmarks.stage2 import Student, common_random_numbers, rung_table
 from swiftdiff.checkpoint import Checkpoint, save_checkpoint
 from swiftdiff.models import SwiftDiffConfig, build_denoiser
 
@@ -95,6 +95,20 @@ def test_the_rung_table_ranks_each_rung_and_the_moving_average_against_the_full_
         ["8", "4", "-1.000", "-1.000", "1.000", "1.000"],
         ["48", "4", "1.000", "1.000", "1.000", "1.000"],
     ], table
+
+
+def test_common_random_numbers_compare_the_variance_of_a_difference_with_one_seed_and_with_two():
+    # A and B move together with the seed (their difference never changes), C against them:
+    # differences' variances 0, 2, 2 (mean 4/3) against 0.5 + 0.5 for each pair with a seed each;
+    # D trained with one seed only and the diverged student are left out
+    def trained(configuration: str, seed: int, value: float | None) -> Student:
+        return Student([], "", value, ade_ratio=value, configuration=configuration, seed=seed)
+
+    students = [trained("A", 0, 1.0), trained("A", 1, 2.0), trained("B", 0, 1.5), trained("B", 1, 2.5),
+                trained("C", 0, 3.0), trained("C", 1, 2.0), trained("D", 0, 9.0), trained("E", 1, None)]  # fmt: skip
+    cells = [cell for _, cell in table_cells(common_random_numbers(students))]
+    assert cells == ["validation balance", "3", "2", "1.333", "1", "1.333",
+                     "test ADE-B ratio", "3", "2", "1.333", "1", "1.333"]  # fmt: skip
 
 
 def test_search_goes_on_from_its_database_and_charges_the_preset_what_the_search_spent(tmp_path):
