@@ -15,8 +15,9 @@ same students, says which split the search can trust.
                                     [--smoke]
 
 DIR is a folder `data import` wrote with at least four training subjects. Each student's scores
-are appended to --log as it finishes (default: validation-students.jsonl in --home), and a rerun
-with the same log trains only the students missing from it.
+are appended to --log as it finishes (default: validation-students-KEY.jsonl in --home, else in the
+current folder; KEY names the teacher and the settings), and a rerun trains only the students
+missing from it.
 """
 
 import argparse
@@ -29,7 +30,7 @@ import tempfile
 import time
 from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +51,7 @@ from swiftdiff.scoring import StudentScorer
 from swiftdiff.teachers.build import build_teacher
 from swiftdiff.teachers.keys import content_key
 from swiftdiff.teachers.validation import make_validation_set
+from swiftdiff.training.loop import DivergedError
 
 CPU = torch.device("cpu")
 WEIGHTS = Weights(a=15.0, b=15.0, c=1.0)  # studies/mocap.yaml's
@@ -68,16 +70,18 @@ class Splits:
 
 
 def held_out_clips(sequences: list[MotionSequence], share: float) -> list[MotionSequence]:
-    """`share` of every subject's sequences (at least one, never all), picked by a hash of their
-    names: the same clips whatever order the files were found in, spread over every subject."""
-    by_subject: dict[str, list[MotionSequence]] = defaultdict(list)
+    """`share` of every subject's recordings (at least one, never all), picked by a hash of their
+    names: the same clips whatever order the files were found in, spread over every subject; a
+    recording cut into windows (imported AMASS) is held out with all its windows."""
+    by_subject: dict[str, list[str]] = defaultdict(list)
     for sequence in sequences:
-        by_subject[sequence.group].append(sequence)
-    held = []
-    for clips in by_subject.values():
-        ordered = sorted(clips, key=lambda s: hashlib.sha256(s.name.encode()).hexdigest())
-        held += ordered[: min(max(1, round(share * len(clips))), len(clips) - 1)]  # one left to train on
-    return held
+        if sequence.source not in by_subject[sequence.group]:
+            by_subject[sequence.group].append(sequence.source)
+    held = set()
+    for recordings in by_subject.values():
+        ordered = sorted(recordings, key=lambda name: hashlib.sha256(name.encode()).hexdigest())
+        held |= set(ordered[: min(max(1, round(share * len(recordings))), len(recordings) - 1)])  # one left to train on
+    return [sequence for sequence in sequences if sequence.source in held]
 
 
 def candidate_splits(data: MotionData, first: tuple[str, ...]) -> Splits:
@@ -201,14 +205,16 @@ def train_and_score(bench: Bench, layers: int, width: int, lr: float) -> Scored 
     try:
         result = distill_student(teacher, bench.data, run, device=CPU, progress=False, scorer=scorers[SPLITS[0]],
                                  timing=timing)  # fmt: skip
-    except SwiftDiffError as error:  # a diverged student: no value to rank
-        return f"{layers} x {width}, lr {lr:g}: {error}"
+    except DivergedError as error:  # no value to rank
+        return str(error)
     predictor, ratio_inf = result.predictor, result.terms.ratio_inf
-    validation, accuracy = {}, {}
+    terms = {SPLITS[0]: (result.terms.ratio_err, result.terms.ratio_acc)}
     for split, scorer in scorers.items():
-        gap, acc = scorer.terms(predictor)
-        accuracy[split] = balance(gap.ratio_err, acc.ratio_acc, 0.0, WEIGHTS)
-        validation[split] = accuracy[split] + WEIGHTS.c * ratio_inf
+        if split not in terms:
+            gap, acc = scorer.terms(predictor)
+            terms[split] = gap.ratio_err, acc.ratio_acc
+    accuracy = {split: balance(err, acc, 0.0, WEIGHTS) for split, (err, acc) in terms.items()}
+    validation = {split: value + WEIGHTS.c * ratio_inf for split, value in accuracy.items()}
     pairs = bench.test_pairs
     test = evaluate(predictor, bench.data, samples=TEST_SAMPLES, progress=False)
     f_student = outputs_on_pairs(predictor, pairs.x_obs, pairs.eps, pairs.inpaint_noise)
@@ -262,11 +268,42 @@ def time_architectures(bench: Bench, architectures: set[tuple[int, int]]) -> Non
         bench.timings[(layers, width)] = scorer.time(scorer.untrained(layers, width))
 
 
-def read_log(path: Path) -> dict[tuple[str, float], Scored]:
-    if not path.is_file():
-        return {}
-    scored = [Scored(**json.loads(line)) for line in path.read_text().splitlines() if line.strip()]
-    return {(s.student, s.lr): s for s in scored}
+def labelled(student: tuple[int, int, float]) -> tuple[str, float]:
+    layers, width, lr = student
+    return f"{layers} x {width}", lr
+
+
+def run_key(bench: Bench) -> str:
+    """What a logged score depends on beyond its student: the teacher (its data and stages 0-1),
+    stage 2's settings, the validation and test sizes, the weights."""
+    return content_key("validation splits", bench.teacher_folder.name, bench.preset.stage2.recorded(), bench.epochs,
+                       PAIRS, ACC_SAMPLES, TEST_SAMPLES, asdict(WEIGHTS))  # fmt: skip
+
+
+def read_log(path: Path, run: str) -> tuple[dict[tuple[str, float], Scored], dict[tuple[str, float], str]]:
+    """The students `path` holds for `run`: those scored, and those that diverged (with why); lines
+    of another run, or cut short by an interruption, are passed over."""
+    scored, diverged = {}, {}
+    for line in path.read_text().splitlines() if path.is_file() else []:
+        try:
+            row = json.loads(line)
+            if row.pop("run") != run:
+                continue
+            if "diverged" in row:
+                diverged[(row["student"], row["lr"])] = row["diverged"]
+            else:
+                student = Scored(**row)
+                scored[(student.student, student.lr)] = student
+        except (ValueError, TypeError, KeyError, AttributeError):
+            continue
+    return scored, diverged
+
+
+def append_log(path: Path, run: str, student: tuple[int, int, float], result: Scored | str) -> None:
+    name, lr = labelled(student)
+    row = asdict(result) if isinstance(result, Scored) else {"student": name, "lr": lr, "diverged": result}
+    with path.open("a") as out:
+        out.write(json.dumps({"run": run, **row}) + "\n")
 
 
 def spearman(first: list[float], second: list[float]) -> str:
@@ -298,7 +335,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--home", type=Path, help="where the teacher is cached (default: a temporary folder)")
     parser.add_argument("--students", type=int, default=STUDENTS, help=f"students trained (default: {STUDENTS})")
     parser.add_argument("--jobs", type=int, default=2, help="students trained at once, one thread each (default: 2)")
-    parser.add_argument("--log", type=Path, help="each student's scores, one JSON line each (default: in --home)")
+    parser.add_argument("--log", type=Path,
+                        help="each student's scores, one JSON line each (default: in --home, else here)")  # fmt: skip
     parser.add_argument("--smoke", action="store_true", help="the micro preset on a small synthetic dataset")
     parser.add_argument("--results", type=Path, default=RESULTS)
     parser.add_argument("--no-record", action="store_true")
@@ -316,27 +354,27 @@ def main(argv: list[str] | None = None) -> int:
             write_synthetic(path, "h36m", seconds=26, per_subject=2)
         bench, lines = prepare(preset, path, home, epochs, subjects)
         chosen = students(3 if args.smoke else args.students)
-        log = args.log or home / f"validation-students-{bench.teacher_folder.name[:16]}.jsonl"
-        done = read_log(log)
-        todo = [student for student in chosen if (f"{student[0]} x {student[1]}", student[2]) not in done]
+        run = run_key(bench)
+        log = args.log or (args.home or Path.cwd()) / f"validation-students-{run[:16]}.jsonl"
+        done, failed = read_log(log, run)
+        todo = [student for student in chosen if labelled(student) not in done | failed]
         time_architectures(bench, {(layers, width) for layers, width, _ in todo})
-        failed = []
         spawn = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(args.jobs, mp_context=spawn, initializer=_start_job, initargs=(bench,)) as jobs:
-            futures = [jobs.submit(_train_in_job, *student) for student in todo]
+            futures = {jobs.submit(_train_in_job, *student): student for student in todo}
             for future in as_completed(futures):
                 result = future.result()
+                append_log(log, run, futures[future], result)
                 if isinstance(result, str):
-                    failed.append(result)
+                    failed[labelled(futures[future])] = result
                     print(f"diverged: {result}", flush=True)
                     continue
-                with log.open("a") as out:
-                    out.write(json.dumps(result.__dict__) + "\n")
-                done[(result.student, result.lr)] = result
+                done[labelled(futures[future])] = result
                 print(f"{result.student}, lr {result.lr:.3g}: {result.minutes:.1f} min, validation "
                       + ", ".join(f"{result.validation[s]:.3f}" for s in SPLITS)
                       + f"; test {result.test_balance:.3f}, ADE-B {result.ade_b:.3f}x", flush=True)  # fmt: skip
-        scored = [done[key] for student in chosen if (key := (f"{student[0]} x {student[1]}", student[2])) in done]
+        scored = [done[labelled(student)] for student in chosen if labelled(student) in done]
+        failures = [f"{key[0]}, lr {key[1]:.3g}: {failed[key]}" for key in map(labelled, chosen) if key in failed]
     students_table, splits_table = tables(scored, {split: len(v.windows) for split, v in bench.validation_sets.items()})
     print("\n" + students_table + "\n\n" + splits_table)
     if not args.no_record:
@@ -348,7 +386,7 @@ def main(argv: list[str] | None = None) -> int:
                  f"thread each; validation {PAIRS} pairs, Acc_t K = {ACC_SAMPLES}; test K = {TEST_SAMPLES}, Ratio_err "
                  f"on {PAIRS} test pairs; Ratio_inf from one timing of each architecture on 2 threads before any "
                  f"training. " + " ".join(f"{line}." for line in lines.values())
-                 + (f" Diverged: {'; '.join(failed)}." if failed else "")
+                 + (f" Diverged: {'; '.join(failures)}." if failures else "")
                  + f" {len(scored)} students; {time.perf_counter() - started:.0f} s in all (this run).")  # fmt: skip
         append_results("Validation splits" + (" (smoke)" if args.smoke else ""), students_table + "\n\n" + splits_table,
                        notes, args.results)  # fmt: skip
