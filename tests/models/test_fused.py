@@ -3,6 +3,10 @@ against the module within float rounding, in float32 and bfloat16); the predicto
 form where the kernels load, and the packed form, with the reason, where they do not."""
 
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -148,3 +152,24 @@ def test_a_build_is_cached_under_a_key_of_its_source_torch_and_flags(monkeypatch
     other = "AVX2" if torch.backends.cpu.get_cpu_capability() != "AVX2" else "AVX512"
     monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: other)
     assert fused.library_path() != here  # another CPU's vector flags
+
+
+@pytest.mark.slow  # builds the kernels again for each vector width and runs this module's tests on them
+@pytest.mark.parametrize("capability", ["AVX2", "DEFAULT"])
+def test_the_kernels_of_every_vector_width_this_cpu_runs_pass_these_tests(capability, tmp_path):
+    """The kernels as an AVX2-only host builds them (or one whose vector unit torch does not know:
+    the generic vector code), tested here: ATen told to take that capability, this module's other
+    tests run again in a process of their own, the library built anew into its own folder."""
+    flags = Path("/proc/cpuinfo").read_text() if Path("/proc/cpuinfo").is_file() else ""
+    if capability == "AVX2" and " avx2" not in flags:
+        pytest.skip("this CPU has no AVX2")
+    if capability == torch.backends.cpu.get_cpu_capability():
+        pytest.skip(f"the tests above ran on {capability} already")
+    env = {**os.environ, "ATEN_CPU_CAPABILITY": capability.lower(), "SWIFTDIFF_KERNELS": str(tmp_path)}
+    done = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "not slow", __file__],
+        env=env, capture_output=True, text=True, timeout=900, cwd=Path(__file__).parents[2],
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-2000:]
+    assert " passed" in done.stdout and " failed" not in done.stdout
+    assert [path.name for path in tmp_path.glob("swiftdiff_fused-*.so")]  # built for that capability
