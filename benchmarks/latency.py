@@ -36,6 +36,7 @@ from swiftdiff.dct import N_PRE
 from swiftdiff.device import PRECISIONS, resolve_device
 from swiftdiff.models import SwiftDiffDenoiser, TransFusionDenoiser
 from swiftdiff.models.blocks import NUM_TOKENS
+from swiftdiff.models.fused import load_fused_kernels, why_not_fused
 from swiftdiff.models.packed import PackedSwiftDiff, gelu_fuses, packing_available
 from swiftdiff.prediction import Predictor
 from swiftdiff.presets import AMASS, H36M
@@ -168,13 +169,15 @@ def timed(predictor: Predictor, samples: int, runs: int, budget_s: float) -> tup
 
 
 CHANNEL_PRODUCT = "mkldnn::_linear_pointwise"  # the packed student's channel products, in the profiler
+FUSED_OPS = "swiftdiff_fused"  # the fused kernels' operators (swiftdiff/models/fused_kernels.cpp)
 
 
 def breakdown(predictor: Predictor, samples: int, runs: int, rates: Rates) -> list[str]:
-    """Where one prediction of the packed student goes, from torch's profiler: its channel-mixing
+    """Where one prediction of the balance student goes, from torch's profiler: its channel-mixing
     products (two (21 K, D) x (D, D) products a layer, almost all of its arithmetic) at their
-    attained rate against the square product's rate measured around them, and everything else.
-    Profiled times run a few per cent above the unprofiled ones."""
+    attained rate against the square product's rate measured around them, the fused kernels' work
+    between them (where the predictor runs the fused form), and everything else. Profiled times
+    run a few per cent above the unprofiled ones."""
     from torch.profiler import ProfilerActivity, profile
 
     x_obs = torch.zeros(1, predictor.config.t_his, predictor.config.input_feats)
@@ -190,11 +193,13 @@ def breakdown(predictor: Predictor, samples: int, runs: int, rates: Rates) -> li
     events, rate = rates.around("float32", profiled)
     seconds = {event.key: event.self_cpu_time_total / runs / 1e6 for event in events}
     total, products = sum(seconds.values()), seconds.get(CHANNEL_PRODUCT, 0.0)
+    kernels = sum(spent for key, spent in seconds.items() if key.startswith(f"{FUSED_OPS}::"))
     model = predictor.model
     product_flops = len(model.blocks) * 2 * 2 * NUM_TOKENS * samples * model.latent_dim**2
     attained = product_flops / products
     return [str(samples), f"{total * 1e3:.2f}", f"{products * 1e3:.2f}", f"{attained / 1e9:.1f}",
-            f"{rate / 1e9:.1f}", f"{attained / rate:.2f}", f"{(total - products) * 1e3:.2f}"]  # fmt: skip
+            f"{rate / 1e9:.1f}", f"{attained / rate:.2f}", f"{kernels * 1e3:.2f}",
+            f"{(total - products - kernels) * 1e3:.2f}"]  # fmt: skip
 
 
 def gelu_choice(model: SwiftDiffDenoiser, samples: int, runs: int) -> list[str]:
@@ -392,7 +397,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def record_breakdown(args: argparse.Namespace, device: torch.device, rates: Rates, runs: int) -> int:
     header = ["dataset", "K", "prediction (ms)", "channel products (ms)", "their GFLOP/s", "square GFLOP/s",
-              "products / square", "everything else (ms)"]  # fmt: skip
+              "products / square", "fused kernels (ms)", "everything else (ms)"]  # fmt: skip
     gelu_header = ["dataset", "K", "GELU fused (ms)", "GELU after (ms)", "fused / after"]
     rows, gelu_rows = [], []
     for dataset in args.datasets:
@@ -406,9 +411,10 @@ def record_breakdown(args: argparse.Namespace, device: torch.device, rates: Rate
     print("\n" + table)
     if not args.no_record:
         smoke = " (smoke)" if args.smoke else ""
-        notes = (f"Profiled over {runs} predictions per K. The second table times the packed network alone, "
-                 f"both forms interleaved; this CPU runs the GELU {'fused' if gelu_fuses() else 'after'}.")
-        append_results(f"Where the packed balance student's time goes{smoke}, {device.type}", table, notes,
+        form = "the fused form" if load_fused_kernels() else f"the packed form ({why_not_fused()})"
+        notes = (f"Profiled over {runs} predictions per K, {form}. The second table times the packed network "
+                 f"alone, both forms interleaved; this CPU runs the GELU {'fused' if gelu_fuses() else 'after'}.")
+        append_results(f"Where the balance student's time goes{smoke}, {device.type}", table, notes,
                        args.results)  # fmt: skip
     return 0
 
