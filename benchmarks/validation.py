@@ -21,7 +21,6 @@ missing from it.
 """
 
 import argparse
-import hashlib
 import json
 import math
 import multiprocessing
@@ -38,9 +37,9 @@ import torch
 from scipy.stats import qmc, spearmanr
 
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
-from swiftdiff.data import preset_data
+from swiftdiff.data import DEFAULT_VAL_CLIPS, DEFAULT_VAL_FRACTION, preset_data
 from swiftdiff.data.importer import _by_name_hash
-from swiftdiff.data.motion import MotionData, MotionSequence, hold_out_validation
+from swiftdiff.data.motion import MotionData, MotionSequence, hold_out_validation, pick_clips
 from swiftdiff.data.synthetic import write_synthetic
 from swiftdiff.distill import distill_student, student_run
 from swiftdiff.errors import SwiftDiffError
@@ -57,7 +56,7 @@ CPU = torch.device("cpu")
 WEIGHTS = Weights(a=15.0, b=15.0, c=1.0)  # studies/mocap.yaml's
 SPACE = {"lr": (3e-3, 5e-2), "num_layers": (1, 4), "latent_dim": (64, 384, 64)}  # studies/mocap.yaml's
 PAIRS, ACC_SAMPLES, TEST_SAMPLES = 128, 10, 50  # studies/mocap.yaml's validation, the test's K
-TAIL_FRACTION, CLIP_SHARE = 0.1, 0.15
+TAIL_FRACTION, CLIP_SHARE = DEFAULT_VAL_FRACTION, DEFAULT_VAL_CLIPS
 STUDENTS = 20
 SPLITS = ("one subject", "two subjects", "tails", "clips of every subject")
 
@@ -70,17 +69,13 @@ class Splits:
 
 
 def held_out_clips(sequences: list[MotionSequence], share: float) -> list[MotionSequence]:
-    """`share` of every subject's recordings (at least one, never all), picked by a hash of their
-    names: the same clips whatever order the files were found in, spread over every subject; a
-    recording cut into windows (imported AMASS) is held out with all its windows."""
+    """The sequences of `share` of every subject's recordings (`pick_clips`, as `data import`
+    picks its validation clips): a recording cut into windows (imported AMASS) goes with all of them."""
     by_subject: dict[str, list[str]] = defaultdict(list)
     for sequence in sequences:
         if sequence.source not in by_subject[sequence.group]:
             by_subject[sequence.group].append(sequence.source)
-    held = set()
-    for recordings in by_subject.values():
-        ordered = sorted(recordings, key=lambda name: hashlib.sha256(name.encode()).hexdigest())
-        held |= set(ordered[: min(max(1, round(share * len(recordings))), len(recordings) - 1)])  # one left to train on
+    held = set(pick_clips(by_subject, share))
     return [sequence for sequence in sequences if sequence.source in held]
 
 

@@ -17,7 +17,7 @@ from swiftdiff.cli.common import (
     named_subjects,
     print_notices,
 )
-from swiftdiff.data import DATASETS, DEFAULT_VAL_FRACTION, MotionData, load_dataset
+from swiftdiff.data import DATASETS, DEFAULT_VAL_CLIPS, DEFAULT_VAL_FRACTION, MotionData, load_dataset
 
 FORMATS = tuple(DATASETS)  # the synthetic dataset is written in, and BVH imported into, either layout
 
@@ -50,9 +50,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="subjects held out for test (default: a deterministic fifth of them, at least one)",
     )
     imp.add_argument(
+        "--val-clips", type=float, metavar="SHARE",
+        help=f"share of every training subject's clips held out whole for validation, picked by name hash "
+        f"(default: {DEFAULT_VAL_CLIPS:g}; where no subject has two clips long enough for a window, one whole "
+        "subject where three or more train, else the tail of each training sequence)",
+    )
+    imp.add_argument(
         "--val-subjects", nargs="+", metavar="NAME",
-        help="training subjects held out whole for validation (default: one where three or more train; "
-        "'none': the tail of each training sequence)",
+        help="training subjects held out whole for validation instead ('none': the tail of each training sequence)",
     )  # fmt: skip
     imp.add_argument(
         "--val-fraction", type=float, metavar="F",
@@ -134,7 +139,7 @@ def run_import(args: argparse.Namespace) -> int:
     test_subjects = tuple(args.test_subjects) if args.test_subjects else None
     val_subjects = named_subjects(args.val_subjects)
     settings = replace(mocap_settings(args, args.layout), test_subjects=test_subjects, val_subjects=val_subjects,
-                       val_fraction=args.val_fraction)  # fmt: skip
+                       val_clips=args.val_clips, val_fraction=args.val_fraction)  # fmt: skip
     manifest = import_mocap(args.src, args.out, settings, progress=not args.quiet, check=require_validation)
     for record in manifest["files"]:
         print(f"{record['file']:<28} {record['subject']:<10} {record['split']:<5} rig {record['rig']:<8} "
@@ -142,8 +147,11 @@ def run_import(args: argparse.Namespace) -> int:
               f"{manifest['rate']} Hz x {record['frames_out']}")  # fmt: skip
     split = manifest["split"]
     tail = split.get("val_fraction", DEFAULT_VAL_FRACTION)
-    val = ", ".join(split["val"]) or f"none (the last {tail:.0%} of each training sequence)"
-    print(f"wrote {args.out}: train subjects {', '.join(split['train'])}; validation subjects {val}; "
+    if split.get("val_clips"):
+        val = f"{len(split['val_clips'])} clips of the training subjects, held out whole"
+    else:
+        val = "subjects " + (", ".join(split["val"]) or f"none (the last {tail:.0%} of each training sequence)")
+    print(f"wrote {args.out}: train subjects {', '.join(split['train'])}; validation {val}; "
           f"test subjects {', '.join(split['test'])}")  # fmt: skip
     data = load_dataset(args.layout, args.out)
     print_notices(data)

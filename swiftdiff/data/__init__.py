@@ -7,6 +7,7 @@ from swiftdiff.data.amass import AMASS_TEST_FILE, AMASS_TRAIN_FILE, load_amass
 from swiftdiff.data.config import AMASS_CONFIG, DATASETS, H36M_CONFIG, DatasetConfig, dataset_config
 from swiftdiff.data.h36m import H36M_FILE, load_h36m
 from swiftdiff.data.motion import (
+    DEFAULT_VAL_CLIPS,
     DEFAULT_VAL_FRACTION,
     MotionData,
     MotionSequence,
@@ -19,6 +20,7 @@ from swiftdiff.presets import Preset
 __all__ = [
     "AMASS_CONFIG",
     "DATASETS",
+    "DEFAULT_VAL_CLIPS",
     "DEFAULT_VAL_FRACTION",
     "H36M_CONFIG",
     "DatasetConfig",

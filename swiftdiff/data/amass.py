@@ -10,7 +10,14 @@ from pathlib import Path
 import numpy as np
 
 from swiftdiff.data.config import AMASS_CONFIG
-from swiftdiff.data.imported import IMPORT_MANIFEST, read_import_manifest, validation_fraction, validation_subjects
+from swiftdiff.data.imported import (
+    IMPORT_MANIFEST,
+    read_import_manifest,
+    validation_clips,
+    validation_fraction,
+    validation_identity,
+    validation_subjects,
+)  # fmt: skip
 from swiftdiff.data.layouts import AMASS_FILE_LAYOUT
 from swiftdiff.data.motion import MotionData, MotionSequence, check_frames, file_digest, split_validation
 from swiftdiff.data.npz import read_npz
@@ -63,11 +70,12 @@ def load_amass(
         digests.append(file_digest(path))
     held = validation_subjects(manifest, val_subjects)
     val_fraction = validation_fraction(manifest, val_fraction)
-    splits["train"], splits["val"], how = split_validation(splits["train"], AMASS_CONFIG, val_fraction, held)
+    clips = validation_clips(manifest, val_subjects)
+    splits["train"], splits["val"], how = split_validation(splits["train"], AMASS_CONFIG, val_fraction, held, clips)
     sources = [directory / AMASS_TRAIN_FILE, directory / AMASS_TEST_FILE]
     if manifest is not None:
         digests.append(hashlib.sha256(json.dumps(manifest.get("windows")).encode()).hexdigest())
         sources.append(directory / IMPORT_MANIFEST)
-    validation = val_fraction if not held else "subjects " + ",".join(held)
+    validation = validation_identity(val_fraction, held, clips)
     fingerprint = hashlib.sha256(f"amass|{'|'.join(digests)}|val={validation}".encode()).hexdigest()
     return MotionData(AMASS_CONFIG, splits, sources, fingerprint, validation=how)

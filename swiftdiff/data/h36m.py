@@ -14,7 +14,9 @@ from swiftdiff.data.imported import (
     IMPORT_MANIFEST,
     read_import_manifest,
     training_pool,
+    validation_clips,
     validation_fraction,
+    validation_identity,
     validation_subjects,
 )
 from swiftdiff.data.layouts import H36M_FILE_LAYOUT
@@ -76,8 +78,9 @@ def load_h36m(path: Path, val_fraction: float | None = None, val_subjects: tuple
         splits[split], skipped[split] = long_enough(sequences, H36M_CONFIG, split, path)
     held = validation_subjects(manifest, val_subjects)
     val_fraction = validation_fraction(manifest, val_fraction)
-    splits["train"], splits["val"], how = split_validation(splits["train"], H36M_CONFIG, val_fraction, held)
-    identity = f"h36m|{file_digest(path)}|val={val_fraction if not held else 'subjects ' + ','.join(held)}"
+    clips = validation_clips(manifest, val_subjects)
+    splits["train"], splits["val"], how = split_validation(splits["train"], H36M_CONFIG, val_fraction, held, clips)
+    identity = f"h36m|{file_digest(path)}|val={validation_identity(val_fraction, held, clips)}"
     if manifest is not None:
         identity += f"|split={subjects}"
     fingerprint = hashlib.sha256(identity.encode()).hexdigest()

@@ -34,6 +34,8 @@ def read_import_manifest(directory: Path, layout: str) -> dict | None:
         raise DataError(f"{path}: the folder was imported as {manifest.get('layout')}, not {layout}")
     if not _subjects(split.get("val", [])):
         raise DataError(f"{path}: split.val of an import manifest is a list of subjects")
+    if not _subjects(split.get("val_clips", [])):
+        raise DataError(f"{path}: split.val_clips of an import manifest is a list of clips (SUBJECT/SEQUENCE)")
     return manifest
 
 
@@ -54,6 +56,23 @@ def validation_subjects(manifest: dict | None, given: tuple[str, ...] | None) ->
     if manifest is None:
         return ()
     return tuple(manifest["split"].get("val", []))
+
+
+def validation_clips(manifest: dict | None, given_subjects: tuple[str, ...] | None) -> tuple[str, ...]:
+    """The clips validation holds out whole (SUBJECT/SEQUENCE): the manifest's, unless subjects are
+    given (those, or the tail split for an empty tuple, replace the import's choice)."""
+    if given_subjects is not None or manifest is None:
+        return ()
+    return tuple(manifest["split"].get("val_clips", []))
+
+
+def validation_identity(fraction: float, subjects: tuple[str, ...], clips: tuple[str, ...]) -> str:
+    """How validation was held out, as a data fingerprint holds it: another split is other data."""
+    if subjects:
+        return "subjects " + ",".join(subjects)
+    if clips:
+        return "clips " + content_digest(sorted(clips))[:16]
+    return f"{fraction}"
 
 
 def validation_fraction(manifest: dict | None, given: float | None) -> float:

@@ -39,7 +39,14 @@ from swiftdiff.data.bvh import BvhClip, forward_kinematics, read_bvh, rest_pose
 from swiftdiff.data.config import dataset_config
 from swiftdiff.data.h36m import H36M_FILE, H36M_KEY, load_h36m
 from swiftdiff.data.imported import IMPORT_MANIFEST, MANIFEST_FORMAT, with_digest
-from swiftdiff.data.motion import DEFAULT_VAL_FRACTION, MotionData, check_held_out, file_digest
+from swiftdiff.data.motion import (
+    DEFAULT_VAL_CLIPS,
+    DEFAULT_VAL_FRACTION,
+    MotionData,
+    check_held_out,
+    file_digest,
+    pick_clips,
+)  # fmt: skip
 from swiftdiff.data.rigs import HEAD_TOP_OF_LEG, LAYOUT_ROLES, NOMINAL_LEG_M, PlacedRig, Rig, leg_length, place_rig
 from swiftdiff.data.skeleton import H36M_DROPPED_ANCHORS, H36M_FILE_JOINTS, H36M_KEPT_JOINTS
 from swiftdiff.data.units import UNITS, UP_TO_Z
@@ -58,7 +65,8 @@ class ImportSettings:
     up: str = "auto"
     rig: Rig | None = None  # None: the built-in rig that fits
     test_subjects: tuple[str, ...] | None = None  # None: a deterministic fifth of the subjects
-    val_subjects: tuple[str, ...] | None = None  # None: one training subject where there are three or more
+    val_subjects: tuple[str, ...] | None = None  # None: clips of every training subject (val_clips)
+    val_clips: float | None = None  # the share of each training subject's clips held out; None: DEFAULT_VAL_CLIPS
     val_fraction: float | None = None  # recorded for every later load; None: DEFAULT_VAL_FRACTION
     allow_stretch: bool = False  # skip the skeleton's checks (bone lengths, height)
 
@@ -183,6 +191,18 @@ def choose_test_subjects(subjects: list[str], given: tuple[str, ...] | None) -> 
     return tuple(sorted(set(given)))
 
 
+def choose_validation_clips(
+    lengths: dict[tuple[str, str], int], training: list[str], share: float, t_total: int
+) -> tuple[str, ...]:
+    """`share` of every training subject's clips long enough for a window (SUBJECT/SEQUENCE; at
+    least one, never a subject's last), picked by name hash; none where no subject has two such."""
+    by_subject: dict[str, list[str]] = {}
+    for (subject, sequence), frames in lengths.items():
+        if subject in training and frames >= t_total:
+            by_subject.setdefault(subject, []).append(f"{subject}/{sequence}")
+    return tuple(sorted(pick_clips(by_subject, share)))
+
+
 def choose_validation_subjects(training: list[str], given: tuple[str, ...] | None) -> tuple[str, ...]:
     """The given validation subjects, checked to be training subjects, or, where three or more
     subjects train, one of them held out whole (the first by name hash); with fewer, none (the
@@ -254,7 +274,12 @@ def import_mocap(
     clips = find_clips(src)
     subjects = sorted({subject for subject, _, _ in clips})
     test = choose_test_subjects(subjects, settings.test_subjects)
-    val = choose_validation_subjects([s for s in subjects if s not in test], settings.val_subjects)
+    training = [s for s in subjects if s not in test]
+    val = choose_validation_subjects(training, settings.val_subjects) if settings.val_subjects is not None else ()
+    if settings.val_clips is not None and settings.val_subjects is not None:
+        raise DataError("--val-clips and --val-subjects each choose the validation; give one")
+    if settings.val_clips is not None and not 0.0 < settings.val_clips < 1.0:
+        raise DataError(f"--val-clips: a share of each subject's clips, between 0 and 1 (not {settings.val_clips:g})")
     clips_read = [
         (subject, sequence, path, read_bvh(path))
         for subject, sequence, path in progress_bar(clips, desc="read bvh", unit="clip", disable=not progress)
@@ -272,9 +297,16 @@ def import_mocap(
         converted[subject, sequence] = landmarks
         files.append({
             "file": str(path.relative_to(src)), "subject": subject, "sequence": sequence,
-            "split": "test" if subject in test else "val" if subject in val else "train",
             "sha256": file_digest(path), **record,
         })  # fmt: skip
+    share, held_clips = settings.val_clips or DEFAULT_VAL_CLIPS, ()
+    if settings.val_subjects is None:
+        lengths = {key: len(landmarks) for key, landmarks in converted.items()}
+        held_clips = choose_validation_clips(lengths, training, share, dataset_config(settings.layout).t_total)
+        val = () if held_clips else choose_validation_subjects(training, None)
+    for record in files:
+        held = record["subject"] in val or f"{record['subject']}/{record['sequence']}" in held_clips
+        record["split"] = "test" if record["subject"] in test else "val" if held else "train"
     manifest = {
         "format": MANIFEST_FORMAT,
         "layout": settings.layout,
@@ -288,10 +320,8 @@ def import_mocap(
             "test": list(test),
             "chosen": "given" if settings.test_subjects else "default: a fifth of the subjects by name hash",
             **({"val_fraction": settings.val_fraction} if settings.val_fraction is not None else {}),
-            "val_chosen": "given" if settings.val_subjects is not None else (
-                "default: one training subject by name hash" if val
-                else "default: fewer than three training subjects, so the tail of each training sequence"
-            ),
+            **({"val_clips": list(held_clips)} if held_clips else {}),
+            "val_chosen": validation_chosen(settings, share, held_clips, val),
         },
         "conventions": {
             "position_channels": "the joint's whole local translation: they replace its OFFSET (Blender's reading)",
@@ -321,6 +351,19 @@ def import_mocap(
     finally:
         shutil.rmtree(work, ignore_errors=True)
     return manifest
+
+
+def validation_chosen(settings: ImportSettings, share: float, clips: tuple[str, ...], val: tuple[str, ...]) -> str:
+    """How the import chose its validation, in words, for the manifest."""
+    if settings.val_subjects is not None:
+        return "given"
+    if clips:
+        chosen = "given" if settings.val_clips else "default"
+        return f"{chosen}: {share:g} of every training subject's clips by name hash"
+    fallback = "default: no training subject has two clips long enough for a window, so "
+    if val:
+        return fallback + "one training subject by name hash"
+    return fallback + "(fewer than three training subjects) the tail of each training sequence"
 
 
 def require_validation(data: MotionData, settings: ImportSettings) -> None:

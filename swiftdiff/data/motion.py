@@ -20,6 +20,10 @@ from swiftdiff.errors import DataError
 
 SPLITS = ("train", "val", "test")
 DEFAULT_VAL_FRACTION = 0.1  # the tail of each training sequence held out, where no subject is
+# Validation from every training subject: on bandai1 the validation balance of 20 students ranked
+# their test balance best with 15 % of every style's clips held out (benchmarks/RESULTS.md,
+# "Validation splits", 2026-12-24), better than one whole style held out
+DEFAULT_VAL_CLIPS = 0.15
 # What fixes an empty validation split, by where the split is chosen.
 COMMAND_LINE_REMEDY = "hold out a whole subject (--val-subjects NAME), raise --val-fraction or add sequences"
 SPEC_REMEDY = "hold out a whole subject (validation.subjects in the spec), raise validation.fraction or add sequences"
@@ -242,12 +246,30 @@ def check_held_out(where: str, held: tuple[str, ...], training: list[str]) -> No
         raise DataError(f"{where}: every training subject is held out; leave some to train on")
 
 
+def pick_clips(by_subject: dict[str, list[str]], share: float) -> list[str]:
+    """`share` of each subject's clips (at least one, never a subject's last), picked by a hash of
+    their names: the same clips whatever order the files were found in, spread over every subject."""
+    picked = []
+    for clips in by_subject.values():
+        ordered = sorted(clips, key=lambda name: hashlib.sha256(name.encode()).hexdigest())
+        picked += ordered[: min(max(1, round(share * len(clips))), len(clips) - 1)]
+    return picked
+
+
 def split_validation(
-    sequences: list[MotionSequence], config: DatasetConfig, fraction: float, subjects: tuple[str, ...]
-) -> tuple[list[MotionSequence], list[MotionSequence], str]:
+    sequences: list[MotionSequence], config: DatasetConfig, fraction: float, subjects: tuple[str, ...],
+    clips: tuple[str, ...] = (),
+) -> tuple[list[MotionSequence], list[MotionSequence], str]:  # fmt: skip
     """(train, val, how) from the training sequences: the named subjects held out whole, so that
-    validation, like the test, is of people the model has not seen; with no subjects named, the
-    tail of each sequence (`hold_out_validation`)."""
+    validation, like the test, is of people the model has not seen; else the named clips (their
+    recordings' every window) held out whole, from every subject; else the tail of each sequence
+    (`hold_out_validation`)."""
+    if not subjects and clips:
+        held = set(clips)
+        train = [sequence for sequence in sequences if sequence.source not in held]
+        val = [sequence for sequence in sequences if sequence.source in held]
+        subjects_held = len({sequence.group for sequence in val})
+        return train, val, f"{len(held)} clips of {subjects_held} training subjects held out whole"
     if not subjects:
         train, val = hold_out_validation(sequences, config, fraction)
         return train, val, f"the last {fraction:g} of each training sequence"

@@ -49,7 +49,8 @@ def test_h36m_positions_against_hand_computed_kinematics(tmp_path):
     assert record["frames"] == record["frames_out"] == 150 and record["split"] == "train"
     assert manifest["split"] == {
         "train": ["A"], "val": [], "test": ["B"], "chosen": "given",
-        "val_chosen": "default: fewer than three training subjects, so the tail of each training sequence",
+        "val_chosen": "default: no training subject has two clips long enough for a window, so (fewer than three "
+        "training subjects) the tail of each training sequence",
     }  # fmt: skip
     assert "replace its OFFSET" in manifest["conventions"]["position_channels"]
     assert record["body_m"]["leg"] == pytest.approx(0.85) and record["body_m"]["head_top_above_head"] == 0.15
@@ -115,7 +116,9 @@ def test_validation_holds_out_a_whole_training_subject_where_three_or_more_train
     manifest = import_mocap(src, tmp_path / "out", ImportSettings("h36m", test_subjects=("D",)), progress=False)
     split = manifest["split"]
     assert len(split["val"]) == 1 and split["val"][0] in "ABC" and split["val"][0] not in split["train"]
-    assert split["val_chosen"] == "default: one training subject by name hash"
+    assert split["val_chosen"] == (
+        "default: no training subject has two clips long enough for a window, so one training subject by name hash"
+    )
     held = split["val"][0]
     assert [r["split"] for r in manifest["files"] if r["subject"] == held] == ["val"]
     data = load_dataset("h36m", tmp_path / "out")
@@ -136,6 +139,57 @@ def test_validation_holds_out_a_whole_training_subject_where_three_or_more_train
     assert "no training subject D" in _error(
         tmp_path, src, ImportSettings("h36m", test_subjects=("D",), val_subjects=("D",)), out="bad"
     )
+
+
+def _clips(src, subjects, count, frames=150):
+    for subject in subjects:
+        for number in range(count):
+            write_bvh(src / subject / f"clip{number}.bvh", SMALL_RIG, _posed(frames), 0.02)
+    return src
+
+
+def test_validation_holds_out_clips_of_every_training_subject_by_default(tmp_path):
+    # A, B, C: seven clips a window long and one shorter (never picked), round(0.15 x 7) = 1 held
+    # out each; E has a single clip and keeps it; D is the test subject
+    src = _clips(_clips(tmp_path / "src", "ABC", 7), "DE", 1)
+    for subject in "ABC":
+        write_bvh(src / subject / "short.bvh", SMALL_RIG, _posed(100), 0.02)
+    manifest = import_mocap(src, tmp_path / "out", ImportSettings("h36m", test_subjects=("D",)), progress=False)
+    split = manifest["split"]
+    assert split["val"] == [] and split["train"] == ["A", "B", "C", "E"]
+    assert [clip.split("/")[0] for clip in split["val_clips"]] == ["A", "B", "C"]
+    assert not any(clip.endswith("/short") for clip in split["val_clips"])
+    assert split["val_chosen"] == "default: 0.15 of every training subject's clips by name hash"
+    held = set(split["val_clips"])
+    assert {f"{r['subject']}/{r['sequence']}" for r in manifest["files"] if r["split"] == "val"} == held
+    data = load_dataset("h36m", tmp_path / "out")
+    assert {s.name for s in data.sequences("val")} == held and len(data.sequences("val")[0].frames) == 150
+    assert {s.name for s in data.sequences("train")} == {f"{s}/clip{n}" for s in "ABC" for n in range(7)} - held | {
+        "E/clip0"}  # the short clips are shorter than a window (125 frames): left out of every split
+    assert data.validation == "3 clips of 3 training subjects held out whole"
+    # subjects named at load time replace the import's clips, and so does the tail split
+    whole = load_dataset("h36m", tmp_path / "out", val_subjects=("A",))
+    assert {s.group for s in whole.sequences("val")} == {"A"} and whole.validation == "whole subjects A"
+    tail = load_dataset("h36m", tmp_path / "out", val_subjects=())
+    assert tail.validation.startswith("the last 0.1")
+    assert len({data.fingerprint, whole.fingerprint, tail.fingerprint}) == 3
+    # another share: round(0.3 x 7) = 2 of each subject's seven clips a window long
+    more = import_mocap(src, tmp_path / "more", ImportSettings("h36m", test_subjects=("D",), val_clips=0.3),
+                        progress=False)  # fmt: skip
+    assert len(more["split"]["val_clips"]) == 6 and more["split"]["val_chosen"].startswith("given: 0.3 of every")
+    assert load_dataset("h36m", tmp_path / "more").fingerprint != data.fingerprint
+    for settings, message in ((ImportSettings("h36m", val_clips=1.0), "--val-clips: a share of each subject's"),
+                              (ImportSettings("h36m", val_clips=0.2, val_subjects=("A",)), "give one")):  # fmt: skip
+        assert message in _error(tmp_path, src, settings, out=f"bad-{len(message)}")
+
+
+def test_clips_of_the_amass_layout_hold_out_every_window_of_their_recording(tmp_path):
+    src = _clips(_clips(tmp_path / "src", "ABC", 7, frames=300), "D", 1, frames=300)
+    manifest = import_mocap(src, tmp_path / "out", ImportSettings("amass", test_subjects=("D",)), progress=False)
+    held = set(manifest["split"]["val_clips"])
+    data = load_dataset("amass", tmp_path / "out")
+    assert {s.recording for s in data.sequences("val")} == held and len(data.sequences("val")) > len(held)
+    assert not held & {s.recording for s in data.sequences("train")}
 
 
 def _six_channel_rig(scale: float):
@@ -211,7 +265,8 @@ def test_amass_windows_root_trajectory_and_whole_recordings_for_validation(tmp_p
     for subject, clips in {"A": 2, "B": 1, "C": 1}.items():
         for k in range(clips):
             write_bvh(src / subject / f"clip{k}.bvh", SMALL_RIG, _posed(200), 1 / 60)
-    manifest = import_mocap(src, tmp_path / "out", ImportSettings("amass", test_subjects=("C",)), progress=False)
+    tails = ImportSettings("amass", test_subjects=("C",), val_subjects=())  # the tail split, not A's clips
+    manifest = import_mocap(src, tmp_path / "out", tails, progress=False)
     train = read_npz(tmp_path / "out" / "data_3d_amass.npz", "arr_0")
     assert train.shape == (6, 150, 22, 3)  # 3 clips of 200 frames: windows at 0 and 30
     assert manifest["windows"]["train"][:3] == [["A/clip0", 0], ["A/clip0", 30], ["A/clip1", 0]]
