@@ -2,9 +2,10 @@
 #   swiftdiff-study data import SRC --out data/mocap --layout h36m
 #   swiftdiff-study create --spec studies/mocap.yaml --data data/mocap
 #   swiftdiff-study launch --study mocap -n 2
-# Validation holds out the subjects the import chose (one whole training subject where three or
-# more train: people the model has not seen, as in the test); `validation: {subjects: [NAME]}`
-# names others, `subjects: []` takes the tail of each training sequence instead.
+# Validation holds out what the import chose: 15 % of every training subject's clips, whole (on
+# bandai1 the best of four splits at ranking students as the test does; benchmarks/RESULTS.md,
+# "Validation splits", 2026-12-24); `validation: {subjects: [NAME]}` holds out whole subjects
+# instead, `subjects: []` the tail of each training sequence.
 name: mocap
 dataset: h36m
 preset: tiny                      # stages 0-1 train here: about 50 min on a quiet 2-core CPU, once per data set

@@ -125,8 +125,8 @@ def add_val_fraction(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--val-subjects", nargs="+", metavar="NAME",
-        help="training subjects held out whole for validation (default: those the import chose, if any; "
-        "'none': the tail of each training sequence)",
+        help="training subjects held out whole for validation (default: the import's choice, its clips or "
+        "subjects, if any; 'none': the tail of each training sequence)",
     )  # fmt: skip
 
 
