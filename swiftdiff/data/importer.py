@@ -275,11 +275,11 @@ def import_mocap(
     subjects = sorted({subject for subject, _, _ in clips})
     test = choose_test_subjects(subjects, settings.test_subjects)
     training = [s for s in subjects if s not in test]
-    val = choose_validation_subjects(training, settings.val_subjects) if settings.val_subjects is not None else ()
     if settings.val_clips is not None and settings.val_subjects is not None:
         raise DataError("--val-clips and --val-subjects each choose the validation; give one")
     if settings.val_clips is not None and not 0.0 < settings.val_clips < 1.0:
         raise DataError(f"--val-clips: a share of each subject's clips, between 0 and 1 (not {settings.val_clips:g})")
+    val = choose_validation_subjects(training, settings.val_subjects) if settings.val_subjects is not None else ()
     clips_read = [
         (subject, sequence, path, read_bvh(path))
         for subject, sequence, path in progress_bar(clips, desc="read bvh", unit="clip", disable=not progress)
