@@ -20,9 +20,9 @@ from swiftdiff.errors import DataError
 
 SPLITS = ("train", "val", "test")
 DEFAULT_VAL_FRACTION = 0.1  # the tail of each training sequence held out, where no subject is
-# Validation from every training subject: on bandai1 the validation balance of 20 students ranked
-# their test balance best with 15 % of every style's clips held out (benchmarks/RESULTS.md,
-# "Validation splits", 2026-12-24), better than one whole style held out
+# Validation from every training subject: on bandai1, 15 % of every style's clips held out ranked 20
+# students' test balance at Spearman 0.91, one whole style at 0.65 (benchmarks/RESULTS.md,
+# "Validation splits", 2026-12-24)
 DEFAULT_VAL_CLIPS = 0.15
 # What fixes an empty validation split, by where the split is chosen.
 COMMAND_LINE_REMEDY = "hold out a whole subject (--val-subjects NAME), raise --val-fraction or add sequences"
