@@ -3,9 +3,9 @@
 #   swiftdiff-study create --spec studies/mocap.yaml --data data/mocap
 #   swiftdiff-study launch --study mocap -n 2
 # Validation holds out what the import chose: 15 % of every training subject's clips, whole (on
-# bandai1 the best of four splits at ranking students as the test does; benchmarks/RESULTS.md,
-# "Validation splits", 2026-12-24); `validation: {subjects: [NAME]}` holds out whole subjects
-# instead, `subjects: []` the tail of each training sequence.
+# bandai1 it ranked 20 students as the test does at Spearman 0.91, one whole style at 0.65;
+# benchmarks/RESULTS.md, "Validation splits", 2026-12-24); `validation: {subjects: [NAME]}` holds
+# out whole subjects instead, `subjects: []` the tail of each training sequence.
 name: mocap
 dataset: h36m
 preset: tiny                      # stages 0-1 train here: about 50 min on a quiet 2-core CPU, once per data set
