@@ -22,7 +22,7 @@ from swiftdiff.errors import SwiftDiffError
 from swiftdiff.host_gate import OPEN, Gate
 from swiftdiff.metrics import MetricAverager
 from swiftdiff.models import SwiftDiffDenoiser
-from swiftdiff.models.fused import FusedSwiftDiff, load_fused_kernels
+from swiftdiff.models.fused import fastest_form
 from swiftdiff.models.packed import PackedSwiftDiff, packing_available
 from swiftdiff.progress import progress_bar
 
@@ -71,8 +71,7 @@ class Predictor:
     def _inference_network(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> Callable[..., torch.Tensor]:
         on_cpu = self.device.type == "cpu"
         if self.final and on_cpu and isinstance(self.model, SwiftDiffDenoiser) and packing_available(self.precision):
-            packed = PackedSwiftDiff(self.model, precision=self.precision)
-            return torch.jit.script(FusedSwiftDiff(packed) if load_fused_kernels() else packed)
+            return fastest_form(PackedSwiftDiff(self.model, precision=self.precision))
         if self.final and on_cpu:
             return torch.jit.optimize_for_inference(torch.jit.trace(self.model.eval(), (x, t, cond), check_trace=False))
         return self.model

@@ -19,7 +19,7 @@ import os
 import shutil
 import tempfile
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -180,3 +180,34 @@ class FusedSwiftDiff(nn.Module):
         for block in self.blocks:
             z = block(h, z)  # h is updated in place
         return packed.project(h)
+
+
+# The most samples a call at which the fused form beats the packed one, by ATen's CPU capability;
+# not listed: every size. With AVX2 code paths (ATen and oneDNN held to AVX2 on an AVX-512 AMD EPYC,
+# benchmarks.fusion, 2026-12-24) the fused network took 0.79-0.84x the packed one's time at K = 3
+# and 10, 0.96x at 20, 1.01x at 30 and 1.06-1.08x at 50: its token mixing keeps 42 vectors live,
+# which AVX2's 16 registers do not hold. With AVX-512 it wins at every K measured.
+FUSED_UP_TO = {"AVX2": 20}
+
+
+class FusedUpTo:
+    """The fused form for calls of at most `rows` samples, the packed form for larger ones."""
+
+    def __init__(self, fused: Callable[..., torch.Tensor], packed: Callable[..., torch.Tensor], rows: int) -> None:
+        self.fused, self.packed, self.rows = fused, packed, rows
+
+    def form(self, rows: int) -> str:
+        return "fused" if rows <= self.rows else "packed"
+
+    def __call__(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        return (self.fused if len(x) <= self.rows else self.packed)(x, t, cond)
+
+
+def fastest_form(packed: PackedSwiftDiff) -> Callable[..., torch.Tensor]:
+    """`packed` scripted as it runs fastest here: through the fused kernels where they load, up to
+    the size where they stop winning on this CPU (FUSED_UP_TO), else packed."""
+    if not load_fused_kernels():
+        return torch.jit.script(packed)
+    fused = torch.jit.script(FusedSwiftDiff(packed))
+    rows = FUSED_UP_TO.get(torch.backends.cpu.get_cpu_capability())
+    return fused if rows is None else FusedUpTo(fused, torch.jit.script(packed), rows)

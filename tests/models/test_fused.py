@@ -118,8 +118,30 @@ def test_the_predictor_runs_the_fused_form_where_the_kernels_load(kernels):
     x_obs = torch.randn(2, H36M_CONFIG.t_his, 48, generator=torch.Generator().manual_seed(2))
     fast = final.predict(x_obs, 5, torch.Generator().manual_seed(3))
     plain = training.predict(x_obs, 5, torch.Generator().manual_seed(3))
-    assert final._network.original_name == "FusedSwiftDiff"
+    network = final._network
+    assert (network.fused if isinstance(network, fused.FusedUpTo) else network).original_name == "FusedSwiftDiff"
     torch.testing.assert_close(fast, plain, rtol=1e-5, atol=1e-5)
+
+
+def test_where_the_fused_form_stops_winning_larger_calls_run_packed(kernels, monkeypatch):
+    # with AVX2 code paths the fused network beats the packed one up to about K = 20 and loses at
+    # 30 and 50 (FUSED_UP_TO): 2 observations x 5 futures run fused, 2 x 50 packed; both as the module
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX2")
+    final, training = predictor_pair(trained_like(2, 32))
+    x_obs = torch.randn(2, H36M_CONFIG.t_his, 48, generator=torch.Generator().manual_seed(4))
+    for samples in (5, 50):
+        fast = final.predict(x_obs, samples, torch.Generator().manual_seed(5))
+        plain = training.predict(x_obs, samples, torch.Generator().manual_seed(5))
+        torch.testing.assert_close(fast, plain, rtol=1e-5, atol=1e-5)
+    network = final._network
+    assert isinstance(network, fused.FusedUpTo) and network.rows == fused.FUSED_UP_TO["AVX2"] == 20
+    assert (network.form(10), network.form(20), network.form(21), network.form(100)) == ("fused",) * 2 + ("packed",) * 2
+    assert network.fused.original_name == "FusedSwiftDiff" and network.packed.original_name == "PackedSwiftDiff"
+    calls = []
+    monkeypatch.setattr(network, "packed", lambda *inputs: calls.append(len(inputs[0])) or network.fused(*inputs))
+    final.predict(x_obs, 50, torch.Generator().manual_seed(5))
+    final.predict(x_obs, 5, torch.Generator().manual_seed(5))
+    assert calls == [100]  # the 100-sample call went to the packed form, the 10-sample one did not
 
 
 def test_without_a_compiler_the_packed_form_runs_and_says_why(kernels, monkeypatch, tmp_path):
