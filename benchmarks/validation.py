@@ -14,7 +14,8 @@ same students, says which split the search can trust.
     python -m benchmarks.validation --data DIR [--home DIR] [--students N] [--jobs N] [--log FILE]
                                     [--smoke]
 
-DIR is a folder `data import` wrote with at least four training subjects. Each student's scores
+DIR is a folder `data import --val-subjects NAME` wrote (one whole validation subject) with at
+least four training subjects. Each student's scores
 are appended to --log as it finishes (default: validation-students-KEY.jsonl in --home, else in the
 current folder; KEY names the teacher and the settings), and a rerun trains only the students
 missing from it.
@@ -38,7 +39,7 @@ from scipy.stats import qmc, spearmanr
 
 from benchmarks.machine import RESULTS, append_results, describe, markdown_table
 from swiftdiff.data import DEFAULT_VAL_CLIPS, DEFAULT_VAL_FRACTION, preset_data
-from swiftdiff.data.importer import _by_name_hash
+from swiftdiff.data.importer import by_name_hash
 from swiftdiff.data.motion import MotionData, MotionSequence, hold_out_validation, pick_clips
 from swiftdiff.data.synthetic import write_synthetic
 from swiftdiff.distill import distill_student, student_run
@@ -85,7 +86,7 @@ def candidate_splits(data: MotionData, first: tuple[str, ...]) -> Splits:
     clips of every subject left; what remains trains the teacher and every student."""
     training = data.sequences("train") + data.sequences("val")
     subjects = list(dict.fromkeys(sequence.group for sequence in training))
-    second = next((s for s in _by_name_hash(subjects) if s not in first), None)
+    second = next((s for s in by_name_hash(subjects) if s not in first), None)
     if second is None or len(subjects) - len(first) < 3:
         needed = len(first) + 3
         raise SwiftDiffError(f"the data has {len(subjects)} training subjects; the splits need at least {needed}")
@@ -233,7 +234,8 @@ def prepare(
     test pairs and the latency table: what the students are scored with, and a line on each split."""
     data = preset_data(preset, path, val_subjects=val_subjects, home=home)
     if not data.validation.startswith("whole subjects"):
-        raise SwiftDiffError(f"{path}: its import held out no validation subject; the splits start from one")
+        raise SwiftDiffError(f"{path}: its import held out no whole validation subject, which the splits start "
+                             "from; import it with --val-subjects NAME")  # fmt: skip
     splits = candidate_splits(data, tuple(dict.fromkeys(s.group for s in data.sequences("val"))))
     carved = training_data(data, splits)
     teacher, hit = build_teacher(preset, carved, home, device=CPU, progress=False)

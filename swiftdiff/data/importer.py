@@ -168,7 +168,7 @@ def find_clips(src: Path) -> list[tuple[str, str, Path]]:
     return clips
 
 
-def _by_name_hash(subjects: list[str]) -> list[str]:
+def by_name_hash(subjects: list[str]) -> list[str]:
     return sorted(subjects, key=lambda s: hashlib.sha256(s.encode()).hexdigest())
 
 
@@ -182,7 +182,7 @@ def choose_test_subjects(subjects: list[str], given: tuple[str, ...] | None) -> 
         )
     if given is None:
         count = max(1, round(len(subjects) / 5))
-        return tuple(sorted(_by_name_hash(subjects)[:count]))
+        return tuple(sorted(by_name_hash(subjects)[:count]))
     unknown = [name for name in given if name not in subjects]
     if unknown:
         raise DataError(f"--test-subjects: no subject {', '.join(unknown)} (subjects: {', '.join(subjects)})")
@@ -208,7 +208,7 @@ def choose_validation_subjects(training: list[str], given: tuple[str, ...] | Non
     subjects train, one of them held out whole (the first by name hash); with fewer, none (the
     loaders then hold out each sequence's tail)."""
     if given is None:
-        return tuple(_by_name_hash(training)[:1]) if len(training) >= 3 else ()
+        return tuple(by_name_hash(training)[:1]) if len(training) >= 3 else ()
     check_held_out("--val-subjects", given, training)
     return tuple(sorted(set(given)))
 
