@@ -185,8 +185,8 @@ class FusedSwiftDiff(nn.Module):
 # The most samples a call at which the fused form beats the packed one, by ATen's CPU capability;
 # not listed: every size. With AVX2 code paths (ATen and oneDNN held to AVX2 on an AVX-512 AMD EPYC,
 # benchmarks.fusion, 2026-12-24) the fused network took 0.79-0.84x the packed one's time at K = 3
-# and 10, 0.96x at 20, 1.01x at 30 and 1.06-1.08x at 50: its token mixing keeps 42 vectors live,
-# which AVX2's 16 registers do not hold. With AVX-512 it wins at every K measured.
+# and 10, 0.96x at 20, 1.01x at 30 and 1.06-1.08x at 50 (likely: its token mixing sums 21 tokens' vectors
+# at once, more than AVX2's 16 vector registers; AVX-512 has 32). With AVX-512 it wins at every K.
 FUSED_UP_TO = {"AVX2": 20}
 
 
