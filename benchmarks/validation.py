@@ -16,9 +16,9 @@ same students, says which split the search can trust.
 
 DIR is a folder `data import --val-subjects NAME` wrote (one whole validation subject) with at
 least four training subjects. Each student's scores
-are appended to --log as it finishes (default: validation-students-KEY.jsonl in --home, else in the
-current folder; KEY names the teacher and the settings), and a rerun trains only the students
-missing from it.
+are appended to --log as it finishes (default: validation-students-KEY.jsonl in --home, KEY naming
+the teacher and the settings; without --home, in a temporary folder), and a rerun with the same
+log trains only the students missing from it.
 """
 
 import argparse
@@ -333,7 +333,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--students", type=int, default=STUDENTS, help=f"students trained (default: {STUDENTS})")
     parser.add_argument("--jobs", type=int, default=2, help="students trained at once, one thread each (default: 2)")
     parser.add_argument("--log", type=Path,
-                        help="each student's scores, one JSON line each (default: in --home, else here)")  # fmt: skip
+                        help="each student's scores, one JSON line each (default: in --home)")  # fmt: skip
     parser.add_argument("--smoke", action="store_true", help="the micro preset on a small synthetic dataset")
     parser.add_argument("--results", type=Path, default=RESULTS)
     parser.add_argument("--no-record", action="store_true")
@@ -352,7 +352,7 @@ def main(argv: list[str] | None = None) -> int:
         bench, lines = prepare(preset, path, home, epochs, subjects)
         chosen = students(3 if args.smoke else args.students)
         run = run_key(bench)
-        log = args.log or (args.home or Path.cwd()) / f"validation-students-{run[:16]}.jsonl"
+        log = args.log or home / f"validation-students-{run[:16]}.jsonl"
         done, failed = read_log(log, run)
         todo = [student for student in chosen if labelled(student) not in done | failed]
         time_architectures(bench, {(layers, width) for layers, width, _ in todo})

@@ -303,6 +303,10 @@ def import_mocap(
     if settings.val_subjects is None:
         lengths = {key: len(landmarks) for key, landmarks in converted.items()}
         held_clips = choose_validation_clips(lengths, training, share, dataset_config(settings.layout).t_total)
+        if not held_clips and settings.val_clips is not None:
+            raise DataError("--val-clips: no training subject has two clips long enough for a window "
+                            f"({dataset_config(settings.layout).t_total} frames); hold out --val-subjects NAME, or "
+                            "leave both out for the tail of each training sequence")  # fmt: skip
         val = () if held_clips else choose_validation_subjects(training, None)
     for record in files:
         held = record["subject"] in val or f"{record['subject']}/{record['sequence']}" in held_clips

@@ -181,6 +181,10 @@ def test_validation_holds_out_clips_of_every_training_subject_by_default(tmp_pat
     for settings, message in ((ImportSettings("h36m", val_clips=1.0), "--val-clips: a share of each subject's"),
                               (ImportSettings("h36m", val_clips=0.2, val_subjects=("A",)), "give one")):  # fmt: skip
         assert message in _error(tmp_path, src, settings, out=f"bad-{len(message)}")
+    # a share asked for where no subject has two clips a window long is refused, not passed over
+    single = _clips(tmp_path / "single", "ABCD", 1)
+    assert "--val-clips: no training subject has two clips long enough for a window (125 frames)" in _error(
+        tmp_path, single, ImportSettings("h36m", test_subjects=("D",), val_clips=0.3), out="bad-single")
 
 
 def test_clips_of_the_amass_layout_hold_out_every_window_of_their_recording(tmp_path):
