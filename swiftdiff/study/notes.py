@@ -3,7 +3,9 @@ Markdown) telling its story — its architecture, who proposed it, how far it tr
 was pruned, its terms with their units, its latency — and the study's note with `launch`'s summary
 and what the search earned. A note is written whole each time (the dashboard shows the latest)."""
 
-from optuna.trial import FrozenTrial
+from dataclasses import replace
+
+from optuna.trial import FrozenTrial, TrialState
 
 from swiftdiff.records import MEANINGS, TrialRecord, TrialTerms, read_trial
 
@@ -18,11 +20,19 @@ def _shown(name: str, value: float) -> str:
 
 
 def trial_note(
-    trial: FrozenTrial, *, metrics: tuple[str, ...], epochs: int, values: tuple[float, ...] | None = None
+    trial: FrozenTrial,
+    *,
+    metrics: tuple[str, ...],
+    epochs: int,
+    values: tuple[float, ...] | None = None,
+    versus_preset: float | None = None,
 ) -> str:
     """The Markdown note of `trial` (its record as stored): `values` are what the search was told,
-    one a metric, where the trial has not been told yet; `epochs` the full schedule's length."""
+    one a metric, where the trial has not been told yet; `epochs` the full schedule's length;
+    `versus_preset` where the preset's student completed after this trial had finished."""
     record = read_trial(trial)
+    if versus_preset is not None:
+        record = replace(record, versus_preset=versus_preset)
     metric = metrics[0]
     layers, width = trial.params.get("num_layers"), trial.params.get("latent_dim")
     lines = [f"### Trial {trial.number}: {layers} x {width}, lr {trial.params.get('lr', float('nan')):.3g}", ""]
@@ -46,6 +56,24 @@ def trial_note(
     if record.worker:
         lines.append(f"- trained on {record.device} by {record.worker}")
     return "\n".join(lines) + "\n"
+
+
+def notes_beside_preset(
+    trials: list[FrozenTrial], preset_value: float, *, metrics: tuple[str, ...], epochs: int
+) -> dict[int, str]:
+    """The notes, by trial id, of the trained trials that completed before the preset's own student
+    (a smaller neighbour trains faster), rewritten with their value minus the preset's
+    `preset_value`: their record cannot change once finished, the dashboard's note can."""
+    if len(metrics) > 1:
+        return {}
+    return {
+        trial._trial_id: trial_note(trial, metrics=metrics, epochs=epochs, versus_preset=trial.value - preset_value)
+        for trial in trials
+        if trial.state == TrialState.COMPLETE
+        and (record := read_trial(trial)).trained
+        and not record.is_preset
+        and record.versus_preset is None
+    }
 
 
 def _ending(

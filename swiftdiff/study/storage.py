@@ -213,6 +213,15 @@ class StorageSession:
         with self.failures("write a note to"):
             save_note(target, body)
 
+    def save_finished_trial_note(self, study: optuna.Study, trial_id: int, body: str) -> None:
+        """A finished trial's note, written anew (optuna-dashboard's `save_note` takes a live
+        `optuna.Trial`, whose making calls the sampler; this is what it does then)."""
+        from optuna_dashboard._note import note_ver_key, save_note_with_version
+
+        with self.failures("write a note to"):
+            version = self.storage.get_study_system_attrs(study._study_id).get(note_ver_key(trial_id), 0) + 1
+            save_note_with_version(self.storage, study._study_id, trial_id, version, body)
+
     def upload_artifact(self, trial: optuna.Trial, path: Path, store: "ArtifactStore") -> str:
         """Store `path` as an artifact of `trial` in `store`; returns its id."""
         from swiftdiff.study.artifacts import one_line, store_errors

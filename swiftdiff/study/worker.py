@@ -36,7 +36,7 @@ from swiftdiff.study.artifacts import ArtifactStore, one_line, study_artifacts
 from swiftdiff.study.callbacks import ReportObjective, ShareIdleCores
 from swiftdiff.study.inputs import spec_data, study_teacher
 from swiftdiff.study.latency import DRIFT_WARNING, LatencyTable, TableUse
-from swiftdiff.study.notes import study_note, trial_note
+from swiftdiff.study.notes import notes_beside_preset, study_note, trial_note
 from swiftdiff.study.outages import heartbeat_failures_in_one_line, root_cause, wait_for_the_database
 from swiftdiff.study.reading import failure_reason, run_summary
 from swiftdiff.study.sampling import trial_seed
@@ -177,11 +177,23 @@ class Objective:
             return
         if read_trial(trial).is_preset:
             self._record(trial, versus_preset=0.0)
+            self._note_beside_preset(searched[0])
             return
         done = [t for t in self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
                 if (record := read_trial(t)).is_preset and record.trained]  # fmt: skip
         if done:
             self._record(trial, versus_preset=searched[0] - done[0].value)
+
+    def _note_beside_preset(self, preset_value: float) -> None:
+        """The trials that completed before the preset's own student get its comparison in their
+        notes; one the database does not take is said in the log."""
+        try:
+            trials = self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+            notes = notes_beside_preset(trials, preset_value, metrics=self.spec.objectives, epochs=self.epochs)
+            for trial_id, body in notes.items():
+                self.session.save_finished_trial_note(self.study, trial_id, body)
+        except Exception as error:  # notes: never in the way of the preset's own answer
+            log_line(f"the notes of the trials finished before the preset's were not rewritten ({one_line(error)})")
 
     def _record(self, trial: optuna.Trial, **fields: object) -> None:
         TrialWriter(self.session, trial)(**fields)

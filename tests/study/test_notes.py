@@ -4,9 +4,11 @@ its terms with their units, its latency) and the study's summary, in Markdown.""
 import optuna
 from optuna.distributions import FloatDistribution, IntDistribution
 from optuna.trial import TrialState, create_trial
+from optuna_dashboard import get_note
 
 from swiftdiff.records import Latency, Origin, TrialTerms, attributes
-from swiftdiff.study.notes import study_note, trial_note
+from swiftdiff.study.notes import notes_beside_preset, study_note, trial_note
+from swiftdiff.study.storage import StorageSession
 
 PARAMS = {"lr": 0.02, "num_layers": 2, "latent_dim": 256}
 DISTRIBUTIONS = {"lr": FloatDistribution(1e-3, 1e-1, log=True), "num_layers": IntDistribution(1, 4),
@@ -75,3 +77,32 @@ def test_a_pareto_trial_tells_both_objectives():
     trial = frozen(TrialState.RUNNING, terms=TERMS, objective=(0.0622, 8.0))  # told once its note is written
     note = trial_note(trial, metrics=("ratio_err", "inference_time_ms"), epochs=80, values=(0.0622, 8.0))
     assert "- ratio_err **0.0622**, inference_time_ms **8**\n" in note
+
+
+def test_trials_finished_before_the_preset_get_its_comparison_and_no_others():
+    study = optuna.create_study()
+    stories = [
+        (TrialState.COMPLETE, 0.30, dict(origin=Origin.ENQUEUED, terms=TERMS)),  # before the preset: rewritten
+        (TrialState.COMPLETE, 0.75, dict(origin=Origin.PRESET, terms=TERMS)),  # the preset itself
+        (TrialState.COMPLETE, 0.50, dict(origin=Origin.SAMPLER, terms=TERMS, versus_preset=-0.25)),  # told already
+        (TrialState.COMPLETE, 9.00, dict(origin=Origin.SAMPLER, diverged="loss NaN at epoch 3")),  # no student
+        (TrialState.PRUNED, None, dict(origin=Origin.SAMPLER, pruned_at_epoch=56)),
+    ]
+    for state, value, fields in stories:
+        study.add_trial(create_trial(state=state, value=value, params=PARAMS, distributions=DISTRIBUTIONS,
+                                     user_attrs=attributes(**fields), intermediate_values={56: 1.0}))  # fmt: skip
+    trials = study.trials
+    notes = notes_beside_preset(trials, 0.75, metrics=("balance",), epochs=80)
+    assert list(notes) == [trials[0]._trial_id]
+    assert "- balance minus the preset's own student's: **-0.45** (negative: better)\n" in notes[trials[0]._trial_id]
+    assert notes_beside_preset(trials, 0.75, metrics=("balance", "inference_time"), epochs=80) == {}
+
+
+def test_a_finished_trials_note_is_written_anew_as_the_dashboard_reads_it(tmp_path):
+    session = StorageSession(f"sqlite:///{tmp_path / 'notes.db'}")
+    study = optuna.create_study(storage=session.storage)
+    trial = study.ask()
+    session.save_note(trial, "first, " + "x" * 3000 + "\n")  # longer than one attribute holds
+    study.tell(trial, 0.3)
+    session.save_finished_trial_note(study, trial._trial_id, "second\n")
+    assert get_note(optuna.Trial(study, trial._trial_id)) == "second\n"
