@@ -11,7 +11,7 @@ Arms (the spec is studies/demo.yaml on the synthetic default, studies/mocap.yaml
     shipped    the spec as shipped: the preset's student first, then the GP
     no-preset  the spec without the preset's first trial (start_with_preset: false)
     random     the spec with random search in place of the GP
-    tpe        the spec with TPE in place of the GP
+    tpe        the spec with TPE in place of the GP (multivariate, as BOHB uses it)
     before     the demo as it was before the search-quality work: stage-2 batches of 128, learning
                rates up to 0.1, no preset first trial
     narrow     the shipped spec in the part of its space where the searching arms' students scored

@@ -120,7 +120,7 @@ def make_sampler(spec: StudySpec) -> optuna.samplers.BaseSampler:
     q-batch form over the running trials; for the realtime case log-EI plus the log probability
     of meeting the deadline), or for comparison TPE or random search with the same number of
     startup trials; seeded per trial. `consider_pruned_trials` shows the GP the pruned trials
-    (PrunedAsComplete); TPE always counts them, random search none.
+    (PrunedAsComplete); TPE (multivariate, as in BOHB) always counts them, random search none.
 
     The constraint goes in as `constraints_func`, which Optuna 5 deprecates for
     `Trial.set_constraint`: the list it writes is what optuna-dashboard 0.21 shows, and the new
@@ -129,12 +129,7 @@ def make_sampler(spec: StudySpec) -> optuna.samplers.BaseSampler:
     startup = sampler.n_startup_trials
     constraints = latency_constraint(spec.realtime.budget_ms) if spec.case == "realtime" else None
     if sampler.type == "TPESampler":
-        return TrialSeededSampler(
-            lambda seed: _constrained(
-                optuna.samplers.TPESampler, constraints, seed=seed, n_startup_trials=startup, constant_liar=True
-            ),
-            sampler.seed,
-        )
+        return TrialSeededSampler(lambda seed: _multivariate_tpe(constraints, seed, startup), sampler.seed)
     if sampler.type == "RandomSampler":
         return TrialSeededSampler(lambda seed: optuna.samplers.RandomSampler(seed=seed), sampler.seed)
     gp = PrunedAwareGPSampler if sampler.consider_pruned_trials else optuna.samplers.GPSampler
@@ -145,6 +140,24 @@ def make_sampler(spec: StudySpec) -> optuna.samplers.BaseSampler:
         ),
         sampler.seed,
     )
+
+
+def _multivariate_tpe(constraints: Callable | None, seed: int, startup: int) -> optuna.samplers.TPESampler:
+    """TPE as BOHB uses it: one density over the parameters together (its Parzen estimator over
+    lr x layers x width), not one per parameter, so a good lr at one width says nothing of another."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)  # `multivariate`, since Optuna 2.2
+        return _constrained(
+            optuna.samplers.TPESampler, constraints, seed=seed, n_startup_trials=startup, constant_liar=True,
+            multivariate=True,
+        )
+
+
+def drawn_at_random(sampler_type: str, trial: optuna.Trial) -> bool:
+    """Whether the GP's or TPE's proposal for `trial` was its random start: both propose all the
+    parameters together (sample_relative) once they have enough trials to fit, and draw each one
+    independently at random before (the GP counts completed trials, TPE pruned ones too)."""
+    return sampler_type in ("GPSampler", "TPESampler") and not trial.relative_params
 
 
 def _constrained(sampler: type, constraints: Callable | None, **settings: object) -> optuna.samplers.BaseSampler:

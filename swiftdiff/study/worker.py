@@ -39,7 +39,7 @@ from swiftdiff.study.latency import DRIFT_WARNING, LatencyTable, TableUse
 from swiftdiff.study.notes import notes_beside_preset, study_note, trial_note
 from swiftdiff.study.outages import heartbeat_failures_in_one_line, root_cause, wait_for_the_database
 from swiftdiff.study.reading import failure_reason, run_summary
-from swiftdiff.study.sampling import trial_seed
+from swiftdiff.study.sampling import drawn_at_random, trial_seed
 from swiftdiff.study.spec import PARAMETERS, StudySpec
 from swiftdiff.study.stopping import StopSignal, StopWhenAsked
 from swiftdiff.study.storage import StorageError, StorageSession
@@ -276,7 +276,7 @@ class Objective:
             return self._no_value()
         params = self._suggest(trial)
         sampler = self.spec.sampler.type
-        startup = sampler == "GPSampler" and not trial.relative_params
+        startup = drawn_at_random(sampler, trial)
         asked = read_trial(trial)
         if asked.proposed_by:  # an enqueued question: the preset's own, a retry
             origin, proposed_by = asked.origin, asked.proposed_by

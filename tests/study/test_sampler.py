@@ -6,7 +6,7 @@ import optuna
 from optuna.trial import TrialState
 
 from swiftdiff.records import Origin, question
-from swiftdiff.study.sampling import PrunedAsComplete, make_pruner, make_sampler, trial_seed
+from swiftdiff.study.sampling import PrunedAsComplete, drawn_at_random, make_pruner, make_sampler, trial_seed
 from swiftdiff.study.spec import parse_spec, spec_from_dict
 from tests.study.conftest import cli, load, write_spec
 
@@ -120,3 +120,25 @@ def test_the_pruner_never_cuts_the_presets_own_trial_and_judges_the_others_again
     hyperband = {"type": "HyperbandPruner", "min_resource": 3, "max_resource": 20, "reduction_factor": 3}
     made = make_pruner(parse_spec(raw | {"training": {"epochs": 20}, "pruner": hyperband}))
     assert isinstance(made, optuna.pruners.HyperbandPruner)
+
+
+def test_the_random_start_is_told_apart_from_the_samplers_own_proposals(tmp_path):
+    # n_startup_trials 3: the GP fits once 3 trials completed, TPE once 3 completed or pruned (its
+    # start ends at trial 2 here, with trial 1 pruned); random search never proposes together
+    space = {"lr": optuna.distributions.FloatDistribution(1e-4, 1e-2, log=True),
+             "num_layers": optuna.distributions.IntDistribution(1, 4)}  # fmt: skip
+    fates = [TrialState.COMPLETE, TrialState.PRUNED, TrialState.COMPLETE, TrialState.COMPLETE, TrialState.COMPLETE]
+    expected = {"GPSampler": [True, True, True, True, False], "TPESampler": [True, True, True, False, False],
+                "RandomSampler": [False] * 5}  # fmt: skip
+    for sampler_type, starts in expected.items():
+        study = optuna.create_study(sampler=make_sampler(spec_with(tmp_path, sampler_type)))
+        labels = []
+        for number, fate in enumerate(fates):
+            trial = study.ask(space)
+            labels.append(drawn_at_random(sampler_type, trial))
+            if fate == TrialState.PRUNED:
+                trial.report(1.0, 8)
+                study.tell(trial, state=fate)
+            else:
+                study.tell(trial, float(number))
+        assert labels == starts, sampler_type
