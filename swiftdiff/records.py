@@ -16,7 +16,7 @@ from typing import ClassVar
 from swiftdiff.objectives import Weights, balance
 
 RECORD = "swiftdiff"  # the study user attribute holding its StudyRecord
-RANDOM_STARTUP = "random (startup)"  # the proposed_by of a trial drawn before the GP takes over
+RANDOM_STARTUP = "random (startup)"  # the proposed_by of a trial drawn before the GP or TPE takes over
 SAMPLERS = ("GPSampler", "TPESampler", "RandomSampler")  # the product's GP, and the baselines it is measured against
 
 

@@ -19,7 +19,6 @@ from swiftdiff.records import SAMPLERS
 OBJECTIVES = {"mse": ("mse",), "balance": ("balance",), "pareto": ("ratio_err", "inference_time_ms"),
               "realtime": ("ratio_err",)}  # fmt: skip
 CASES = tuple(OBJECTIVES)
-RANDOM_STARTUP = "random (startup)"  # a trial's proposed_by before the GP takes over
 
 
 def preset_label(preset: str) -> str:
