@@ -29,6 +29,8 @@ timing: {samples: 50, runs: 10}
 budget: {trials: 8, parallel: 2}
 # the preset's own student first, then its smaller neighbours (1 x 256, 2 x 128): on bandai1 the
 # 1 x 256 validated better than the preset in 3 of 3 full-length runs (0.53-0.71 against 0.75-0.91)
-# and won the first full-length neighbours study (benchmarks/RESULTS.md, "Neighbours on bandai1")
+# and won the first full-length neighbours study (benchmarks/RESULTS.md, "Neighbours on bandai1");
+# then the GP: TPE as in BOHB (type: TPESampler) handed back the same students in three studies
+# ("TPE as in BOHB after the preset and its neighbours")
 sampler: {n_startup_trials: 3, seed: 0, start_with_preset: true, start_with_neighbours: true}
 heartbeat: {interval: 10, grace_period: 30, max_retry: 2}
