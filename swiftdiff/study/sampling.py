@@ -144,7 +144,8 @@ def make_sampler(spec: StudySpec) -> optuna.samplers.BaseSampler:
 
 def _multivariate_tpe(constraints: Callable | None, seed: int, startup: int) -> optuna.samplers.TPESampler:
     """TPE as BOHB uses it: one density over the parameters together (its Parzen estimator over
-    lr x layers x width), not one per parameter, so a good lr at one width says nothing of another."""
+    lr x layers x width), not one per parameter, so a good lr at one width is not taken for a good
+    lr at every width."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)  # `multivariate`, since Optuna 2.2
         return _constrained(
