@@ -114,10 +114,14 @@ def network_flops(model: SwiftDiffDenoiser, example: tuple[torch.Tensor, ...]) -
     return counter.get_total_flops()
 
 
+SETTLE_S = 0.05  # longer than any runtime here spins after its last call
+
+
 def interleaved(forms: dict[str, Network], example: tuple[torch.Tensor, ...], runs: int) -> dict[str, float]:
-    """Median seconds of each form, each in turn per run, after warm-up calls. Each timed call
-    follows an untimed one of its own form: ONNX Runtime's and OpenMP's threads spin for a while
-    after their work, and would otherwise take the cores from whichever form came next."""
+    """Median seconds of each form, each in turn per run, after warm-up calls. ONNX Runtime's and
+    OpenMP's threads spin for a while after their work and would take the cores from whichever form
+    came next (the fused kernels at K = 10 took 1.8x their time alone after ONNX Runtime's): a pause
+    lets them sleep, and each timed call follows an untimed one of its own form."""
     timings: dict[str, list[float]] = {name: [] for name in forms}
     with torch.inference_mode():
         for network in forms.values():
@@ -125,6 +129,7 @@ def interleaved(forms: dict[str, Network], example: tuple[torch.Tensor, ...], ru
                 network(*example)
         for _ in range(runs):
             for name, network in forms.items():
+                time.sleep(SETTLE_S)
                 network(*example)
                 start = time.perf_counter()
                 network(*example)

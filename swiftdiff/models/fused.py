@@ -37,6 +37,7 @@ CAPABILITY_FLAGS = {  # ATen's vector types for this CPU, as torch's own kernels
     "AVX512": ["-DCPU_CAPABILITY=AVX512", "-DCPU_CAPABILITY_AVX512", *AVX512_FLAGS],
     "AVX2": ["-DCPU_CAPABILITY=AVX2", "-DCPU_CAPABILITY_AVX2", "-mavx2", "-mfma"],
 }
+LINK_FLAGS = ["-fopenmp"]  # the libgomp torch has loaded already: one OpenMP runtime in the process
 
 _loaded: str | None = None  # the library file this process loaded
 _unavailable: str | None = None  # why it could not, once tried
@@ -49,13 +50,15 @@ def kernel_cache() -> Path:
 
 
 def build_flags() -> list[str]:
-    return ["-O3", "-std=c++17", *CAPABILITY_FLAGS.get(torch.backends.cpu.get_cpu_capability(), [])]
+    """-fopenmp: at::parallel_for is inline OpenMP, so without it the kernels ran on one thread of
+    two (token mixing took 1.45-2.1x its time on two threads, benchmarks/RESULTS.md)."""
+    return ["-O3", "-std=c++17", "-fopenmp", *CAPABILITY_FLAGS.get(torch.backends.cpu.get_cpu_capability(), [])]
 
 
 def library_path() -> Path:
     """The built library for this source, torch, CPU capability and flags: a new key for any change."""
     key = hashlib.sha256(
-        SOURCE.read_bytes() + torch.__version__.encode() + " ".join(build_flags()).encode()
+        SOURCE.read_bytes() + torch.__version__.encode() + " ".join(build_flags() + LINK_FLAGS).encode()
     ).hexdigest()[:16]
     return kernel_cache() / f"{LIBRARY}-{key}.so"
 
@@ -101,8 +104,8 @@ def _build(path: Path) -> bool:
             return False
         with tempfile.TemporaryDirectory(dir=path.parent) as folder, warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            load(name=LIBRARY, sources=[str(SOURCE)], extra_cflags=build_flags(), build_directory=folder,
-                 is_python_module=False, verbose=False)  # fmt: skip
+            load(name=LIBRARY, sources=[str(SOURCE)], extra_cflags=build_flags(), extra_ldflags=LINK_FLAGS,
+                 build_directory=folder, is_python_module=False, verbose=False)  # fmt: skip
             os.replace(Path(folder) / f"{LIBRARY}.so", path)
     return True
 
@@ -182,32 +185,9 @@ class FusedSwiftDiff(nn.Module):
         return packed.project(h)
 
 
-# The most samples a call at which the fused form beats the packed one, by ATen's CPU capability;
-# not listed: every size. With AVX2 code paths (ATen and oneDNN held to AVX2 on an AVX-512 AMD EPYC,
-# benchmarks.fusion, 2026-12-24) the fused network took 0.79-0.84x the packed one's time at K = 3
-# and 10, 0.96x at 20, 1.01x at 30 and 1.06-1.08x at 50 (likely: its token mixing sums 21 tokens' vectors
-# at once, more than AVX2's 16 vector registers; AVX-512 has 32). With AVX-512 it wins at every K.
-FUSED_UP_TO = {"AVX2": 20}
-
-
-class FusedUpTo:
-    """The fused form for calls of at most `rows` samples, the packed form for larger ones."""
-
-    def __init__(self, fused: Callable[..., torch.Tensor], packed: Callable[..., torch.Tensor], rows: int) -> None:
-        self.fused, self.packed, self.rows = fused, packed, rows
-
-    def form(self, rows: int) -> str:
-        return "fused" if rows <= self.rows else "packed"
-
-    def __call__(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        return (self.fused if len(x) <= self.rows else self.packed)(x, t, cond)
-
-
 def fastest_form(packed: PackedSwiftDiff) -> Callable[..., torch.Tensor]:
-    """`packed` scripted as it runs fastest here: through the fused kernels where they load, up to
-    the size where they stop winning on this CPU (FUSED_UP_TO), else packed."""
+    """`packed` scripted as it runs fastest here: through the fused kernels where they load (with
+    AVX-512 and with AVX2 code they beat the packed form at every K measured, 1 to 50), else packed."""
     if not load_fused_kernels():
         return torch.jit.script(packed)
-    fused = torch.jit.script(FusedSwiftDiff(packed))
-    rows = FUSED_UP_TO.get(torch.backends.cpu.get_cpu_capability())
-    return fused if rows is None else FusedUpTo(fused, torch.jit.script(packed), rows)
+    return torch.jit.script(FusedSwiftDiff(packed))

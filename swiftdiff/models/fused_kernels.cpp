@@ -19,7 +19,6 @@ namespace {
 using Vec = at::vec::Vectorized<float>;
 constexpr float kSqrtHalf = 0.70710678118654752440f;
 constexpr int64_t kMaxTokens = 32;
-constexpr int64_t kSwiftDiffTokens = 21;  // the condition token and 20 DCT coefficients
 
 void check_stream(const at::Tensor& x, const char* name) {
   TORCH_CHECK(x.dim() == 3 && x.is_contiguous() && x.scalar_type() == at::kFloat, name,
@@ -46,28 +45,67 @@ inline float horizontal_sum(const Vec& v) {
   return sum;
 }
 
-// One vector of channels of token mixing: y[:, d] = w2 gelu(w1 z[:, d] + b1) + b2. The sum over
-// tokens k is the outer loop, so the tokens' sums are independent chains (one chain of dependent
-// adds ran at a third of the speed); kTokens > 0 fixes the count at compile time (SwiftDiff's 21),
-// which keeps the sums in registers, 0 takes it at run time.
-template <int64_t kTokens>
-inline void mix_token_vector(const float* z, float* y, int64_t dim, int64_t runtime_tokens, const float* w1,
-                             const float* b1, const float* w2, const float* b2) {
-  const int64_t tokens = kTokens > 0 ? kTokens : runtime_tokens;
-  Vec hidden[kTokens > 0 ? kTokens : kMaxTokens], out[kTokens > 0 ? kTokens : kMaxTokens];
-  for (int64_t i = 0; i < tokens; ++i) hidden[i] = Vec(b1[i]);
-  for (int64_t k = 0; k < tokens; ++k) {
-    const Vec x = Vec::loadu(z + k * dim);
-    for (int64_t i = 0; i < tokens; ++i) hidden[i] = at::vec::fmadd(Vec(w1[i * tokens + k]), x, hidden[i]);
-  }
-  for (int64_t i = 0; i < tokens; ++i) {
-    hidden[i] = gelu(hidden[i]);
-    out[i] = Vec(b2[i]);
+// A register tile of a token product: out[i, :] = bias[i] + sum_k w[i, k] x[k, :] for kRows
+// rows i of w (tokens x tokens, row-major) and kColumns vectors of channels; x's and out's rows are
+// `x_stride` and `out_stride` floats apart. Every accumulator stays in a register over the sum (an
+// array indexed in a loop the compiler keeps would live on the stack: token mixing then ran at an
+// eighth of the square product's rate).
+template <int kRows, int kColumns>
+inline void token_product_tile(const float* w, int64_t tokens, const float* bias, const float* x, int64_t x_stride,
+                               float* out, int64_t out_stride) {
+  Vec acc[kRows][kColumns];
+#pragma GCC unroll 16
+  for (int i = 0; i < kRows; ++i) {
+#pragma GCC unroll 16
+    for (int j = 0; j < kColumns; ++j) acc[i][j] = Vec(bias[i]);
   }
   for (int64_t k = 0; k < tokens; ++k) {
-    for (int64_t i = 0; i < tokens; ++i) out[i] = at::vec::fmadd(Vec(w2[i * tokens + k]), hidden[k], out[i]);
+    Vec column[kColumns];
+#pragma GCC unroll 16
+    for (int j = 0; j < kColumns; ++j) column[j] = Vec::loadu(x + k * x_stride + j * Vec::size());
+#pragma GCC unroll 16
+    for (int i = 0; i < kRows; ++i) {
+      const Vec weight(w[i * tokens + k]);
+#pragma GCC unroll 16
+      for (int j = 0; j < kColumns; ++j) acc[i][j] = at::vec::fmadd(weight, column[j], acc[i][j]);
+    }
   }
-  for (int64_t i = 0; i < tokens; ++i) out[i].store(y + i * dim);
+#pragma GCC unroll 16
+  for (int i = 0; i < kRows; ++i) {
+#pragma GCC unroll 16
+    for (int j = 0; j < kColumns; ++j) acc[i][j].store(out + i * out_stride + j * Vec::size());
+  }
+}
+
+// Tiles as large as the vector registers hold: kTileRows x kTileColumns accumulators plus a row of
+// x and a weight (AVX-512 has 32 registers of 16 floats, AVX2 16 of 8).
+constexpr int kTileRows = Vec::size() >= 16 ? 7 : 3;
+constexpr int kTileColumns = 3;
+
+// out = bias + w x for every token row, in tiles of kTileRows and then single rows.
+template <int kColumns>
+inline void token_product(const float* w, int64_t tokens, const float* bias, const float* x, int64_t x_stride,
+                          float* out, int64_t out_stride) {
+  int64_t i = 0;
+  for (; i + kTileRows <= tokens; i += kTileRows) {
+    token_product_tile<kTileRows, kColumns>(w + i * tokens, tokens, bias + i, x, x_stride, out + i * out_stride,
+                                            out_stride);
+  }
+  for (; i < tokens; ++i) {
+    token_product_tile<1, kColumns>(w + i * tokens, tokens, bias + i, x, x_stride, out + i * out_stride, out_stride);
+  }
+}
+
+// kColumns vectors of channels of token mixing: y[:, d] = w2 gelu(w1 z[:, d] + b1) + b2, the hidden
+// values in a buffer in the cache between the two products.
+template <int kColumns>
+inline void mix_token_vectors(const float* z, float* y, int64_t dim, int64_t tokens, const float* w1,
+                              const float* b1, const float* w2, const float* b2) {
+  constexpr int64_t width = kColumns * Vec::size();
+  alignas(64) float hidden[kMaxTokens * width];
+  token_product<kColumns>(w1, tokens, b1, z, dim, hidden, width);
+  for (int64_t v = 0; v < tokens * width; v += Vec::size()) gelu(Vec::loadu(hidden + v)).store(hidden + v);
+  token_product<kColumns>(w2, tokens, b2, hidden, width, y, dim);
 }
 
 // The same for one channel: the last channels of a width that is not a multiple of the vector's.
@@ -97,7 +135,7 @@ at::Tensor mix_tokens(const at::Tensor& z, const at::Tensor& w1, const at::Tenso
   const auto b1c = float_matrix(b1, tokens, 1, "b1"), b2c = float_matrix(b2, tokens, 1, "b2");
   const float *w1p = w1c.data_ptr<float>(), *w2p = w2c.data_ptr<float>();
   const float *b1p = b1c.data_ptr<float>(), *b2p = b2c.data_ptr<float>();
-  constexpr int64_t block = 256;
+  constexpr int64_t block = 4 * kTileColumns * Vec::size();
   const int64_t blocks = (dim + block - 1) / block;
   at::Tensor y = at::empty_like(z);
   const float* zp = z.data_ptr<float>();
@@ -108,12 +146,11 @@ at::Tensor mix_tokens(const at::Tensor& z, const at::Tensor& w1, const at::Tenso
       const float* zb = zp + b * tokens * dim;
       float* yb = yp + b * tokens * dim;
       int64_t d = start;
+      for (; d + kTileColumns * Vec::size() <= stop; d += kTileColumns * Vec::size()) {
+        mix_token_vectors<kTileColumns>(zb + d, yb + d, dim, tokens, w1p, b1p, w2p, b2p);
+      }
       for (; d + Vec::size() <= stop; d += Vec::size()) {
-        if (tokens == kSwiftDiffTokens) {
-          mix_token_vector<kSwiftDiffTokens>(zb + d, yb + d, dim, tokens, w1p, b1p, w2p, b2p);
-        } else {
-          mix_token_vector<0>(zb + d, yb + d, dim, tokens, w1p, b1p, w2p, b2p);
-        }
+        mix_token_vectors<1>(zb + d, yb + d, dim, tokens, w1p, b1p, w2p, b2p);
       }
       for (; d < stop; ++d) mix_token_channel(zb + d, yb + d, dim, tokens, w1p, b1p, w2p, b2p);
     }

@@ -6,6 +6,8 @@ import math
 import os
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -64,10 +66,11 @@ def test_the_gated_residual_and_its_norm_by_hand(kernels):
 
 
 def test_token_mixing_of_other_token_counts_and_widths_equals_torchs(kernels):
-    """The kernel's general form (any count up to 32; SwiftDiff's 21 is compiled apart), a width of
-    whole vectors plus a remainder, against the batched products the packed form runs."""
+    """Any token count up to 32 (in tiles of 7 rows with AVX-512, 3 with AVX2, then single rows), a
+    width of tiles of three vectors, single vectors and single channels, against the batched
+    products the packed form runs."""
     generator = torch.Generator().manual_seed(0)
-    for tokens, dim in [(5, 40), (21, 19), (32, 33)]:
+    for tokens, dim in [(5, 40), (21, 19), (32, 33), (21, 69), (9, 100)]:
         z = torch.randn(3, tokens, dim, generator=generator)
         w1, w2 = torch.randn(2, tokens, tokens, generator=generator) / tokens**0.5
         b1, b2 = torch.randn(2, tokens, generator=generator)
@@ -75,6 +78,37 @@ def test_token_mixing_of_other_token_counts_and_widths_equals_torchs(kernels):
         torch.testing.assert_close(kernels.mix_tokens(z, w1, b1, w2, b2), expected, rtol=1e-5, atol=1e-5)
     with pytest.raises(RuntimeError, match="z has 33 tokens; the kernel takes at most 32"):
         kernels.mix_tokens(torch.zeros(1, 33, 4), torch.eye(33), torch.zeros(33), torch.eye(33), torch.zeros(33))
+
+
+def thread_cpu_seconds() -> dict[str, float]:
+    ticks = os.sysconf("SC_CLK_TCK")
+    seconds = {}
+    for task in Path("/proc/self/task").iterdir():
+        try:
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        except FileNotFoundError:  # a thread that ended meanwhile
+            continue
+        seconds[task.name] = (int(fields[11]) + int(fields[12])) / ticks  # utime + stime
+    return seconds
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir() or torch.get_num_threads() < 2, reason="one core, or no /proc")
+def test_the_kernels_share_their_work_among_torchs_threads(kernels):
+    """at::parallel_for is inline OpenMP: a build without -fopenmp ran every kernel on the calling
+    thread alone. After a pause (torch's idle threads stop spinning), token mixing alone must keep
+    another thread busy too."""
+    z = torch.randn(50, 21, 768)
+    w, b = torch.randn(21, 21) / 5, torch.zeros(21)
+    kernels.mix_tokens(z, w, b, w, b)
+    time.sleep(0.2)
+    before = thread_cpu_seconds()
+    main = str(threading.get_native_id())
+    for _ in range(1000):
+        kernels.mix_tokens(z, w, b, w, b)
+    after = thread_cpu_seconds()
+    gained = {task: after[task] - before.get(task, 0.0) for task in after}
+    others = max(seconds for task, seconds in gained.items() if task != main)
+    assert gained[main] > 0.1 and others > 0.3 * gained[main], gained
 
 
 def test_the_gate_follows_every_tokens_channel_mean(kernels):
@@ -119,29 +153,8 @@ def test_the_predictor_runs_the_fused_form_where_the_kernels_load(kernels):
     fast = final.predict(x_obs, 5, torch.Generator().manual_seed(3))
     plain = training.predict(x_obs, 5, torch.Generator().manual_seed(3))
     network = final._network
-    assert (network.fused if isinstance(network, fused.FusedUpTo) else network).original_name == "FusedSwiftDiff"
+    assert network.original_name == "FusedSwiftDiff"
     torch.testing.assert_close(fast, plain, rtol=1e-5, atol=1e-5)
-
-
-def test_where_the_fused_form_stops_winning_larger_calls_run_packed(kernels, monkeypatch):
-    # with AVX2 code paths the fused network beats the packed one up to about K = 20 and loses at
-    # 30 and 50 (FUSED_UP_TO): 2 observations x 5 futures run fused, 2 x 50 packed; both as the module
-    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: "AVX2")
-    final, training = predictor_pair(trained_like(2, 32))
-    x_obs = torch.randn(2, H36M_CONFIG.t_his, 48, generator=torch.Generator().manual_seed(4))
-    for samples in (5, 50):
-        fast = final.predict(x_obs, samples, torch.Generator().manual_seed(5))
-        plain = training.predict(x_obs, samples, torch.Generator().manual_seed(5))
-        torch.testing.assert_close(fast, plain, rtol=1e-5, atol=1e-5)
-    network = final._network
-    assert isinstance(network, fused.FusedUpTo) and network.rows == fused.FUSED_UP_TO["AVX2"] == 20
-    assert (network.form(10), network.form(20), network.form(21), network.form(100)) == ("fused",) * 2 + ("packed",) * 2
-    assert network.fused.original_name == "FusedSwiftDiff" and network.packed.original_name == "PackedSwiftDiff"
-    calls = []
-    monkeypatch.setattr(network, "packed", lambda *inputs: calls.append(len(inputs[0])) or network.fused(*inputs))
-    final.predict(x_obs, 50, torch.Generator().manual_seed(5))
-    final.predict(x_obs, 5, torch.Generator().manual_seed(5))
-    assert calls == [100]  # the 100-sample call went to the packed form, the 10-sample one did not
 
 
 def test_without_a_compiler_the_packed_form_runs_and_says_why(kernels, monkeypatch, tmp_path):

@@ -134,8 +134,7 @@ def predictor_pair(model: torch.nn.Module, precision: str = "float32") -> tuple[
 def test_a_final_predictor_runs_the_scripted_packed_student_and_predicts_the_same():
     final, training = predictor_pair(trained_like(3, 64))
     fast, plain = futures(final), futures(training)
-    scripted = getattr(final._network, "packed", final._network)  # FusedUpTo on CPUs where it stops winning
-    assert isinstance(scripted, torch.jit.ScriptModule)
+    assert isinstance(final._network, torch.jit.ScriptModule)
     assert training._network is training.model
     torch.testing.assert_close(fast, plain, rtol=1e-5, atol=1e-5)
 
