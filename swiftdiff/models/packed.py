@@ -7,7 +7,8 @@ What makes it faster than the module (benchmarks/RESULTS.md):
   more than the product saves: there the GELU runs after it, `gelu_fuses`);
 - token mixing is a batched product of the 21x21 weights with the (21, D) tokens, instead of two
   transposed copies around a Linear;
-- the squeeze-excitation gate is applied inside the residual add (one `addcmul`).
+- the squeeze-excitation gate is applied inside the residual add (one `addcmul`);
+- the embeddings and the output projection are oneDNN's packed products too, in float32.
 
 With `precision="bfloat16"` the channel-mixing products (almost all of the arithmetic) run in
 bfloat16 with float32 accumulation, on AMX or AVX-512 BF16 where the CPU has them; the residual
@@ -93,9 +94,8 @@ class PackedMixerBlock(nn.Module):
         if self.fuse_gelu:
             y = torch.ops.mkldnn._linear_pointwise(z, self.channel1_weight, self.channel1_bias, "gelu", [], "none")
         else:
-            y = torch.ops.mkldnn._linear_pointwise(z, self.channel1_weight, self.channel1_bias, "none", [], "")
-            y = functional.gelu(y)
-        y = torch.ops.mkldnn._linear_pointwise(y, self.channel2_weight, self.channel2_bias, "none", [], "")
+            y = functional.gelu(_linear(z, self.channel1_weight, self.channel1_bias))
+        y = _linear(y, self.channel2_weight, self.channel2_bias)
         return y.reshape(batch, -1, self.dim).float()
 
 
@@ -106,9 +106,10 @@ class PackedSwiftDiff(nn.Module):
         super().__init__()
         if precision not in PRECISIONS:
             raise ValueError(f"unknown precision {precision!r} (use {' or '.join(PRECISIONS)})")
-        self.cond_weight, self.cond_bias = _constant(model.cond_embed.weight), _constant(model.cond_embed.bias)
-        self.joint_weight, self.joint_bias = _constant(model.joint_embed.weight), _constant(model.joint_embed.bias)
-        self.out_weight, self.out_bias = _constant(model.out.weight), _constant(model.out.bias)
+        self.dim = model.latent_dim
+        self.cond_weight, self.cond_bias = _packed(model.cond_embed, torch.float32)
+        self.joint_weight, self.joint_bias = _packed(model.joint_embed, torch.float32)
+        self.out_weight, self.out_bias = _packed(model.out, torch.float32)
         fuse_gelu = gelu_fuses() if fuse_gelu is None else fuse_gelu
         self.blocks = nn.ModuleList(
             PackedMixerBlock(block, getattr(torch, precision), fuse_gelu) for block in model.blocks
@@ -122,8 +123,19 @@ class PackedSwiftDiff(nn.Module):
 
     def embed(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         """The residual stream (B, 21, D): the condition's token, then the 20 coefficients'."""
-        token = functional.linear(cond.reshape(cond.shape[0], -1), self.cond_weight, self.cond_bias).unsqueeze(1)
-        return torch.cat([token, functional.linear(x, self.joint_weight, self.joint_bias)], dim=1)
+        batch = x.shape[0]
+        token = _linear(cond.reshape(batch, -1), self.cond_weight, self.cond_bias).unsqueeze(1)
+        coefficients = _linear(x.reshape(-1, x.shape[-1]), self.joint_weight, self.joint_bias)
+        return torch.cat([token, coefficients.reshape(batch, -1, self.dim)], dim=1)
 
     def project(self, h: torch.Tensor) -> torch.Tensor:
-        return functional.linear(h[:, 1:], self.out_weight, self.out_bias)
+        """Every token projected (the condition's too: one row in 21, and h stays one contiguous
+        matrix), then the 20 coefficients' kept."""
+        out = _linear(h.reshape(-1, self.dim), self.out_weight, self.out_bias)
+        return out.reshape(h.shape[0], h.shape[1], -1)[:, 1:].contiguous()
+
+
+def _linear(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """x (rows, in) through a weight `_packed` reordered: oneDNN's product (MKL's took 1.6-3.2x as
+    long for the embeddings and the projection at K = 10 and 50 on an AMD EPYC, 2026-12-24)."""
+    return torch.ops.mkldnn._linear_pointwise(x, weight, bias, "none", [], "")
