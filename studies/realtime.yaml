@@ -7,9 +7,10 @@
 # On the synthetic default with the tiny preset, as the demo:
 #   swiftdiff-study create --spec studies/realtime.yaml
 #   swiftdiff-study launch --study realtime
-# The space reaches the paper's 10 x 768, which a 2-core CPU cannot run at K = 10 in 20 ms: the
-# budget decides which students count. Latency depends on the machine: create the study where the
-# robot's CPU is, or on the same model of CPU.
+# The space reaches the paper's 10 x 768, which 2 AVX2 cores could not run at K = 10 in 20 ms (the
+# budget decides which students count there); 2 AVX-512 cores now do, in float32 (p99 16.4-16.7
+# ms, `python -m benchmarks.realtime`, 2026-12-24). Latency depends on the machine: create the
+# study where the robot's CPU is, or on the same model of CPU.
 name: realtime
 dataset: h36m
 preset: tiny
