@@ -50,8 +50,8 @@ def kernel_cache() -> Path:
 
 
 def build_flags() -> list[str]:
-    """-fopenmp: at::parallel_for is inline OpenMP, so without it the kernels ran on one thread of
-    two (token mixing took 1.45-2.1x its time on two threads, benchmarks/RESULTS.md)."""
+    """-fopenmp: at::parallel_for is inline OpenMP in ATen's headers, so a build without it ran
+    every kernel on the calling thread alone (benchmarks/RESULTS.md, 2026-12-24 14:55)."""
     return ["-O3", "-std=c++17", "-fopenmp", *CAPABILITY_FLAGS.get(torch.backends.cpu.get_cpu_capability(), [])]
 
 
