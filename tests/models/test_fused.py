@@ -67,10 +67,10 @@ def test_the_gated_residual_and_its_norm_by_hand(kernels):
 
 def test_token_mixing_of_other_token_counts_and_widths_equals_torchs(kernels):
     """Any token count up to 32 (in tiles of 7 rows with AVX-512, 3 with AVX2, then single rows), a
-    width of tiles of three vectors, single vectors and single channels, against the batched
-    products the packed form runs."""
+    width of tiles of three vectors, single vectors and single channels, in one block of channels
+    or several, against the batched products the packed form runs."""
     generator = torch.Generator().manual_seed(0)
-    for tokens, dim in [(5, 40), (21, 19), (32, 33), (21, 69), (9, 100)]:
+    for tokens, dim in [(5, 40), (21, 19), (32, 33), (21, 69), (32, 69), (9, 400)]:
         z = torch.randn(3, tokens, dim, generator=generator)
         w1, w2 = torch.randn(2, tokens, tokens, generator=generator) / tokens**0.5
         b1, b2 = torch.randn(2, tokens, generator=generator)
@@ -81,6 +81,7 @@ def test_token_mixing_of_other_token_counts_and_widths_equals_torchs(kernels):
 
 
 def thread_cpu_seconds() -> dict[str, float]:
+    """Each thread of this process: the CPU seconds it has used (user + system)."""
     ticks = os.sysconf("SC_CLK_TCK")
     seconds = {}
     for task in Path("/proc/self/task").iterdir():
@@ -88,27 +89,38 @@ def thread_cpu_seconds() -> dict[str, float]:
             fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
         except FileNotFoundError:  # a thread that ended meanwhile
             continue
-        seconds[task.name] = (int(fields[11]) + int(fields[12])) / ticks  # utime + stime
+        seconds[task.name] = (int(fields[11]) + int(fields[12])) / ticks
     return seconds
 
 
-@pytest.mark.skipif(not Path("/proc/self/task").is_dir() or torch.get_num_threads() < 2, reason="one core, or no /proc")
+def gained(before: dict[str, float], after: dict[str, float]) -> dict[str, float]:
+    return {task: after[task] - before.get(task, 0.0) for task in after}
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="no /proc")
 def test_the_kernels_share_their_work_among_torchs_threads(kernels):
     """at::parallel_for is inline OpenMP: a build without -fopenmp ran every kernel on the calling
     thread alone. After a pause (torch's idle threads stop spinning), token mixing alone must keep
-    another thread busy too."""
-    z = torch.randn(50, 21, 768)
+    another thread busy too, beyond what that thread used in an idle second before it."""
+    if torch.get_num_threads() < 2:
+        pytest.skip("torch runs one thread here")
+    z = torch.randn(20, 21, 768)
     w, b = torch.randn(21, 21) / 5, torch.zeros(21)
     kernels.mix_tokens(z, w, b, w, b)
     time.sleep(0.2)
-    before = thread_cpu_seconds()
+    start = thread_cpu_seconds()
+    time.sleep(1.0)
+    idle = gained(start, thread_cpu_seconds())
     main = str(threading.get_native_id())
-    for _ in range(1000):
-        kernels.mix_tokens(z, w, b, w, b)
-    after = thread_cpu_seconds()
-    gained = {task: after[task] - before.get(task, 0.0) for task in after}
-    others = max(seconds for task, seconds in gained.items() if task != main)
-    assert gained[main] > 0.1 and others > 0.3 * gained[main], gained
+    before = thread_cpu_seconds()
+    for _ in range(200):  # until the calling thread has 0.2 s of it (seconds on a build with generic vectors)
+        for _ in range(100):
+            kernels.mix_tokens(z, w, b, w, b)
+        if gained(before, thread_cpu_seconds())[main] > 0.2:
+            break
+    busy = gained(before, thread_cpu_seconds())
+    others = max(seconds - idle.get(task, 0.0) for task, seconds in busy.items() if task != main)
+    assert busy[main] > 0.2 and others > 0.3 * busy[main], (busy, idle)
 
 
 def test_the_gate_follows_every_tokens_channel_mean(kernels):
